@@ -1,0 +1,186 @@
+"""OpenEXR read/write with named channels, float32 or half, grouped into layers.
+
+Channel naming: a *layer* ``name`` with C components is stored as channels ``name.R``,
+``name.G``, ``name.B`` (C=3), ``name.Y`` (C=1 with ``components="Y"``), or with the
+components given explicitly (e.g. ``"XYZ"`` for normals, ``"UV"`` for texture coordinates).
+The empty layer name stores bare ``R``, ``G``, ``B``. Arrays are (H, W) or (H, W, C).
+
+OpenEXR 3.x writes the raw buffer of a non-contiguous numpy view (wrong pixels, no error;
+AcademySoftwareFoundation/openexr#1929), so every array is made contiguous here.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Iterable, Mapping
+
+import numpy as np
+import OpenEXR
+
+from .atomic import atomic_path
+from .errors import InputError
+
+_DEFAULT_COMPONENTS = {1: ("Y",), 2: ("U", "V"), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}
+
+
+def _channel_names(layer: str, ncomp: int, components: str | Iterable[str] | None) -> list[str]:
+    comps = tuple(components) if components is not None else _DEFAULT_COMPONENTS.get(ncomp)
+    if comps is None:
+        comps = tuple(str(i) for i in range(ncomp))
+    if len(comps) != ncomp:
+        raise ValueError(f"layer {layer!r}: {ncomp} channels but components {comps}")
+    if ncomp == 1 and components is None and layer:
+        return [layer]
+    return [f"{layer}.{c}" if layer else c for c in comps]
+
+
+def write_exr(
+    path: str | os.PathLike,
+    layers: Mapping[str, np.ndarray],
+    *,
+    half: bool | Iterable[str] = False,
+    components: Mapping[str, str | Iterable[str]] | None = None,
+    metadata: Mapping[str, object] | None = None,
+) -> Path:
+    """Write layers to one scanline EXR (ZIP compression), atomically.
+
+    Args:
+        path: destination ``.exr``.
+        layers: layer name -> array of shape (H, W) or (H, W, C); float arrays are stored as
+            FLOAT (or HALF, see ``half``), uint32 arrays as UINT. All layers share H, W.
+        half: True to store every float layer as HALF, or the names of the layers to store so.
+        components: per-layer component names, e.g. ``{"n": "XYZ"}``.
+        metadata: JSON-serialisable values stored in the header attribute ``diffcap``.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    components = dict(components or {})
+    half_set = set(layers) if half is True else set(half or ())
+    channels: dict[str, np.ndarray] = {}
+    shape = None
+    for name, arr in layers.items():
+        arr = np.asarray(arr)
+        if arr.ndim == 2:
+            arr = arr[..., None]
+        if arr.ndim != 3:
+            raise ValueError(f"layer {name!r}: expected (H, W) or (H, W, C), got {arr.shape}")
+        if shape is None:
+            shape = arr.shape[:2]
+        elif arr.shape[:2] != shape:
+            raise ValueError(f"layer {name!r}: size {arr.shape[:2]} differs from {shape}")
+        if arr.dtype == np.uint32:
+            dt = np.uint32
+        elif name in half_set:
+            dt = np.float16
+        else:
+            dt = np.float32
+        names = _channel_names(name, arr.shape[2], components.get(name))
+        for i, cname in enumerate(names):
+            if cname in channels:
+                raise ValueError(f"duplicate EXR channel {cname!r}")
+            channels[cname] = np.ascontiguousarray(arr[..., i], dtype=dt)
+    if not channels:
+        raise ValueError("write_exr: no layers")
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    if metadata:
+        header["diffcap"] = json.dumps(dict(metadata), sort_keys=True)
+    with atomic_path(path) as tmp:
+        with OpenEXR.File(header, channels) as f:
+            f.write(str(tmp))
+    return path
+
+
+def read_exr(
+    path: str | os.PathLike,
+    *,
+    expect: Iterable[str] | None = None,
+    allow_nonfinite: bool = False,
+) -> dict[str, np.ndarray]:
+    """Read every channel of an EXR into ``{channel name: (H, W) array}``.
+
+    Args:
+        path: the file.
+        expect: channel names that must be present (a layer name alone stands for all of its
+            channels, e.g. ``"rgb"`` matches ``rgb.R``...). Missing ones raise InputError.
+        allow_nonfinite: if False, NaN or Inf in any float channel raises InputError.
+
+    Raises:
+        InputError: the file is missing, not an EXR, truncated, lacks a channel, or holds
+            NaN/Inf. The message names the file and the problem.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: EXR file not found")
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as f:
+            chans = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
+    except Exception as exc:  # OpenEXR raises RuntimeError/OSError with long messages
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"{path}: corrupt or truncated EXR ({msg})") from None
+    if not chans:
+        raise InputError(f"{path}: EXR holds no channels")
+    if expect is not None:
+        missing = []
+        for want in expect:
+            if want not in chans and not any(c.startswith(want + ".") for c in chans):
+                missing.append(want)
+        if missing:
+            raise InputError(f"{path}: missing EXR channel(s) {', '.join(missing)}; has {', '.join(sorted(chans))}")
+    if not allow_nonfinite:
+        for name, a in chans.items():
+            if a.dtype.kind == "f" and not np.isfinite(a).all():
+                bad = int((~np.isfinite(a)).sum())
+                raise InputError(f"{path}: channel {name} holds {bad} NaN/Inf value(s)")
+    return chans
+
+
+def read_metadata(path: str | os.PathLike) -> dict:
+    """The ``diffcap`` JSON header attribute written by :func:`write_exr` (``{}`` if absent)."""
+    try:
+        with OpenEXR.File(str(path), header_only=True) as f:
+            raw = f.header().get("diffcap")
+    except Exception as exc:
+        raise InputError(f"{path}: corrupt or truncated EXR ({exc})") from None
+    if raw is None:
+        return {}
+    return json.loads(raw if isinstance(raw, str) else raw.decode())
+
+
+def layer(channels: Mapping[str, np.ndarray], name: str, components: str | Iterable[str] | None = None,
+          *, source: str | os.PathLike = "<exr>") -> np.ndarray:
+    """Stack a layer's channels back into (H, W, C) float32 (uint32 stays uint32).
+
+    ``components`` defaults to whatever suffixes exist in order R,G,B,A / X,Y,Z / U,V / Y.
+    """
+    if components is None:
+        if name in channels:
+            return channels[name][..., None]
+        for comps in (("R", "G", "B", "A"), ("R", "G", "B"), ("X", "Y", "Z"), ("U", "V"), ("Y",)):
+            if all(f"{name}.{c}" in channels for c in comps):
+                components = comps
+                break
+        else:
+            raise InputError(f"{source}: no layer {name!r}; channels are {', '.join(sorted(channels))}")
+    keys = [f"{name}.{c}" if name else c for c in components]
+    missing = [k for k in keys if k not in channels]
+    if missing:
+        raise InputError(f"{source}: missing EXR channel(s) {', '.join(missing)}")
+    arrs = [channels[k] for k in keys]
+    out = np.stack(arrs, axis=-1)
+    return out if out.dtype == np.uint32 else out.astype(np.float32)
+
+
+def read_layers(path: str | os.PathLike, names: Mapping[str, str | None] | Iterable[str], *,
+                allow_nonfinite: bool = False, shape: tuple[int, int] | None = None) -> dict[str, np.ndarray]:
+    """Read named layers from ``path`` as (H, W, C) arrays, checking presence and optional size."""
+    names = dict(names) if isinstance(names, Mapping) else {n: None for n in names}
+    chans = read_exr(path, expect=list(names), allow_nonfinite=allow_nonfinite)
+    out = {n: layer(chans, n, comps, source=path) for n, comps in names.items()}
+    if shape is not None:
+        for n, a in out.items():
+            if a.shape[:2] != tuple(shape):
+                raise InputError(f"{path}: layer {n} is {a.shape[1]}x{a.shape[0]}, expected {shape[1]}x{shape[0]}")
+    return out

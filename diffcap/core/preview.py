@@ -1,0 +1,78 @@
+"""PNG previews a person can look at. Linear data goes through the sRGB transfer (colour-science).
+
+All inputs are float arrays (H, W) or (H, W, 3) in *linear* units unless stated.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import colour
+import cv2
+import numpy as np
+
+from .atomic import atomic_path
+
+
+def linear_to_srgb8(img: np.ndarray, exposure: float = 1.0) -> np.ndarray:
+    """Linear RGB (H, W, 3) or grey (H, W) -> uint8 sRGB, after multiplying by ``exposure``."""
+    x = np.clip(np.asarray(img, np.float64) * exposure, 0.0, 1.0)
+    return np.round(colour.cctf_encoding(x, function="sRGB") * 255.0).astype(np.uint8)
+
+
+def auto_exposure(img: np.ndarray, mask: np.ndarray | None = None, percentile: float = 99.0) -> float:
+    """Exposure that maps the given percentile of the (masked) luminance to 0.9."""
+    x = np.asarray(img, np.float64)
+    lum = x.mean(axis=-1) if x.ndim == 3 else x
+    vals = lum[mask > 0] if mask is not None and mask.any() else lum.ravel()
+    p = float(np.percentile(vals, percentile)) if vals.size else 0.0
+    return 0.9 / p if p > 0 else 1.0
+
+
+def write_png(path: str | os.PathLike, img8: np.ndarray) -> Path:
+    """Write a uint8 (H, W) or (H, W, 3) RGB image atomically (channel order RGB)."""
+    img8 = np.ascontiguousarray(img8)
+    if img8.ndim == 3:
+        img8 = img8[..., ::-1]
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(img8)):
+            raise OSError(f"{path}: could not write PNG")
+    return Path(path)
+
+
+def save_linear(path: str | os.PathLike, img: np.ndarray, exposure: float | None = None,
+                mask: np.ndarray | None = None) -> Path:
+    """sRGB preview of a linear image; ``exposure=None`` picks one with :func:`auto_exposure`."""
+    if exposure is None:
+        exposure = auto_exposure(img, mask)
+    return write_png(path, linear_to_srgb8(img, exposure))
+
+
+def normals_to_rgb8(n: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Unit normals (H, W, 3) in [-1, 1] -> uint8 image via (n + 1) / 2 (no sRGB curve)."""
+    out = np.round(np.clip((np.asarray(n) + 1.0) * 0.5, 0, 1) * 255).astype(np.uint8)
+    if mask is not None:
+        out[mask <= 0] = 0
+    return out
+
+
+def colormap8(x: np.ndarray, vmin: float, vmax: float, cmap: int = cv2.COLORMAP_VIRIDIS) -> np.ndarray:
+    """Scalar map (H, W) -> uint8 RGB false colour between vmin and vmax."""
+    t = np.clip((np.asarray(x, np.float64) - vmin) / max(vmax - vmin, 1e-12), 0, 1)
+    bgr = cv2.applyColorMap(np.round(t * 255).astype(np.uint8), cmap)
+    return bgr[..., ::-1]
+
+
+def contact_sheet(images: list[np.ndarray], cols: int, pad: int = 2) -> np.ndarray:
+    """Tile uint8 RGB images of equal size into a grid (row-major)."""
+    if not images:
+        raise ValueError("contact_sheet: no images")
+    h, w = images[0].shape[:2]
+    rows = (len(images) + cols - 1) // cols
+    sheet = np.zeros((rows * (h + pad) + pad, cols * (w + pad) + pad, 3), np.uint8)
+    for i, im in enumerate(images):
+        im = im if im.ndim == 3 else np.repeat(im[..., None], 3, axis=-1)
+        r, c = divmod(i, cols)
+        y, x = pad + r * (h + pad), pad + c * (w + pad)
+        sheet[y:y + h, x:x + w] = im
+    return sheet
