@@ -1,0 +1,198 @@
+"""Cameras: intrinsics from sensor and lens, extrinsics from the rig layout, OpenCV calibration.
+
+Convention (docs/NOTATION.md): OpenCV camera frame (x right, y down, z forward),
+``x_cam = R @ X + t``, pixel (0, 0) is the centre of the top-left pixel, so a principal point
+on the optical axis is ((W - 1)/2, (H - 1)/2). Lenses are distortion-free (the calibration
+still carries the 5 OpenCV distortion coefficients, all zero).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..core.atomic import atomic_path
+from ..core.errors import InputError
+from .config import CameraRigConfig
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One calibrated camera.
+
+    Fields:
+        name: ``mv00``.. for machine-vision, ``hs00``.. for high-speed cameras.
+        kind: ``machine_vision`` or ``high_speed``.
+        width, height: image size, pixels.
+        K: float64 (3, 3) intrinsics (pixels).
+        dist: float64 (5,) OpenCV distortion (k1, k2, p1, p2, k3).
+        R: float64 (3, 3) world -> camera rotation.
+        t: float64 (3,) world -> camera translation, metres.
+        fps, bit_depth, exposure_s, full_well_e, read_noise_e: sensor timing and noise model.
+        polarizer_deg: analyzer angle in the image plane (None: no polarizer).
+    """
+
+    name: str
+    kind: str
+    width: int
+    height: int
+    K: np.ndarray
+    dist: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    fps: float
+    bit_depth: int
+    exposure_s: float
+    full_well_e: float
+    read_noise_e: float
+    polarizer_deg: float | None = None
+
+    @property
+    def center(self) -> np.ndarray:
+        """Camera centre in world coordinates, float64 (3,), metres."""
+        return -self.R.T @ self.t
+
+    @property
+    def forward(self) -> np.ndarray:
+        """Viewing direction (camera +z) in world coordinates."""
+        return self.R[2].copy()
+
+    @property
+    def fov_x_deg(self) -> float:
+        return math.degrees(2.0 * math.atan(self.width / (2.0 * self.K[0, 0])))
+
+    def project(self, X: np.ndarray) -> np.ndarray:
+        """World points float (M, 3) -> pixel coordinates float64 (M, 2) (cv2.projectPoints)."""
+        rvec, _ = cv2.Rodrigues(self.R)
+        uv, _ = cv2.projectPoints(np.asarray(X, np.float64).reshape(-1, 1, 3), rvec, self.t, self.K, self.dist)
+        return uv.reshape(-1, 2)
+
+    def to_camera(self, X: np.ndarray) -> np.ndarray:
+        """World points (M, 3) -> camera-frame points (M, 3)."""
+        return np.asarray(X, np.float64) @ self.R.T + self.t
+
+    def pixel_rays(self) -> np.ndarray:
+        """Unit world-space directions through every pixel centre, float64 (H, W, 3)."""
+        j, i = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+        d = np.stack([(j - self.K[0, 2]) / self.K[0, 0], (i - self.K[1, 2]) / self.K[1, 1], np.ones_like(j)], -1)
+        d = d @ self.R  # camera -> world (R^T applied on the right)
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    def scaled(self, scale: float) -> "Camera":
+        """The same camera with the image resampled by ``scale`` (e.g. 1/16 for tests).
+
+        The pixel grid is rescaled about the image's continuous frame, so the field of view and
+        the optical axis are kept: f' = f * s', c' = (c + 0.5) * s' - 0.5 with s' = W'/W.
+        """
+        w = max(1, int(round(self.width * scale)))
+        h = max(1, int(round(self.height * scale)))
+        sx, sy = w / self.width, h / self.height
+        K = self.K.copy()
+        K[0, 0] *= sx
+        K[1, 1] *= sy
+        K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+        K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+        return replace(self, width=w, height=h, K=K)
+
+    def mitsuba_to_world(self) -> np.ndarray:
+        """float64 (4, 4) Mitsuba sensor ``to_world`` (Mitsuba camera-local x left, y up, z forward)."""
+        M = np.eye(4)
+        M[:3, :3] = self.R.T @ np.diag([-1.0, -1.0, 1.0])
+        M[:3, 3] = self.center
+        return M
+
+
+def look_at_R(center: np.ndarray, target: np.ndarray, up=(0.0, 1.0, 0.0)) -> np.ndarray:
+    """OpenCV world -> camera rotation for a camera at ``center`` looking at ``target`` (image up ~ ``up``)."""
+    z = np.asarray(target, np.float64) - np.asarray(center, np.float64)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, np.float64))
+    if np.linalg.norm(x) < 1e-9:
+        x = np.cross(z, np.array([0.0, 0.0, 1.0]))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.stack([x, y, z])
+
+
+def make_rig(cfg: CameraRigConfig) -> list[Camera]:
+    """All cameras of one rig config: every (elevation, yaw) pair, elevation-major, looking at the origin."""
+    prefix = {"machine_vision": "mv", "high_speed": "hs"}.get(cfg.kind)
+    if prefix is None:
+        raise ValueError(f"unknown camera kind {cfg.kind!r}")
+    f_px = cfg.focal_mm * 1e-3 / (cfg.pixel_pitch_um * 1e-6)
+    K = np.array([[f_px, 0, (cfg.width - 1) / 2.0], [0, f_px, (cfg.height - 1) / 2.0], [0, 0, 1.0]])
+    cams = []
+    for el in cfg.elevation_deg:
+        for yaw in cfg.yaw_deg:
+            e, a = math.radians(el), math.radians(yaw)
+            C = cfg.distance * np.array([math.cos(e) * math.sin(a), math.sin(e), math.cos(e) * math.cos(a)])
+            R = look_at_R(C, np.zeros(3))
+            cams.append(Camera(name=f"{prefix}{len(cams):02d}", kind=cfg.kind, width=cfg.width, height=cfg.height,
+                               K=K.copy(), dist=np.zeros(5), R=R, t=-R @ C, fps=cfg.fps, bit_depth=cfg.bit_depth,
+                               exposure_s=cfg.exposure_s, full_well_e=cfg.full_well_e,
+                               read_noise_e=cfg.read_noise_e, polarizer_deg=cfg.polarizer_deg))
+    return cams
+
+
+def write_calibration(cameras, path: str | Path) -> Path:
+    """Write an OpenCV FileStorage YAML: ``cameras`` (names), then per camera K, dist, R, t and metadata."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
+        fs.write("camera_count", len(cameras))
+        fs.write("cameras", ",".join(c.name for c in cameras))
+        for c in cameras:
+            fs.startWriteStruct(c.name, cv2.FILE_NODE_MAP)
+            fs.write("kind", c.kind)
+            fs.write("image_width", c.width)
+            fs.write("image_height", c.height)
+            fs.write("K", c.K)
+            fs.write("dist", c.dist.reshape(1, 5))
+            fs.write("R", c.R)
+            fs.write("t", c.t.reshape(3, 1))
+            fs.write("fps", float(c.fps))
+            fs.write("bit_depth", c.bit_depth)
+            fs.write("exposure_s", float(c.exposure_s))
+            fs.write("full_well_e", float(c.full_well_e))
+            fs.write("read_noise_e", float(c.read_noise_e))
+            fs.write("polarizer_deg", -1.0 if c.polarizer_deg is None else float(c.polarizer_deg))
+            fs.endWriteStruct()
+        fs.release()
+    return path
+
+
+def read_calibration(path: str | Path) -> list[Camera]:
+    """Read cameras written by :func:`write_calibration`; a malformed file raises InputError."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: calibration file not found")
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    try:
+        if not fs.isOpened():
+            raise InputError(f"{path}: not a readable OpenCV FileStorage file")
+        names_node = fs.getNode("cameras")
+        if names_node.empty():
+            raise InputError(f"{path}: no 'cameras' entry")
+        cams = []
+        for name in names_node.string().split(","):
+            n = fs.getNode(name)
+            if n.empty():
+                raise InputError(f"{path}: camera {name!r} listed but missing")
+            try:
+                pol = n.getNode("polarizer_deg").real()
+                cams.append(Camera(
+                    name=name, kind=n.getNode("kind").string(), width=int(n.getNode("image_width").real()),
+                    height=int(n.getNode("image_height").real()), K=n.getNode("K").mat().astype(np.float64),
+                    dist=n.getNode("dist").mat().reshape(5).astype(np.float64),
+                    R=n.getNode("R").mat().astype(np.float64), t=n.getNode("t").mat().reshape(3).astype(np.float64),
+                    fps=n.getNode("fps").real(), bit_depth=int(n.getNode("bit_depth").real()),
+                    exposure_s=n.getNode("exposure_s").real(), full_well_e=n.getNode("full_well_e").real(),
+                    read_noise_e=n.getNode("read_noise_e").real(), polarizer_deg=None if pol < 0 else pol))
+            except (AttributeError, ValueError, cv2.error) as exc:
+                raise InputError(f"{path}: camera {name!r} is malformed ({exc})") from None
+        return cams
+    finally:
+        fs.release()
