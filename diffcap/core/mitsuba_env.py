@@ -40,11 +40,13 @@ class LLVMInfo:
 
 
 def _major(path: str) -> int | None:
-    m = re.search(r"LLVM[-.]?(\d+)", os.path.basename(path))
-    if m:
-        return int(m.group(1))
-    m = re.search(r"llvm-(\d+)", path)
-    return int(m.group(1)) if m else None
+    """LLVM major version from a library path (libLLVM-19.so, llvm-16/lib/libLLVM.so.1, libLLVM.so.19.1)."""
+    base = os.path.basename(path)
+    for pat, text in ((r"LLVM-(\d+)", base), (r"llvm-(\d+)", path), (r"LLVM\.so\.(\d{2,})", base)):
+        m = re.search(pat, text)
+        if m:
+            return int(m.group(1))
+    return None
 
 
 def find_libllvm() -> list[LLVMInfo]:

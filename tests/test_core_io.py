@@ -1,0 +1,105 @@
+"""Core I/O: EXR round trips and bad-file errors, atomic writes, configs, CLI error handling."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from diffcap.core import config as cfgmod
+from diffcap.core.atomic import atomic_path, clean_temporaries
+from diffcap.core.errors import ConfigError, InputError
+from diffcap.core.exr import layer, read_exr, read_layers, read_metadata, write_exr
+from diffcap.core.preview import linear_to_srgb8
+
+
+def test_exr_round_trip_float_half_uint(tmp_path):
+    rng = np.random.default_rng(0)
+    rgb = rng.random((7, 9, 3), dtype=np.float32) * 10
+    n = rng.standard_normal((7, 9, 3)).astype(np.float32)
+    ids = rng.integers(0, 2**31, (7, 9)).astype(np.uint32)
+    p = write_exr(tmp_path / "a.exr", {"rgb": rgb, "n": n, "id": ids, "depth": rgb[..., 1]},
+                  half=["n"], components={"n": "XYZ"}, metadata={"frame": 3})
+    ch = read_exr(p)
+    assert sorted(ch) == ["depth", "id", "n.X", "n.Y", "n.Z", "rgb.B", "rgb.G", "rgb.R"]
+    assert ch["rgb.R"].dtype == np.float32 and ch["n.X"].dtype == np.float16 and ch["id"].dtype == np.uint32
+    np.testing.assert_array_equal(layer(ch, "rgb"), rgb)          # float32 exact
+    np.testing.assert_array_equal(ch["id"], ids)                   # uint32 exact
+    np.testing.assert_array_equal(ch["depth"], rgb[..., 1])        # strided input written correctly
+    # half: relative error below 2^-11 of the magnitude (plus subnormal floor)
+    assert np.all(np.abs(layer(ch, "n") - n) <= np.abs(n) * 2.0**-11 + 1e-7)
+    assert read_metadata(p) == {"frame": 3}
+
+
+def test_exr_non_contiguous_view_is_written_correctly(tmp_path):
+    base = np.arange(5 * 6 * 4, dtype=np.float32).reshape(5, 6, 4)
+    view = base[:, ::2, 1]  # non-contiguous
+    write_exr(tmp_path / "v.exr", {"v": view})
+    np.testing.assert_array_equal(read_exr(tmp_path / "v.exr")["v"], view)
+
+
+def test_exr_bad_files(tmp_path):
+    good = write_exr(tmp_path / "g.exr", {"rgb": np.ones((4, 4, 3), np.float32)})
+    data = good.read_bytes()
+    (tmp_path / "trunc.exr").write_bytes(data[: len(data) // 3])
+    (tmp_path / "junk.exr").write_bytes(b"not an exr at all" * 10)
+    with pytest.raises(InputError, match="trunc.exr: corrupt or truncated"):
+        read_exr(tmp_path / "trunc.exr")
+    with pytest.raises(InputError, match="junk.exr: corrupt or truncated"):
+        read_exr(tmp_path / "junk.exr")
+    with pytest.raises(InputError, match="not found"):
+        read_exr(tmp_path / "missing.exr")
+    with pytest.raises(InputError, match=r"missing EXR channel\(s\) normal"):
+        read_exr(good, expect=["rgb", "normal"])
+    with pytest.raises(InputError, match="is 4x4, expected 8x8"):
+        read_layers(good, ["rgb"], shape=(8, 8))
+    bad = np.ones((4, 4, 3), np.float32)
+    bad[1, 2, 0] = np.nan
+    write_exr(tmp_path / "nan.exr", {"rgb": bad})
+    with pytest.raises(InputError, match="channel rgb.R holds 1 NaN/Inf"):
+        read_exr(tmp_path / "nan.exr")
+    assert np.isnan(read_exr(tmp_path / "nan.exr", allow_nonfinite=True)["rgb.R"][1, 2])
+
+
+def test_atomic_write_leaves_nothing_on_failure(tmp_path):
+    target = tmp_path / "out.exr"
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_bytes(b"partial")
+            raise RuntimeError("killed")
+    assert not target.exists() and list(tmp_path.iterdir()) == []
+    (tmp_path / ".x.abc.tmp.exr").write_bytes(b"left by SIGKILL")
+    assert clean_temporaries(tmp_path) == 1
+
+
+def test_srgb_preview_transfer():
+    # sRGB OETF: 0.0031308 linear is the knee; 0.5 linear -> 0.7354 -> 188
+    out = linear_to_srgb8(np.array([0.0, 0.0031308, 0.18, 0.5, 1.0, 2.0]))
+    assert out.tolist() == [0, 10, 118, 188, 255, 255]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Cfg:
+    a: int = 1
+    b: tuple[float, ...] = (1.0,)
+    c: str | None = None
+
+
+def test_config_errors_name_the_key(tmp_path):
+    assert cfgmod.from_dict(_Cfg, {"a": 3, "b": [2, 3]}) == _Cfg(3, (2.0, 3.0))
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) zz"):
+        cfgmod.from_dict(_Cfg, {"zz": 1})
+    with pytest.raises(ConfigError, match=r"config.a: expected an integer"):
+        cfgmod.from_dict(_Cfg, {"a": "three"})
+    (tmp_path / "bad.toml").write_text("a = [1,\n")
+    with pytest.raises(ConfigError, match="bad.toml: invalid TOML"):
+        cfgmod.load_toml(tmp_path / "bad.toml")
+    assert cfgmod.parse_override("lights.radius=2.5") == {"lights": {"radius": 2.5}}
+
+
+def test_cli_bad_input_is_one_line_and_nonzero(capsys):
+    from diffcap.cli import main
+
+    rc = main(["stage", "describe", "no_such_preset"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith("diffcap: error: preset 'no_such_preset' not found")
