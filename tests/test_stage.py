@@ -167,3 +167,30 @@ def test_reference_scene_has_a_sheet_per_lit_led(dome, mi_rgb):
     i = int(leds[0][3:])
     M = np.array(d[f"pol{i:04d}"]["to_world"].matrix)
     np.testing.assert_allclose(np.linalg.norm(M[:3, 3] - dome.led_pos[i]), 0.01, atol=1e-9)
+
+
+def test_reference_sheets_polarize_lat_horizontally_for_the_frontal_camera(dome):
+    """Malus through the reference chain: a 'lat' LED near the frontal camera's axis, mirrored by a
+    smooth black dielectric sphere, arrives horizontally polarized (S1/S0 = +1), so the vertical
+    analyzer blocks it (cross); the 'lon' LED arrives vertical (parallel)."""
+    from diffcap.core import mitsuba_env
+    from diffcap.stage.scene import build_scene
+
+    mi = mitsuba_env.init("mono_polarized")
+    try:
+        cam = dome.camera("hs00").scaled(1 / 32)
+        u = int(np.argsort(dome.unit_dir[:, 2])[-2])  # second unit from the +z axis (8 deg off-axis)
+        out = {}
+        for g, name in enumerate(dome.config.lights.groups):
+            I = np.where((dome.led_unit == u) & (dome.led_group == g), 50.0, 0.0)
+            shapes = {"head": {"type": "sphere", "radius": 0.1, "bsdf": {
+                "type": "pplastic", "alpha": 0.05, "diffuse_reflectance": {"type": "rgb", "value": [0.0] * 3}}}}
+            S = np.array(mi.render(mi.load_dict(build_scene(dome, cam, I, shapes, reference=True, spp=32),
+                                                optimize=False)))
+            S0, S1 = S[..., 1], S[..., 4]
+            m = S0 > 0.5 * S0.max()
+            out[name] = (S1[m].sum() / S0[m].sum(), ((S0 - S1) / 2).sum() / S0.sum())
+        assert out["lat"][0] > 0.999 and out["lat"][1] < 1e-4      # cross: analyzer passes < 0.01 %
+        assert out["lon"][0] < -0.999 and out["lon"][1] > 0.999    # parallel: analyzer passes all
+    finally:
+        mitsuba_env.init("rgb")

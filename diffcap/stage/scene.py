@@ -136,3 +136,21 @@ def build_scene(dome, camera, intensities: np.ndarray, shapes: dict, *, referenc
     scene.update(shapes)
     scene.update(emitter_dicts(dome, intensities, model=model, reference=reference))
     return scene
+
+
+def subframe_scene(dome, camera, subframe, frame_start: float, shapes_at, *, static: bool = False, **kw) -> dict:
+    """Scene dict of one subframe: the performer at the subframe's own time, lit by its pattern.
+
+    Args:
+        dome: the dome.
+        camera: the camera that records the subframe.
+        subframe: a :class:`~diffcap.stage.schedule.Subframe`.
+        frame_start: start time of the 1/24 s frame, seconds.
+        shapes_at: callable ``t -> {name: shape dict}`` giving the performer's shapes at time t.
+        static: evaluate the performer at ``frame_start`` for every subframe (no motion inside a frame).
+        **kw: passed to :func:`build_scene` (``reference``, ``model``, ``integrator``, ``spp``, ...).
+    """
+    from .schedule import led_intensities
+
+    t = frame_start if static else frame_start + subframe.time_offset
+    return build_scene(dome, camera, led_intensities(dome, subframe.spec), shapes_at(t), **kw)
