@@ -1,0 +1,134 @@
+"""Per-sample photometric recovery: polarized pattern values at M points -> PBR quantities.
+
+One function, :func:`recover_samples`, shared by the image-space (per camera) and the UV-space
+(merged) paths. Inputs are the 7 patterns (``synthetic.PATTERNS`` order: full, gx, gy, gz, gxc,
+gyc, gzc) seen through the cross group and the parallel group, sampled at M points whose
+positions p and view directions v are known (from geometry and calibration).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import albedo as alb
+from . import normals as nrm
+from .separation import SeparationConfig, separate
+
+PATTERNS = ("full", "gx", "gy", "gz", "gxc", "gyc", "gzc")
+"""pattern order of every (7, ...) array in diffcap.recover"""
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """Photometric recovery settings (``[recovery]`` table of an eval preset)."""
+
+    separation: SeparationConfig = field(default_factory=SeparationConfig)
+    """analyzer model of the diffuse/specular separation"""
+    cross_group: str = "lat"
+    """polarization group whose images are cross-polarized for the high-speed cameras"""
+    parallel_group: str = "lon"
+    """polarization group whose images are parallel-polarized"""
+    table_grid: int = 96
+    """octahedral resolution of the dome response table"""
+    led_model: str = "point"
+    """LED emission model of the response table: 'point' (isotropic) or 'disk' (cosine toward the centre)"""
+    iterations: int = 4
+    """fixed-point steps of the diffuse-normal inversion (0 = Ma et al.'s closed form)"""
+    near_field: bool = True
+    """correct for the finite dome radius (first order in p/R for diffuse, exact reflection for specular)"""
+    alpha_ref: float = 0.3
+    """GGX roughness of the reference lobe in the specular-intensity normalization"""
+    ior: float = 1.4
+    """index of refraction of the reference specular lobe (skin)"""
+    normal_source: str = "blend"
+    """'specular', 'diffuse' (green channel) or 'blend' (specular where it is trusted, else diffuse)"""
+    spec_min_wz: float = 0.25
+    """specular normals are trusted where the reflected LED direction has w_z above this (away from the dome's rim)"""
+    spec_min_ratio: float = 0.02
+    """... and where the specular full-on radiance exceeds this fraction of the diffuse"""
+
+    def __post_init__(self):
+        if self.normal_source not in ("specular", "diffuse", "blend"):
+            raise ValueError(f"normal_source must be specular, diffuse or blend, got {self.normal_source!r}")
+        if self.led_model not in ("point", "disk"):
+            raise ValueError(f"led_model must be point or disk, got {self.led_model!r}")
+
+
+@dataclass(frozen=True)
+class Context:
+    """What recovery needs from the dome, computed once per dome and config."""
+
+    cfg: RecoveryConfig
+    response: nrm.DomeResponse
+    radius: float
+    L_eq: float
+
+    @staticmethod
+    def build(dome, cfg: RecoveryConfig = RecoveryConfig()) -> "Context":
+        resp = nrm.dome_response(dome, cfg.cross_group, cfg.table_grid, cfg.led_model)
+        return Context(cfg, resp, float(dome.config.lights.radius), alb.equivalent_radiance(dome, cfg.parallel_group))
+
+
+@dataclass(frozen=True)
+class Recovered:
+    """Per-sample estimates (M samples).
+
+    Fields:
+        albedo: float32 (M, 3) diffuse albedo rho_d, linear RGB.
+        specular: float32 (M,) specular intensity rho_s (1 = reference dielectric lobe).
+        normal_diffuse: float32 (M, 3, 3) per-channel (R, G, B) diffuse normals, world frame.
+        normal_specular: float32 (M, 3) specular normals, world frame.
+        normal: float32 (M, 3) the output normal (``normal_source``).
+        spec_conf: float32 (M,) in [0, 1], trust in the specular normal.
+        diffuse_full: float32 (M, 3) separated diffuse radiance of the full pattern (no analyzer).
+        specular_full: float32 (M, 3) separated specular radiance of the full pattern.
+    """
+
+    albedo: np.ndarray
+    specular: np.ndarray
+    normal_diffuse: np.ndarray
+    normal_specular: np.ndarray
+    normal: np.ndarray
+    spec_conf: np.ndarray
+    diffuse_full: np.ndarray
+    specular_full: np.ndarray
+
+
+def _smoothstep(x, a, b):
+    t = np.clip((x - a) / max(b - a, 1e-9), 0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: np.ndarray | None,
+                    ctx: Context) -> Recovered:
+    """Recover albedo, specular intensity and normals at M points.
+
+    Args:
+        cross: float32 (7, M, 3) the 7 patterns through the cross group (``PATTERNS`` order).
+        parallel: float32 (7, M, 3) the same through the parallel group.
+        v: float32 (M, 3) unit directions from the points to the camera centre.
+        p: float32 (M, 3) point positions, metres (None: distant-light approximation, p = 0).
+        ctx: :class:`Context`.
+    """
+    cfg = ctx.cfg
+    if cross.shape != parallel.shape or cross.ndim != 3 or cross.shape[0] != 7:
+        raise ValueError(f"cross {cross.shape} / parallel {parallel.shape}: expected (7, M, 3) each")
+    D, S = separate(cross, parallel, cfg.separation)
+    Dd = {name: D[i] for i, name in enumerate(PATTERNS)}
+    Sg = {name: S[i].mean(-1) for i, name in enumerate(PATTERNS)}
+    pn = p if cfg.near_field else None
+    nd = nrm.diffuse_normals(Dd, ctx.response, pn, cfg.iterations)  # (M, 3, 3)
+    ns, w = nrm.specular_normals(Sg, v, p, ctx.radius, near_field=cfg.near_field)
+    # albedo per channel with its own normal
+    M = D.shape[1]
+    _, T = ctx.response.predict(nd.reshape(-1, 3), None if pn is None else np.repeat(pn, 3, axis=0))
+    rho = alb.albedo_from_full(D[0], T.reshape(M, 3))
+    dg = D[0].mean(-1)
+    conf = (_smoothstep(w[:, 2], cfg.spec_min_wz, cfg.spec_min_wz + 0.15)
+            * _smoothstep(Sg["full"] / np.maximum(dg, 1e-12), cfg.spec_min_ratio, 2 * cfg.spec_min_ratio))
+    nref = ns if cfg.normal_source == "specular" else nd[:, 1]
+    if cfg.normal_source == "blend":
+        nref = nrm.normalize(conf[:, None] * ns + (1 - conf[:, None]) * nd[:, 1])
+    rho_s = alb.specular_intensity(np.maximum(Sg["full"], 0.0), nref, v, ctx.L_eq, cfg.alpha_ref, cfg.ior)
+    return Recovered(rho, rho_s, nd, ns, nref.astype(np.float32), conf.astype(np.float32), D[0], S[0])

@@ -1,0 +1,237 @@
+"""Normals from polarized spherical gradients (Ma et al. 2007), calibrated on the dome's own LEDs.
+
+Diffuse normals. Under the pattern pair gradient ``(1 + w_a)/2`` / complement ``(1 - w_a)/2`` a
+Lambertian point's radiance difference is ``rho/pi * sum_l (w_l)_a I_l max(0, n.omega_l)/d_l^2``.
+For a continuous, distant, full sphere of light the vector of the three differences is
+``(2/3) rho n`` (Ma et al.'s closed form) and normalising it gives n. FaStage's dome is a front
+hemisphere of 146 discrete units at a finite radius, so this module tabulates the dome's actual
+response instead: for every unit normal n on an octahedral grid, the difference vector
+``g(n, p)`` of a Lambertian point at position p lit by the cross group's LEDs, plus its
+first-order change with p (near-field LEDs: directions and 1/d^2 falloff change by ~p/R).
+Inversion: find n whose predicted ``g(n, p)`` points along the measured one (fixed-point
+iteration from Ma's closed form). Colour channels are solved independently.
+
+Specular normals. For a narrow lobe the specular image under the gradient pattern a is
+``S_full (1 + w_a)/2`` where w is the unit direction (from the dome centre) of the LED seen in
+reflection, so ``w = normalize(S_gx - S_gxc, S_gy - S_gyc, S_gz - S_gzc)``. The reflected ray
+from p reaches that LED at ``R w`` (R the dome radius), hence the reflection direction is
+``r = normalize(R w - p)`` (exact near-field correction for a mirror), and the normal is the
+halfway vector ``normalize(r + v)`` with v the per-pixel direction to the camera. Rough lobes,
+lobes cut by the dome's edge and the LEDs' discreteness bias w; ``validate`` measures it.
+
+Array conventions: M flattened samples (pixels or texels); vectors float32 (M, 3), world frame.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..stage.config import SubframeSpec
+from ..stage.schedule import led_intensities
+
+AXES_PAIRS = (("gx", "gxc"), ("gy", "gyc"), ("gz", "gzc"))
+
+
+def normalize(v: np.ndarray, eps: float = 1e-12) -> np.ndarray:
+    """Unit vectors along the last axis (zero vectors stay zero)."""
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
+    return v / np.maximum(n, eps)
+
+
+def oct_encode(n: np.ndarray) -> np.ndarray:
+    """Unit vectors (..., 3) -> octahedral coordinates (..., 2) in [-1, 1]^2 (+z at the centre)."""
+    n = np.asarray(n, np.float32)
+    s = np.abs(n).sum(-1, keepdims=True)
+    p = n[..., :2] / np.maximum(s, 1e-12)
+    back = n[..., 2:3] < 0
+    folded = (1.0 - np.abs(p[..., ::-1])) * np.where(p >= 0, 1.0, -1.0)
+    return np.where(back, folded, p).astype(np.float32)
+
+
+def oct_decode(p: np.ndarray) -> np.ndarray:
+    """Octahedral coordinates (..., 2) -> unit vectors (..., 3)."""
+    p = np.asarray(p, np.float64)
+    z = 1.0 - np.abs(p[..., 0]) - np.abs(p[..., 1])
+    xy = np.where((z < 0)[..., None], (1.0 - np.abs(p[..., ::-1])) * np.where(p >= 0, 1.0, -1.0), p)
+    return normalize(np.concatenate([xy, z[..., None]], -1))
+
+
+@dataclass(frozen=True)
+class DomeResponse:
+    """Tabulated Lambertian response of one polarization group's LEDs (see module docstring).
+
+    Fields:
+        grid: G, the octahedral table size.
+        table: float32 (G, G, 16): channels 0-2 the difference vector g(n, 0) (rho/pi = 1),
+            3 the full-pattern radiance T(n, 0) = E(n)/pi, 4-12 dg/dp (row-major 3x3, per metre),
+            13-15 dT/dp.
+        radius: dome radius R, metres.
+        group: the polarization group tabulated.
+    """
+
+    grid: int
+    table: np.ndarray
+    radius: float
+    group: str
+
+    def lookup(self, n: np.ndarray) -> np.ndarray:
+        """Bilinear table values at unit normals float32 (M, 3) -> float32 (M, 16)."""
+        uv = (oct_encode(n) * 0.5 + 0.5) * self.grid - 0.5
+        return _remap_points(self.table, uv)
+
+    def predict(self, n: np.ndarray, p: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """(g, T): predicted difference vector (M, 3) and full-pattern radiance (M,) for rho/pi = 1."""
+        t = self.lookup(n)
+        g, T = t[:, 0:3], t[:, 3]
+        if p is not None:
+            J = t[:, 4:13].reshape(-1, 3, 3)
+            g = g + np.einsum("mij,mj->mi", J, p)
+            T = T + np.einsum("mi,mi->m", t[:, 13:16], p)
+        return g, T
+
+
+def _remap_points(table: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a (G, G, C) table at pixel coordinates xy (M, 2) (x = column)."""
+    M = xy.shape[0]
+    cols = 1024
+    rows = max(1, (M + cols - 1) // cols)
+    pad = rows * cols - M
+    mx = np.pad(xy[:, 0], (0, pad)).reshape(rows, cols).astype(np.float32)
+    my = np.pad(xy[:, 1], (0, pad)).reshape(rows, cols).astype(np.float32)
+    out = []
+    C = table.shape[2]
+    for c0 in range(0, C, 4):
+        sub = np.ascontiguousarray(table[..., c0:c0 + 4])
+        r = cv2.remap(sub, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        out.append(r.reshape(rows * cols, -1)[:M])
+    return np.concatenate(out, 1)
+
+
+def _group_leds(dome, group: str, pattern: str) -> tuple[np.ndarray, np.ndarray]:
+    I = led_intensities(dome, SubframeSpec(pattern, group))
+    sel = I > 0
+    return dome.led_pos[sel], I[sel]
+
+
+def lambert_response(dome, group: str, normals: np.ndarray, p: np.ndarray, led_model: str = "point",
+                     patterns=("full", "gx", "gxc", "gy", "gyc", "gz", "gzc")) -> dict[str, np.ndarray]:
+    """Exact sum over LEDs: radiance (rho/pi = 1) of Lambertian points under each pattern.
+
+    Args:
+        normals: float (M, 3) unit normals; p: float (3,) or (M, 3) positions, metres.
+        led_model: ``point`` (isotropic) or ``disk`` (one-sided, cosine emission toward the centre).
+
+    Returns:
+        pattern -> float64 (M,).
+    """
+    out = {}
+    n = np.asarray(normals, np.float64)
+    p = np.broadcast_to(np.asarray(p, np.float64), n.shape)
+    for pat in patterns:
+        # gradient and full patterns light the same LEDs; only their drive differs
+        I = led_intensities(dome, SubframeSpec(pat, group))
+        sel = I > 0
+        L = dome.led_pos[sel]
+        acc = np.zeros(len(n))
+        for c0 in range(0, len(L), 64):
+            Lc = L[c0:c0 + 64]
+            d = Lc[None, :, :] - p[:, None, :]
+            d2 = np.einsum("mlk,mlk->ml", d, d)
+            inv = 1.0 / np.sqrt(d2)
+            cos = np.einsum("mlk,mk->ml", d, n) * inv
+            val = np.maximum(cos, 0.0) / d2
+            if led_model == "disk":
+                ln = dome.led_normal[sel][c0:c0 + 64]
+                val = val * np.maximum(-np.einsum("mlk,lk->ml", d, ln) * inv, 0.0)
+            acc += val @ I[sel][c0:c0 + 64]
+        out[pat] = acc / math.pi
+    return out
+
+
+def _diff_and_full(resp: dict[str, np.ndarray]) -> np.ndarray:
+    g = np.stack([resp[a] - resp[b] for a, b in AXES_PAIRS], -1)
+    return np.concatenate([g, resp["full"][:, None]], -1)
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_response(dome, group: str, grid: int, led_model: str, delta: float) -> DomeResponse:
+    j, i = np.meshgrid(np.arange(grid), np.arange(grid))
+    oc = np.stack([(j + 0.5) / grid * 2 - 1, (i + 0.5) / grid * 2 - 1], -1).reshape(-1, 2)
+    n = oct_decode(oc)
+    base = _diff_and_full(lambert_response(dome, group, n, np.zeros(3), led_model))
+    jac = np.zeros((len(n), 4, 3))
+    for a in range(3):
+        e = np.zeros(3)
+        e[a] = delta
+        plus = _diff_and_full(lambert_response(dome, group, n, e, led_model))
+        minus = _diff_and_full(lambert_response(dome, group, n, -e, led_model))
+        jac[:, :, a] = (plus - minus) / (2 * delta)
+    table = np.concatenate([base[:, 0:3], base[:, 3:4], jac[:, 0:3, :].reshape(-1, 9), jac[:, 3, :]], 1)
+    return DomeResponse(grid, table.reshape(grid, grid, 16).astype(np.float32),
+                        float(dome.config.lights.radius), group)
+
+
+def dome_response(dome, group: str, grid: int = 96, led_model: str = "point", delta: float = 0.02) -> DomeResponse:
+    """The (cached) :class:`DomeResponse` of ``group``'s LEDs; ``delta``: finite-difference step in p, metres."""
+    return _cached_response(dome, group, int(grid), led_model, float(delta))
+
+
+def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray | None = None,
+                    iterations: int = 4) -> np.ndarray:
+    """Per-channel diffuse normals from separated diffuse images of the six gradient patterns.
+
+    Args:
+        D: pattern name (``gx``.. ``gzc``) -> float32 (M, C) diffuse radiance (C colour channels).
+        resp: the response table of the group the diffuse images come from.
+        p: float32 (M, 3) surface positions (metres) for the near-field term, or None (p = 0).
+        iterations: fixed-point steps (0 = Ma et al.'s closed form, distant full-sphere lighting).
+
+    Returns:
+        float32 (M, C, 3) unit normals, world frame.
+    """
+    g_meas = np.stack([D[a] - D[b] for a, b in AXES_PAIRS], -1)  # (M, C, 3)
+    M, C, _ = g_meas.shape
+    target = normalize(g_meas.reshape(M * C, 3))
+    pp = None if p is None else np.repeat(np.asarray(p, np.float32), C, axis=0)
+    n = target.copy()
+    for _ in range(iterations):
+        g, _ = resp.predict(n, pp)
+        n = normalize(n + (target - normalize(g)))
+    return n.reshape(M, C, 3).astype(np.float32)
+
+
+def specular_directions(S: dict[str, np.ndarray]) -> np.ndarray:
+    """Unit directions w (M, 3) of the LEDs seen in specular reflection, from grey specular images (M,)."""
+    return normalize(np.stack([S[a] - S[b] for a, b in AXES_PAIRS], -1)).astype(np.float32)
+
+
+def specular_normals(S: dict[str, np.ndarray], v: np.ndarray, p: np.ndarray | None, radius: float,
+                     near_field: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Specular normals as halfway vectors of the reflection direction and the view direction.
+
+    Args:
+        S: pattern -> float32 (M,) specular radiance (channel mean).
+        v: float32 (M, 3) unit directions from the surface point to the camera centre.
+        p: float32 (M, 3) surface positions, metres (None: p = 0).
+        radius: dome radius R, metres.
+        near_field: use r = normalize(R w - p); otherwise r = w (distant lights).
+
+    Returns:
+        (n, w): float32 (M, 3) normals and the dome directions w (for validity checks).
+    """
+    w = specular_directions(S)
+    if near_field and p is not None:
+        r = normalize(np.float32(radius) * w - p)
+    else:
+        r = w
+    return normalize(r + v).astype(np.float32), w
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle in degrees between unit vectors a and b (..., 3), float64 (...)."""
+    c = np.clip(np.einsum("...i,...i->...", np.asarray(a, np.float64), np.asarray(b, np.float64)), -1.0, 1.0)
+    return np.degrees(np.arccos(c))

@@ -1,0 +1,295 @@
+"""Noise-free Mitsuba renders of test scenes under the dome's patterns, for the capture math's tests.
+
+The capture stage (``diffcap.capture``) renders real datasets; this module renders the small,
+exactly controlled scenes the recovery is unit-tested on (a sphere or a mesh under point LEDs,
+diffuse-only and specular-only materials rendered apart, so the separated truth is known).
+
+Rendering: a Python integrator (``diffcap_patterns``) loops over *every* LED for each camera
+sample (deterministic next-event estimation; point LEDs need no light sampling), traces a shadow
+ray, evaluates the BSDF and accumulates the LED's contribution into K pattern outputs with the
+weights ``W[k, l]`` (LED l's radiant intensity in pattern k). All K patterns share the samples,
+so outputs are exactly linear in the pattern (gradient + complement = full to float precision).
+Mitsuba must be initialised with ``mitsuba_env.init("rgb")`` first.
+
+Polarization model of the composed subframes (MITSUBA_NOTES §1, measured there with polarizer
+sheets): the cross-polarized image holds ``t_depol`` (= 1/2) of the depolarized diffuse light and
+no specular; the parallel-polarized image holds the same diffuse part plus the full specular.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.structures import Mesh
+from ..stage.schedule import led_intensities, subframes
+from ..stage.config import SubframeSpec
+
+PATTERNS = ("full", "gx", "gy", "gz", "gxc", "gyc", "gzc")
+"""the seven photometric patterns (Ma et al. 2007), in the order used across diffcap.recover"""
+
+_REGISTERED = False
+
+
+def _register():
+    global _REGISTERED
+    import drjit as dr
+    import mitsuba as mi
+
+    if _REGISTERED:
+        return
+
+    class PatternIntegrator(mi.SamplingIntegrator):
+        """Direct lighting from every emitter, weighted into K pattern outputs (AOVs)."""
+
+        def __init__(self, props):
+            super().__init__(props)
+            self.K = props.get("patterns", 1)
+            self.W = mi.Float(0.0)  # (K * n_emitters,), set by set_weights()
+
+        def set_weights(self, W: np.ndarray):
+            self.W = mi.Float(np.ascontiguousarray(W, np.float32).ravel())
+            self.n = int(W.shape[1])
+
+        def aov_names(self):
+            return [f"p{k:02d}.{c}" for k in range(self.K) for c in "RGB"]
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            si = scene.ray_intersect(ray, active)
+            valid = active & si.is_valid()
+            bsdf = si.bsdf(ray)
+            ctx = mi.BSDFContext()
+            emitters = scene.emitters_dr()
+            K, n, W = self.K, self.n, self.W
+            acc = [mi.Color3f(0.0) for _ in range(K)]
+            j = mi.UInt32(0)
+            u2 = mi.Point2f(0.5, 0.5)
+            # A Python-unrolled loop would trace n emitters into one kernel; a symbolic loop keeps it small.
+            acc = _loop(dr, mi, scene, si, bsdf, ctx, emitters, W, K, n, j, u2, valid, acc)
+            flat = []
+            for k in range(K):
+                flat += [acc[k].x, acc[k].y, acc[k].z]
+            return acc[0], valid, flat
+
+    mi.register_integrator("diffcap_patterns", lambda props: PatternIntegrator(props))
+    _REGISTERED = True
+
+
+def _loop(dr, mi, scene, si, bsdf, ctx, emitters, W, K, n, j, u2, valid, acc):
+    def cond(j, *acc):
+        return j < n
+
+    def body(j, *acc):
+        em = dr.gather(mi.EmitterPtr, emitters, j, valid)
+        ds, spec = em.sample_direction(si, u2, valid)
+        ok = valid & (ds.pdf > 0)
+        vis = ok & ~scene.ray_test(si.spawn_ray_to(ds.p), ok)
+        f = bsdf.eval(ctx, si, si.to_local(ds.d), vis)
+        c = dr.select(vis, f * spec, 0.0)
+        new = [acc[k] + dr.gather(mi.Float, W, k * n + j, valid) * c for k in range(K)]
+        return (j + 1, *new)
+
+    out = dr.while_loop(state=(j, *acc), cond=cond, body=body, labels=["j"] + [f"a{k}" for k in range(K)])
+    return list(out[1:])
+
+
+@dataclass(frozen=True)
+class Material:
+    """A test material; diffuse and specular parts are rendered separately.
+
+    Fields:
+        albedo: linear RGB diffuse albedo rho_d (Lambertian ``diffuse`` BSDF), or a float32
+            (H, W, 3) texture in the mesh's UV image convention (row 0 = v = 1).
+        specular: specular intensity rho_s (scale of a GGX ``roughplastic`` lobe, IOR ``ior``).
+        roughness: GGX alpha.
+        ior: interior IOR of the specular layer (1.4 = skin).
+    """
+
+    albedo: tuple[float, float, float] | np.ndarray = (0.6, 0.45, 0.35)
+    specular: float = 1.0
+    roughness: float = 0.15
+    ior: float = 1.4
+
+
+def _bitmap(img):
+    import mitsuba as mi
+
+    return {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(img, np.float32)), "raw": True,
+            "filter_type": "bilinear", "wrap_mode": "clamp"}
+
+
+def bsdf_dicts(mat: Material) -> tuple[dict, dict]:
+    """(diffuse-only, specular-only) Mitsuba BSDF dicts of a :class:`Material`."""
+    alb = np.asarray(mat.albedo, np.float32)
+    if alb.ndim == 3:
+        # UV image row 0 is v = 1; Mitsuba puts uv = (0, 0) at row 0 and receives (u, 1 - v).
+        refl = _bitmap(alb)
+    else:
+        refl = {"type": "rgb", "value": alb.tolist()}
+    diffuse = {"type": "diffuse", "reflectance": refl}
+    spec = {"type": "roughplastic", "distribution": "ggx", "alpha": float(mat.roughness),
+            "int_ior": float(mat.ior), "ext_ior": 1.0, "nonlinear": False,
+            "diffuse_reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]},
+            "specular_reflectance": {"type": "rgb", "value": [float(mat.specular)] * 3}}
+    return diffuse, spec
+
+
+def mitsuba_mesh(mesh: Mesh, name: str = "face", bsdf: dict | None = None, part_names=None):
+    """A ``mi.Mesh`` of a :class:`Mesh`, split at UV seams, smooth normals, uv given as (u, 1 - v)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    P, F, UV, N, _ = mesh.render_arrays(part_names)
+    m = mi.Mesh(name, vertex_count=len(P), face_count=len(F), has_vertex_normals=True, has_vertex_texcoords=True)
+    p = mi.traverse(m)
+    p["vertex_positions"] = dr.ravel(mi.Point3f(P.T.astype(np.float32)))
+    p["faces"] = dr.ravel(mi.Vector3u(F.T.astype(np.uint32)))
+    p["vertex_normals"] = dr.ravel(mi.Normal3f(N.T.astype(np.float32)))
+    uvm = np.stack([UV[:, 0], 1.0 - UV[:, 1]], 1).astype(np.float32)
+    p["vertex_texcoords"] = dr.ravel(mi.Point2f(uvm.T))
+    p.update()
+    if bsdf is not None:
+        m.set_bsdf(mi.load_dict(bsdf))
+    return m
+
+
+def uv_sphere(radius: float = 0.1, n_lat: int = 48, n_lon: int = 96, center=(0.0, 0.0, 0.0)) -> Mesh:
+    """A latitude-longitude sphere :class:`Mesh` with a UV seam at u = 0/1 (welded positions).
+
+    u = longitude / 2 pi (0 at -z, increasing toward +x, so the face side +z sits at u = 0.5),
+    v = (latitude + 90 deg) / 180 deg (v = 1 at the north pole +y).
+    """
+    lat = np.linspace(-np.pi / 2, np.pi / 2, n_lat + 1)
+    lon = np.linspace(0, 2 * np.pi, n_lon + 1)
+    # positions: poles welded, seam welded
+    pos = [np.array([0.0, -1.0, 0.0])]
+    index = {}
+    for i in range(1, n_lat):
+        for j in range(n_lon):
+            index[(i, j)] = len(pos)
+            th, ph = lat[i], lon[j]
+            pos.append(np.array([np.cos(th) * np.sin(ph) * -1.0 * -1.0, np.sin(th), -np.cos(th) * np.cos(ph)]))
+    north = len(pos)
+    pos.append(np.array([0.0, 1.0, 0.0]))
+    P = np.asarray(pos) * radius + np.asarray(center)
+    uv = np.stack(np.meshgrid(lon / (2 * np.pi), (lat + np.pi / 2) / np.pi), -1).reshape(-1, 2)  # (n_lat+1)*(n_lon+1)
+
+    def vid(i, j):
+        if i == 0:
+            return 0
+        if i == n_lat:
+            return north
+        return index[(i, j % n_lon)]
+
+    def tid(i, j):
+        return i * (n_lon + 1) + j
+
+    faces, fuv = [], []
+    for i in range(n_lat):
+        for j in range(n_lon):
+            a, b, c, d = (i, j), (i, j + 1), (i + 1, j + 1), (i + 1, j)
+            # counter-clockwise seen from outside (u increases to the right, v up on the surface)
+            for tri in ((a, b, c), (a, c, d)):
+                vs = [vid(*t) for t in tri]
+                if len(set(vs)) < 3:
+                    continue
+                faces.append(vs)
+                fuv.append([tid(*t) for t in tri])
+    F = np.asarray(faces, np.int32)
+    # orient outward
+    p = P - np.asarray(center)
+    fn = np.cross(p[F[:, 1]] - p[F[:, 0]], p[F[:, 2]] - p[F[:, 0]])
+    if (np.einsum("ij,ij->i", fn, p[F].mean(1)) < 0).mean() > 0.5:
+        F = F[:, ::-1].copy()
+        fuv = np.asarray(fuv)[:, ::-1]
+    return Mesh(P.astype(np.float32), F, uv.astype(np.float32), np.asarray(fuv, np.int32), {"skin": np.arange(len(F), dtype=np.int32)})
+
+
+def pattern_weights(dome, specs) -> np.ndarray:
+    """float32 (K, L) LED radiant intensities (W/sr) of a list of :class:`SubframeSpec`."""
+    return np.stack([led_intensities(dome, s) for s in specs]).astype(np.float32)
+
+
+def photometric_specs(groups=("lat", "lon")) -> list[SubframeSpec]:
+    """The 14 photometric (pattern, group) specs, pattern-major within each group: group-major order."""
+    return [SubframeSpec(p, g) for g in groups for p in PATTERNS]
+
+
+def render_patterns(dome, camera, shape: dict, W: np.ndarray) -> np.ndarray:
+    """Render a scene (one ``shape`` dict entry, e.g. a sphere or ``mitsuba_mesh``) under K patterns.
+
+    Args:
+        dome: the Dome; its LEDs become point emitters.
+        camera: a stage Camera (use ``Camera.scaled`` for small images).
+        shape: ``{"name": shape_dict_or_object}``.
+        W: float32 (K, L) LED intensities per pattern.
+
+    Returns:
+        float32 (K, H, W, 3) linear radiance images.
+    """
+    import mitsuba as mi
+
+    from ..stage.scene import sensor_dict
+
+    _register()
+    K = int(W.shape[0])
+    scene = _center_sampler({"type": "scene", "integrator": {"type": "diffcap_patterns", "patterns": K},
+                             "sensor": sensor_dict(camera, spp=1)})
+    scene.update(shape)
+    for i in range(dome.n_leds):
+        scene[f"led{i:04d}"] = {"type": "point", "position": dome.led_pos[i].tolist(),
+                                 "intensity": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
+    sc = mi.load_dict(scene, optimize=False)
+    integ = sc.integrator()
+    # emitters_dr() follows scene.emitters() order; map each to its LED index by position
+    pos = np.array([np.array(e.get_shape().bbox().center()) if e.get_shape() else _point_pos(e) for e in sc.emitters()])
+    order = _match_leds(pos, dome.led_pos)
+    integ.set_weights(W[:, order])
+    img = np.array(mi.render(sc, spp=1))
+    return np.ascontiguousarray(img[..., 3:3 + 3 * K].reshape(img.shape[0], img.shape[1], K, 3).transpose(2, 0, 1, 3))
+
+
+def _point_pos(e):
+    import mitsuba as mi
+
+    p = mi.traverse(e)["position"] if "position" in mi.traverse(e).keys() else None
+    if p is not None:
+        return np.array(p).ravel()[:3]
+    return np.array(e.world_transform().translation()).ravel()[:3]
+
+
+def _match_leds(pos, led_pos):
+    from scipy.spatial import cKDTree
+
+    d, idx = cKDTree(led_pos).query(pos)
+    if d.max() > 1e-4:
+        raise RuntimeError(f"could not match emitters to LEDs (max distance {d.max():.2e} m)")
+    return idx
+
+
+def _center_sampler(scene: dict) -> dict:
+    """One sample at every pixel centre (stratified, no jitter): buffers and shading see the same ray."""
+    scene["sensor"]["sampler"] = {"type": "stratified", "sample_count": 1, "jitter": False}
+    return scene
+
+
+def render_buffers(camera, shape: dict) -> dict[str, np.ndarray]:
+    """Ground-truth buffers from Mitsuba's ``aov`` integrator, one ray through each pixel centre.
+
+    Returns ``{"normal": float32 (H, W, 3) world shading normal, "position": (H, W, 3) metres,
+    "uv": (H, W, 2) in the OBJ convention (v up), "mask": float32 (H, W) 1 where the ray hits}``.
+    """
+    import mitsuba as mi
+
+    from ..stage.scene import sensor_dict
+
+    scene = _center_sampler({"type": "scene", "sensor": sensor_dict(camera, spp=1),
+                             "integrator": {"type": "aov", "aovs": "nn:sh_normal,pos:position,uv:uv,dd:depth"}})
+    scene.update(shape)
+    img = np.array(mi.render(mi.load_dict(scene, optimize=False), spp=1))
+    nn, pos, uv, dd = img[..., 0:3], img[..., 3:6], img[..., 6:8], img[..., 8]
+    mask = (dd > 0).astype(np.float32)
+    n = nn / np.maximum(np.linalg.norm(nn, axis=-1, keepdims=True), 1e-12)
+    uvo = np.stack([uv[..., 0], 1.0 - uv[..., 1]], -1) * mask[..., None]
+    return {"normal": (n * mask[..., None]).astype(np.float32), "position": pos.astype(np.float32),
+            "uv": uvo.astype(np.float32), "mask": mask}
