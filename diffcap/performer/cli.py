@@ -1,0 +1,30 @@
+"""``diffcap synth performer PRESET --out DIR [--frames N] [--seed S] [--csv FILE] [--model PATH]``."""
+from __future__ import annotations
+
+
+def _cmd_performer(args) -> int:
+    from ..core.config import from_dict, load_preset, parse_override, deep_merge, preset_path
+    from .config import PerformerConfig
+    from .synth import synth_performer
+
+    data = load_preset(args.preset, "synth")
+    for ov in args.set or ():
+        data = deep_merge(data, parse_override(ov))
+    data.pop("description", None)
+    cfg = from_dict(PerformerConfig, data, where=str(preset_path(args.preset, "synth").name))
+    out = synth_performer(cfg, args.out, args.seed, n_frames=args.frames, csv=args.csv, model_path=args.model,
+                          preset_name=str(args.preset))
+    print(out)
+    return 0
+
+
+def register(groups) -> None:
+    p = groups["synth"].add_parser("performer", help="a synthetic performer: face model, performance, ground-truth textures")
+    p.add_argument("preset", help="synth/ preset name or .toml path (e.g. performer_tiny)")
+    p.add_argument("--out", required=True, help="run folder to write")
+    p.add_argument("--frames", type=int, default=None, help="number of frames (scales the script to fit)")
+    p.add_argument("--seed", type=int, default=0, help="seed for identity, script and textures")
+    p.add_argument("--csv", default=None, help="Live Link Face ARKit CSV to perform instead of the script")
+    p.add_argument("--model", default=None, help="ICT FaceXModel folder or 'builtin' (default: preset / $DIFFCAP_ICT_PATH)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. textures.size=512")
+    p.set_defaults(func=_cmd_performer)

@@ -1,0 +1,47 @@
+"""The performer preset (``synth/performer_*.toml``) as a typed config."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .script import ScriptConfig
+from .textures import TextureConfig
+from .wrinkles import WrinkleConfig
+
+
+@dataclass(frozen=True)
+class PerformerConfig:
+    """Everything ``diffcap synth performer`` needs besides the seed."""
+
+    model: str | None = None
+    """Face model folder, ``"builtin"``, or None for $DIFFCAP_ICT_PATH / ../shared/ict-facekit/FaceXModel."""
+    identity: list[float] | None = None
+    """Identity coefficients (M values); None samples them from the seed."""
+    identity_scale: float = 1.0
+    """Standard deviation of seeded identity coefficients (ICT modes are ~N(0, 1))."""
+    frames: int | None = None
+    """Number of frames; None: the script's own length. --frames overrides it."""
+    geomap_size: int = 256
+    """Resolution of the per-frame geometry maps (the paper's 256)."""
+    geomap_region: str = "face"
+    """UV region of the geometry maps: ``"face"`` (ICT face tile, the whole atlas for the built-in
+    head) or ``"atlas"`` (the whole [0, 1] atlas)."""
+    preview_size: int = 192
+    """Side of one shaded frame in the contact sheet."""
+    preview_frames: int = 12
+    """How many frames (evenly spaced) the contact sheet shows."""
+    csv_fps: float = 60.0
+    """Timecode frame rate of an imported Live Link Face CSV."""
+    script: ScriptConfig = field(default_factory=ScriptConfig)
+    """The generated capture script."""
+    textures: TextureConfig = field(default_factory=TextureConfig)
+    """Neutral ground-truth textures."""
+    wrinkles: WrinkleConfig = field(default_factory=WrinkleConfig)
+    """Dynamic (per-frame) textures."""
+
+    def __post_init__(self):
+        if self.geomap_region not in ("face", "atlas"):
+            raise ValueError(f"geomap_region must be 'face' or 'atlas', got {self.geomap_region!r}")
+        if not 16 <= self.textures.size <= 8192:
+            raise ValueError(f"textures.size {self.textures.size} outside 16..8192")
+        if self.frames is not None and self.frames < 1:
+            raise ValueError("frames must be >= 1")
