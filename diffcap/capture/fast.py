@@ -1,0 +1,487 @@
+"""The FAST renderer: one camera pass per view and time that evaluates every LED at each hit.
+
+Per pixel sample (box filter, ``spp`` jittered samples per pixel, OpenCV pixel grid) one
+primary ray finds the surface; a Dr.Jit loop over all lit LEDs then casts one shadow ray per
+LED and accumulates, for *every* requested lighting pattern at once, the diffuse and the
+specular radiance that reaches the camera through its analyzer. Runs in any RGB variant
+(``llvm_ad_rgb`` on CPU, ``cuda_ad_rgb`` on a GPU): polarization is handled analytically,
+with the same model as Mitsuba's ``pplastic`` in a polarized variant (diffcap.capture.reference):
+
+- LED l: a small Lambertian disk (intensity I cos(beta), one-sided, toward the dome centre)
+  behind an ideal linear polarizer (transmits half, fully polarized along ``led_pol_axis``
+  projected perpendicular to the ray).
+- Specular: GGX microfacet lobe, D G / (4 cos_o), scaled by rho_s; the LED's field is split
+  into s/p components of the microfacet's plane of incidence, reflected with the Fresnel
+  amplitudes r_s, r_p of the coat (IOR ``ior``), and projected on the analyzer.
+- Diffuse: Fresnel transmission in (T_s, T_p of the polarized LED light w.r.t. the shading
+  normal), Lambert rho_d / pi, depolarized, Fresnel transmission out, whose s/p imbalance
+  the analyzer sees: 0.5 (T_s (a.s)^2 + T_p (a.p)^2).
+- Analyzer: the Stokes frame of Mitsuba's ``stokes`` integrator (x = d x sensor-up,
+  y = (-d) x x), axis a = cos(theta) x + sin(theta) y (docs/NOTATION.md); cameras without a
+  polarizer record S0.
+- Normal maps: Mitsuba's ``normalmap`` frame (tangent s from dp/du, Gram-Schmidt), including
+  its check that the light is on the same side of the interpolated and the perturbed normal.
+
+Direct light only (one bounce, no inter-reflection, no subsurface transport). Output images
+are linear radiance, W/(sr m^2), per RGB channel, for white LEDs.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from ..stage.schedule import Subframe, led_intensities, subframes as schedule_subframes
+from .content import ContentSource, SceneContent, content_at, shape_entries, update_positions
+
+GT_NAMES = ("alpha", "albedo", "specular", "roughness", "normal", "geo_normal", "position", "uv", "depth", "part")
+"""Ground-truth buffers of :func:`render_gt` (see its docstring for dtype, shape and units)."""
+
+
+def _mi():
+    import mitsuba as mi
+
+    v = mi.variant()
+    if v is None or "polarized" in v or not v.endswith("_rgb"):
+        raise RuntimeError(f"the fast renderer needs an RGB variant (diffcap.core.mitsuba_env.init('rgb')), not {v}")
+    return mi
+
+
+def spec_key(spec) -> tuple[str, str]:
+    """(pattern, group) of a SubframeSpec: lighting conditions are identified by it."""
+    return (spec.pattern, spec.group)
+
+
+@dataclass
+class _MatTex:
+    ptr: object
+    albedo: object
+    specular: object
+    roughness: object
+    normal: object | None
+    eta: float
+
+
+def _tex(mi, value, channels: int):
+    v = np.asarray(value)
+    if v.ndim == 0:
+        return float(v)
+    if v.shape == (3,):
+        return mi.Color3f(*[float(x) for x in v])
+    from .materials import texture_dict
+
+    return mi.load_dict(texture_dict(v))
+
+
+def _eval(mi, tex, si, active, channels):
+    if isinstance(tex, float):
+        return mi.Float(tex) if channels == 1 else mi.Color3f(tex)
+    if isinstance(tex, mi.Color3f):
+        return mi.Color3f(tex)
+    if channels == 1:
+        return tex.eval_1(si, active)
+    return mi.Color3f(tex.eval(si, active))
+
+
+def _fresnel(dr, mi, cos_i, eta):
+    """Fresnel amplitudes (r_s, r_p) for light in air hitting a dielectric of relative IOR eta."""
+    c = dr.clip(cos_i, 0.0, 1.0)
+    sin2_t = (1.0 - c * c) / (eta * eta)
+    cos_t = dr.safe_sqrt(1.0 - sin2_t)
+    r_s = (c - eta * cos_t) / (c + eta * cos_t)
+    r_p = (eta * c - cos_t) / (eta * c + cos_t)
+    return r_s, r_p
+
+
+def _smith_g1(dr, cos_w, w_dot_h, alpha):
+    c2 = dr.maximum(cos_w * cos_w, 1e-12)
+    tan2 = dr.maximum(1.0 - c2, 0.0) / c2
+    g = 2.0 / (1.0 + dr.sqrt(1.0 + alpha * alpha * tan2))
+    return dr.select(w_dot_h * cos_w > 0.0, g, 0.0)
+
+
+def _ggx_d(dr, cos_h, alpha):
+    a2 = alpha * alpha
+    c2 = cos_h * cos_h
+    den = c2 * (a2 - 1.0) + 1.0
+    return dr.select(cos_h > 1e-10, a2 / (math.pi * den * den), 0.0)
+
+
+class FastRenderer:
+    """Renders one camera of the dome with the fast analytic renderer.
+
+    Args:
+        dome: :class:`~diffcap.stage.dome.Dome`.
+        camera: :class:`~diffcap.stage.cameras.Camera` (render small with ``camera.scaled(s)``).
+        content: the first :class:`SceneContent` (replace with :meth:`set_content`).
+        spp: pixel samples (box filter).
+        seed: pixel-jitter seed; the same seed gives bitwise-identical images.
+        chunk_samples: samples per kernel launch (memory bound; default 2^20 on CPU, 2^23 on CUDA).
+    """
+
+    def __init__(self, dome, camera, content: SceneContent, *, spp: int = 4, seed: int = 0,
+                 chunk_samples: int | None = None):
+        mi = _mi()
+        self.dome, self.camera, self.spp, self.seed = dome, camera, int(spp), int(seed)
+        if self.spp < 1:
+            raise ValueError("spp must be >= 1")
+        self.chunk = int(chunk_samples or (1 << 23 if mi.variant().startswith("cuda") else 1 << 20))
+        self._content = None
+        self.set_content(content)
+
+    def set_content(self, content: SceneContent) -> None:
+        """Use new shapes; same topology updates vertex buffers in place (no scene rebuild)."""
+        mi = _mi()
+        if self._content is not None and self._content.same_topology(content):
+            update_positions(self._params, content)
+            self._content = content
+            return
+        scene = mi.load_dict({"type": "scene", **shape_entries(content, with_bsdf=False)}, optimize=False)
+        by_id = {s.id(): s for s in scene.shapes()}
+        mats = []
+        for spec in content.shapes:
+            m = spec.material
+            mats.append(_MatTex(mi.ShapePtr(by_id[spec.name]), _tex(mi, m.albedo, 3), _tex(mi, m.specular, 1),
+                                _tex(mi, m.roughness, 1),
+                                None if m.normal is None else _tex(mi, np.clip((m.normal + 1) * 0.5, 0, 1), 3),
+                                float(m.ior)))
+        self._scene, self._mats, self._content = scene, mats, content
+        self._params = mi.traverse(scene)
+
+    # ------------------------------------------------------------------ the pass
+    def render(self, specs: Sequence, *, gt: bool = False, analyzer_deg: float | None | str = "camera") -> dict:
+        """One pass: every lighting condition in ``specs`` from the current content.
+
+        Args:
+            specs: SubframeSpec-like objects (``.pattern``, ``.group``); duplicates are rendered once.
+            gt: also return the ground-truth buffers (see :func:`render_gt`).
+            analyzer_deg: analyzer angle in the image plane (docs/NOTATION.md); ``"camera"`` uses
+                ``camera.polarizer_deg``; None records S0 (no polarizer).
+
+        Returns:
+            ``{"diffuse": {key: (H, W, 3)}, "specular": {key: (H, W, 3)}, "gt": {...}}`` with
+            key = (pattern, group), float32 linear radiance; image = diffuse + specular.
+        """
+        mi = _mi()
+        import drjit as dr
+
+        cam = self.camera
+        theta = cam.polarizer_deg if analyzer_deg == "camera" else analyzer_deg
+        keys = list(dict.fromkeys(spec_key(s) for s in specs))
+        specs_u = {spec_key(s): s for s in specs}
+        Wl = np.stack([led_intensities(self.dome, specs_u[k]) for k in keys]) if keys else np.zeros((0, self.dome.n_leds))
+        lit = np.nonzero(Wl.max(axis=0) > 0)[0] if keys else np.zeros(0, np.int64)
+        H, W, spp = cam.height, cam.width, self.spp
+        n_pix = H * W
+        per = max(1, self.chunk // spp)
+        diff = np.zeros((len(keys), n_pix, 3), np.float32)
+        spec = np.zeros((len(keys), n_pix, 3), np.float32)
+        gts = {} if not gt else {n: None for n in GT_NAMES}
+        gt_parts = []
+        led = self._led_arrays(mi, lit, Wl)
+        for p0 in range(0, n_pix, per):
+            p1 = min(n_pix, p0 + per)
+            d_c, s_c, g_c = self._chunk(mi, dr, p0, p1, theta, led, len(keys), gt)
+            diff[:, p0:p1] = d_c
+            spec[:, p0:p1] = s_c
+            if gt:
+                gt_parts.append(g_c)
+        out = {"diffuse": {k: diff[i].reshape(H, W, 3) for i, k in enumerate(keys)},
+               "specular": {k: spec[i].reshape(H, W, 3) for i, k in enumerate(keys)}}
+        if gt:
+            for n in GT_NAMES:
+                a = np.concatenate([g[n] for g in gt_parts], axis=0)
+                gts[n] = a.reshape((H, W) + a.shape[1:]) if a.ndim > 1 else a.reshape(H, W)
+            out["gt"] = gts
+        return out
+
+    def _led_arrays(self, mi, lit, Wl):
+        """LED data of the lit LEDs and the pattern features accumulated in the loop.
+
+        Patterns affine in the unit direction per group (full, gradients, complements) are
+        accumulated in the 8-term basis mask_g(l) * (1, w_x, w_y, w_z) and combined after the
+        loop (exact: patterns are linear in the LED intensities); any other set of patterns
+        (e.g. OLAT) accumulates one weight row per pattern.
+        """
+        d = self.dome
+        f32 = lambda a: np.ascontiguousarray(a, np.float32)
+        pos, nrm, pol = d.led_pos[lit], d.led_normal[lit], d.led_pol_axis[lit]
+        out = {
+            "n": len(lit),
+            "pos": mi.Point3f(f32(pos[:, 0]), f32(pos[:, 1]), f32(pos[:, 2])),
+            "nrm": mi.Vector3f(f32(nrm[:, 0]), f32(nrm[:, 1]), f32(nrm[:, 2])),
+            "pol": mi.Vector3f(f32(pol[:, 0]), f32(pol[:, 1]), f32(pol[:, 2])),
+        }
+        W = Wl[:, lit]
+        wdir = d.unit_dir[d.led_unit[lit]]
+        g1 = (d.led_group[lit] == 1).astype(np.float64)
+        base = np.concatenate([np.ones((len(lit), 1)), wdir], axis=1)
+        A = np.concatenate([base * (1 - g1)[:, None], base * g1[:, None]], axis=1)  # (Ll, 8)
+        coef = np.linalg.lstsq(A, W.T, rcond=None)[0].T if len(lit) else np.zeros((W.shape[0], 8))
+        fit_ok = len(lit) > 0 and np.abs(A @ coef.T - W.T).max() <= 1e-6 * max(np.abs(W).max(), 1e-30)
+        if fit_ok and W.shape[0] > 8:
+            out["mode"] = "basis"
+            out["coef"] = coef.astype(np.float64)                 # (K, 8)
+            out["g1"] = mi.Float(f32(g1))
+            out["wdir"] = mi.Vector3f(f32(wdir[:, 0]), f32(wdir[:, 1]), f32(wdir[:, 2]))
+            out["m"] = 8
+        else:
+            out["mode"] = "rows"
+            out["coef"] = np.eye(W.shape[0])
+            out["w"] = [mi.Float(f32(W[k])) for k in range(W.shape[0])]
+            out["m"] = W.shape[0]
+        return out
+
+    def _chunk(self, mi, dr, p0, p1, theta, led, K, want_gt):
+        cam, spp = self.camera, self.spp
+        n = (p1 - p0) * spp
+        idx = dr.arange(mi.UInt32, n)
+        pix = mi.UInt32(p0) + idx // spp
+        row, col = pix // cam.width, pix % cam.width
+        gidx = mi.UInt32(p0 * spp) + idx
+        ju = mi.sample_tea_float32(gidx, mi.UInt32(2 * self.seed + 1))
+        jv = mi.sample_tea_float32(gidx, mi.UInt32(2 * self.seed + 2))
+        x = mi.Float(col) + ju - 0.5
+        y = mi.Float(row) + jv - 0.5
+        Kc = cam.K
+        dc = mi.Vector3f((x - float(Kc[0, 2])) / float(Kc[0, 0]), (y - float(Kc[1, 2])) / float(Kc[1, 1]), 1.0)
+        R = cam.R
+        ax = [mi.Vector3f(*[float(v) for v in R[i]]) for i in range(3)]
+        d = dr.normalize(ax[0] * dc.x + ax[1] * dc.y + ax[2] * dc.z)
+        C = mi.Point3f(*[float(v) for v in cam.center])
+        si = self._scene.ray_intersect(mi.Ray3f(C, d))
+        valid = si.is_valid()
+
+        # ---- materials at the hit
+        alb = mi.Color3f(0.0)
+        rho_s = mi.Float(0.0)
+        alpha = mi.Float(0.3)
+        eta = mi.Float(1.4)
+        nmap = mi.Color3f(0.5, 0.5, 1.0)
+        part = mi.UInt32(0)
+        for i, m in enumerate(self._mats):
+            on = valid & (si.shape == m.ptr)
+            alb = dr.select(on, _eval(mi, m.albedo, si, on, 3), alb)
+            rho_s = dr.select(on, _eval(mi, m.specular, si, on, 1), rho_s)
+            alpha = dr.select(on, _eval(mi, m.roughness, si, on, 1), alpha)
+            eta = dr.select(on, m.eta, eta)
+            part = dr.select(on, i + 1, part)
+            if m.normal is not None:
+                nmap = dr.select(on, _eval(mi, m.normal, si, on, 3), nmap)
+        alpha = dr.maximum(alpha, 1e-4)
+        n_s = si.sh_frame.n
+        t_s = dr.normalize(si.dp_du - n_s * dr.dot(n_s, si.dp_du))
+        b_s = dr.cross(n_s, t_s)
+        nl = dr.normalize(mi.Vector3f(nmap.x, nmap.y, nmap.z) * 2.0 - 1.0)
+        nrm = dr.normalize(t_s * nl.x + b_s * nl.y + n_s * nl.z)
+        nrm = dr.select(valid, nrm, n_s)
+        v = -d
+        cos_v = dr.dot(nrm, v)
+        front = valid & (cos_v > 0.0)
+
+        # ---- analyzer and the diffuse exit factor (LED-independent)
+        rs_o, rp_o = _fresnel(dr, mi, cos_v, eta)
+        Ts_o, Tp_o = 1.0 - rs_o * rs_o, 1.0 - rp_o * rp_o
+        if theta is None:
+            a_hat = None
+            d_out = 0.5 * (Ts_o + Tp_o)
+        else:
+            up = -ax[1]
+            xs = dr.normalize(dr.cross(d, up))
+            ys = dr.cross(-d, xs)
+            th = math.radians(float(theta))
+            a_hat = xs * math.cos(th) + ys * math.sin(th)
+            so = dr.cross(nrm, v)
+            so2 = dr.squared_norm(so)
+            qs = dr.select(so2 > 1e-12, dr.square(dr.dot(a_hat, so)) / dr.maximum(so2, 1e-30), 0.5)
+            d_out = 0.5 * (Tp_o + (Ts_o - Tp_o) * qs)
+
+        P = si.p
+
+        def body(j, acc_d, acc_s):
+            q = dr.gather(mi.Point3f, led["pos"], j)
+            ln = dr.gather(mi.Vector3f, led["nrm"], j)
+            e = dr.gather(mi.Vector3f, led["pol"], j)
+            dl = q - P
+            dist2 = dr.squared_norm(dl)
+            l = dl * dr.rsqrt(dist2)
+            cos_led = -dr.dot(ln, l)
+            cos_l = dr.dot(nrm, l)
+            ok = front & (cos_l > 0.0) & (cos_led > 0.0) & (dr.dot(n_s, l) * cos_l > 0.0)
+            ok &= ~self._scene.ray_test(si.spawn_ray_to(q), ok)
+            E = 0.5 * cos_led / dist2
+            ep = dr.normalize(e - l * dr.dot(e, l))   # field of the LED after its polarizer, perpendicular to the ray
+            # diffuse: polarized transmission in
+            rs_i, rp_i = _fresnel(dr, mi, cos_l, eta)
+            Ts_i, Tp_i = 1.0 - rs_i * rs_i, 1.0 - rp_i * rp_i
+            sd = dr.cross(nrm, l)
+            sd2 = dr.squared_norm(sd)
+            qd = dr.select(sd2 > 1e-12, dr.square(dr.dot(ep, sd)) / dr.maximum(sd2, 1e-30), 0.5)
+            dval = E * cos_l * (1.0 / math.pi) * (Tp_i + (Ts_i - Tp_i) * qd) * d_out
+            # specular: Fresnel on the microfacet h
+            h = dr.normalize(l + v)
+            cos_h = dr.dot(nrm, h)
+            hl = dr.dot(h, l)
+            G = _smith_g1(dr, cos_v, dr.dot(v, h), alpha) * _smith_g1(dr, cos_l, hl, alpha)
+            val = _ggx_d(dr, cos_h, alpha) * G / (4.0 * cos_v)
+            r_s, r_p = _fresnel(dr, mi, hl, eta)
+            s = dr.cross(l, v)
+            s = dr.select(dr.squared_norm(s) > 1e-12, s, dr.cross(l, ep))
+            s = dr.normalize(s)
+            p_in = dr.cross(s, -l)
+            p_out = dr.cross(s, v)
+            Eo = s * (r_s * dr.dot(ep, s)) + p_out * (r_p * dr.dot(ep, p_in))
+            pol_term = dr.squared_norm(Eo) if a_hat is None else dr.square(dr.dot(Eo, a_hat))
+            sval = E * val * pol_term
+            dval = dr.select(ok, dval, 0.0)
+            sval = dr.select(ok, sval, 0.0)
+            if led["mode"] == "basis":
+                g1 = dr.gather(mi.Float, led["g1"], j)
+                wd = dr.gather(mi.Vector3f, led["wdir"], j)
+                base = [1.0, wd.x, wd.y, wd.z]
+                feats = [b * (1.0 - g1) for b in base] + [b * g1 for b in base]
+            else:
+                feats = [dr.gather(mi.Float, w, j) for w in led["w"]]
+            acc_d = [a + f * dval for a, f in zip(acc_d, feats)]
+            acc_s = [a + f * sval for a, f in zip(acc_s, feats)]
+            return j + 1, acc_d, acc_s
+
+        M = led["m"]
+        zero = lambda: dr.zeros(mi.Float, n)
+        state = (dr.zeros(mi.UInt32, n), [zero() for _ in range(M)], [zero() for _ in range(M)])
+        nled = led["n"]
+        if K and nled:
+            _, acc_d, acc_s = dr.while_loop(state, lambda j, a, b: j < nled, body)
+        else:
+            acc_d, acc_s = state[1], state[2]
+
+        inv = 1.0 / spp
+        fr = mi.Float(front)
+        coef = led["coef"]
+        if K and not nled:
+            acc_d, acc_s = [zero() for _ in range(K)], [zero() for _ in range(K)]
+            coef = np.eye(K)
+        d_out_l, s_out_l = [], []
+        for k in range(K):
+            ad = sum((acc_d[m] * float(coef[k, m]) for m in range(len(acc_d)) if coef[k, m] != 0.0), zero())
+            as_ = sum((acc_s[m] * float(coef[k, m]) for m in range(len(acc_s)) if coef[k, m] != 0.0), zero())
+            d_out_l.append(alb * (ad * fr))
+            s_out_l.append(mi.Color3f(rho_s * as_ * fr))
+        # evaluate the LED loop once for every output before the per-pixel reductions (each
+        # block_sum would otherwise re-run the loop for its own input)
+        per_sample = [d_out_l, s_out_l]
+        if want_gt:
+            per_sample += [alb, rho_s, alpha, nrm, si.n, P, si.uv, valid, part]
+        dr.eval(*per_sample)
+        # box filter: mean of the spp samples of each pixel
+        red = lambda a: dr.block_sum(a, spp) * inv
+        res_d = np.zeros((K, p1 - p0, 3), np.float32)
+        res_s = np.zeros((K, p1 - p0, 3), np.float32)
+        outs = [red(c) for k in range(K) for c in (d_out_l[k], s_out_l[k])]
+        gt_vals = {}
+        if want_gt:
+            vf = mi.Float(valid)
+            hits = dr.block_sum(vf, spp)
+            norm_ = lambda a: dr.block_sum(a * vf, spp) / dr.maximum(hits, 1.0)
+            uvf = mi.Vector2f(si.uv.x, 1.0 - si.uv.y)
+            depth = dr.dot(P - C, ax[2])
+            gt_vals = {"alpha": hits * inv, "albedo": norm_(alb), "specular": norm_(rho_s),
+                       "roughness": norm_(alpha), "normal": norm_(nrm), "geo_normal": norm_(si.n),
+                       "position": norm_(mi.Vector3f(P)), "uv": norm_(uvf), "depth": norm_(depth),
+                       "part": dr.gather(mi.UInt32, part, dr.arange(mi.UInt32, p1 - p0) * spp)}
+        dr.eval(outs, gt_vals)
+        for k in range(K):
+            res_d[k] = _np3(outs[2 * k])
+            res_s[k] = _np3(outs[2 * k + 1])
+        gt_np = {}
+        for name, val in gt_vals.items():
+            a = np.asarray(val)
+            if a.ndim == 2 and a.shape[0] in (2, 3) and name not in ("part",):
+                a = a.T
+            gt_np[name] = np.ascontiguousarray(a, dtype=np.uint32 if name == "part" else np.float32)
+        return res_d, res_s, gt_np
+
+
+def _np3(c) -> np.ndarray:
+    a = np.asarray(c, np.float32)
+    return a.T if a.shape[0] == 3 else a
+
+
+# ---------------------------------------------------------------------------- module API
+def subframe_times(dome, frame_start: float = 0.0, static: bool = False) -> list[float]:
+    """Exposure time of every subframe of a frame (seconds); ``static`` gives the frame start for all."""
+    return [frame_start if static else frame_start + s.time_offset for s in schedule_subframes(dome)]
+
+
+def render_subframes(dome, camera, content: ContentSource, subframes: Sequence[Subframe] | None = None, *,
+                     frame_start: float = 0.0, static: bool = False, spp: int = 4, seed: int = 0,
+                     components: bool = False, renderer: FastRenderer | None = None):
+    """Fast images of the subframes of one frame as seen by ``camera`` (through its analyzer).
+
+    Args:
+        dome, camera: the stage and one camera (use ``camera.scaled(s)`` for small images).
+        content: a :class:`SceneContent` (static) or ``t -> SceneContent`` (moving performer).
+        subframes: which subframes (default: the whole schedule).
+        frame_start: the frame's start time, seconds.
+        static: all subframes at ``frame_start`` (one pass for all patterns); otherwise one pass
+            per distinct subframe time.
+        spp: pixel samples; seed: jitter seed.
+        components: also return the diffuse and specular parts.
+
+    Returns:
+        ``{subframe.name: float32 (H, W, 3)}`` linear radiance; with ``components`` a tuple
+        ``(images, diffuse, specular)`` of such dicts.
+    """
+    subs = list(subframes) if subframes is not None else schedule_subframes(dome)
+    by_time: dict[float, list[Subframe]] = {}
+    for s in subs:
+        t = frame_start if static else frame_start + s.time_offset
+        by_time.setdefault(t, []).append(s)
+    r = renderer
+    imgs, dif, spe = {}, {}, {}
+    for t, group in by_time.items():
+        c = content_at(content, t)
+        if r is None:
+            r = FastRenderer(dome, camera, c, spp=spp, seed=seed)
+        else:
+            r.set_content(c)
+        res = r.render([s.spec for s in group])
+        for s in group:
+            k = spec_key(s.spec)
+            dif[s.name], spe[s.name] = res["diffuse"][k], res["specular"][k]
+            imgs[s.name] = dif[s.name] + spe[s.name]
+    order = [s.name for s in subs]
+    imgs = {n: imgs[n] for n in order}
+    if components:
+        return imgs, {n: dif[n] for n in order}, {n: spe[n] for n in order}
+    return imgs
+
+
+def render_gt(dome, camera, content: ContentSource, *, t: float = 0.0, spp: int = 4, seed: int = 0,
+              specs: Sequence | None = None, analyzer_deg: float | None | str = "camera") -> dict:
+    """Ground-truth buffers of one view at time ``t`` (box-filtered over ``spp`` samples).
+
+    Returns a dict (H, W = camera size):
+        alpha: float32 (H, W) coverage, the fraction of pixel samples that hit a surface.
+        albedo: float32 (H, W, 3) rho_d; specular: (H, W) rho_s; roughness: (H, W) GGX alpha.
+        normal: float32 (H, W, 3) world shading normal (normal map applied), unit before averaging.
+        geo_normal: float32 (H, W, 3) world geometric normal.
+        position: float32 (H, W, 3) world position, metres.
+        uv: float32 (H, W, 2) texture coordinates, OBJ convention (v up).
+        depth: float32 (H, W) z-depth along the camera's optical axis, metres (not ray distance).
+        part: uint32 (H, W) 1 + index of the shape hit by the pixel's first sample (0 = none).
+        (all but alpha/part are averages over the samples that hit, 0 where none did)
+        diffuse / specular: ``{(pattern, group): float32 (H, W, 3)}`` pure-diffuse and
+            pure-specular radiance of those lighting conditions (default: every condition of the
+            schedule) through the camera's analyzer.
+    """
+    c = content_at(content, t)
+    r = FastRenderer(dome, camera, c, spp=spp, seed=seed)
+    if specs is None:
+        specs = [s.spec for s in schedule_subframes(dome)]
+    res = r.render(specs, gt=True, analyzer_deg=analyzer_deg)
+    out = dict(res["gt"])
+    out["diffuse"], out["specular"] = res["diffuse"], res["specular"]
+    return out
