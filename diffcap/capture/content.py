@@ -15,6 +15,9 @@ import numpy as np
 from ..core.structures import Mesh, PBRMaps
 from .materials import SurfaceMaterial, bsdf_dict, part_materials
 
+#: The performer's render parts (``Mesh.parts`` keys), each its own shape and material.
+RENDER_PARTS = ("skin", "eyes", "teeth", "gums", "mouth")
+
 
 @dataclass(frozen=True)
 class ShapeSpec:
@@ -128,8 +131,8 @@ def performer_source(run, maps: PBRMaps | None = None, frame: int = 0) -> Callab
         nonlocal mats
         mesh = run.mesh_at(t)
         if mats is None:
-            mats = part_materials(maps, tuple(mesh.parts) if mesh.parts else ("skin",))
-        return mesh_content(mesh, mats)
+            mats = part_materials(maps, RENDER_PARTS)
+        return mesh_content(mesh, mats, parts=[p for p in RENDER_PARTS if p in mesh.parts])
 
     return at
 
