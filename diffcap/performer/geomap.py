@@ -86,22 +86,67 @@ def sample_map(img: np.ndarray, uv: np.ndarray, uv_box=DEFAULT_BOX) -> np.ndarra
     return out.astype(np.float32)
 
 
-def sample_vertices(gmap: np.ndarray, mesh: Mesh, parts=("skin",), uv_box=DEFAULT_BOX) -> np.ndarray:
+def sample_map_masked(img: np.ndarray, mask: np.ndarray, uv: np.ndarray, uv_box=DEFAULT_BOX) -> np.ndarray:
+    """Samples of an (H, W, C) map at UVs (P, 2) that only trust ``mask`` texels.
+
+    Where the 4 bilinear texels are valid this is bilinear interpolation; elsewhere (chart
+    borders) a plane fitted to the valid texels of the 4 x 4 neighbourhood (tent-weighted least
+    squares) is evaluated, so maps that are linear in UV are reproduced exactly up to the border.
+    """
+    H, W = img.shape[:2]
+    im = img.reshape(H, W, -1).astype(np.float64)
+    out = sample_map(img, uv, uv_box).astype(np.float64)
+    xy = uv_to_pixel(np.asarray(uv, np.float64), H, W, uv_box)
+    x0 = np.clip(np.floor(xy[:, 0]).astype(np.int64), 0, W - 2)
+    y0 = np.clip(np.floor(xy[:, 1]).astype(np.int64), 0, H - 2)
+    ok4 = mask[y0, x0] & mask[y0, x0 + 1] & mask[y0 + 1, x0] & mask[y0 + 1, x0 + 1]
+    bad = np.nonzero(~ok4)[0]
+    if bad.size:
+        off = np.arange(-1, 3)
+        xs = np.clip(x0[bad, None, None] + off[None, None, :], 0, W - 1)
+        ys = np.clip(y0[bad, None, None] + off[None, :, None], 0, H - 1)
+        xs, ys = np.broadcast_to(xs, (bad.size, 4, 4)).reshape(bad.size, 16), np.broadcast_to(ys, (bad.size, 4, 4)).reshape(bad.size, 16)
+        dx = xs - xy[bad, 0:1]
+        dy = ys - xy[bad, 1:2]
+        w = np.clip(1 - np.abs(dx) / 2.5, 0, None) * np.clip(1 - np.abs(dy) / 2.5, 0, None) * mask[ys, xs]
+        A = np.stack([np.ones_like(dx), dx, dy], -1)                     # (P, 16, 3)
+        AtA = np.einsum("pk,pki,pkj->pij", w, A, A) + 1e-9 * np.eye(3)
+        Atb = np.einsum("pk,pki,pkc->pic", w, A, im[ys, xs])
+        nvalid = (w > 0).sum(1)
+        fit = nvalid >= 3
+        cond_ok = np.abs(np.linalg.det(AtA)) > 1e-6
+        use = fit & cond_ok
+        sol = np.linalg.solve(AtA[use], Atb[use])                        # (P', 3, C)
+        out[bad[use]] = sol[:, 0, :]
+        # too few valid texels: weighted mean of what is valid (or leave the bilinear sample)
+        rest = ~use & (nvalid > 0)
+        if rest.any():
+            ws = w[rest] / w[rest].sum(1, keepdims=True)
+            out[bad[rest]] = np.einsum("pk,pkc->pc", ws, im[ys[rest], xs[rest]])
+    return out.astype(np.float32)
+
+
+def sample_vertices(gmap: np.ndarray, mesh: Mesh, parts=("skin",), uv_box=DEFAULT_BOX,
+                    mask: np.ndarray | None = None) -> np.ndarray:
     """The inverse of :func:`geometry_map`: positions back onto vertices by UV sampling.
 
     Args:
         gmap: float32 (S, S, 3) geometry map.
         mesh: supplies UVs/topology; vertices outside ``parts`` keep ``mesh.positions``.
+        mask: bool (S, S) texels that hold surface values (default: the texels the mesh's UV
+            charts cover, as :func:`geometry_map` returns with ``return_mask``).
 
     Returns:
-        float32 (N, 3): for each vertex of ``parts`` the mean of the bilinear samples at its
-        face corners' UVs.
+        float32 (N, 3): for each vertex of ``parts`` the mean over its face corners' UVs of
+        :func:`sample_map_masked`.
     """
     sel = _faces_of(mesh, parts)
+    if mask is None:
+        mask = uv_raster(mesh, gmap.shape[0], parts, uv_box)[0].mask
     v = mesh.faces[sel].ravel()
     t = mesh.face_uv[sel].ravel()
     pairs = np.unique(np.stack([v, t], 1), axis=0)
-    s = sample_map(gmap, mesh.uv[pairs[:, 1]], uv_box)
+    s = sample_map_masked(gmap, mask, mesh.uv[pairs[:, 1]], uv_box)
     out = mesh.positions.astype(np.float64).copy()
     acc = np.zeros_like(out)
     cnt = np.zeros(len(out))

@@ -159,3 +159,36 @@ def dilate(values: np.ndarray, mask: np.ndarray, iterations: int = 2) -> tuple[n
         v[grow] = s[grow] / c[grow][:, None]
         m = np.where(grow, 1.0, m).astype(np.float32)
     return v, m > 0
+
+
+def coverage_count(xy: np.ndarray, H: int, W: int, eps: float = 1e-6) -> np.ndarray:
+    """int32 (H, W): how many triangles (pixel coordinates, (F, 3, 2)) contain each pixel centre
+    strictly inside (barycentric > eps). More than 1 anywhere means overlapping triangles."""
+    xy = np.asarray(xy, np.float64)
+    count = np.zeros(H * W, np.int64)
+    x0, y0, bw, n = _candidates(xy, H, W, np.arange(len(xy)))
+    csum = np.cumsum(n)
+    start = 0
+    while start < len(xy):
+        base = csum[start - 1] if start else 0
+        stop = max(int(np.searchsorted(csum, base + _CHUNK, side="right")), start + 1)
+        ids = np.arange(start, stop)
+        cnt = n[ids]
+        ids, cnt = ids[cnt > 0], cnt[cnt > 0]
+        start = stop
+        if ids.size == 0:
+            continue
+        t = np.repeat(ids, cnt)
+        offs = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        px = x0[t] + offs % bw[t]
+        py = y0[t] + offs // bw[t]
+        a, b, c = xy[t, 0], xy[t, 1], xy[t, 2]
+        den = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+        ok = np.abs(den) > 1e-14
+        den = np.where(ok, den, 1.0)
+        qx, qy = px - a[:, 0], py - a[:, 1]
+        l1 = (qx * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * qy) / den
+        l2 = ((b[:, 0] - a[:, 0]) * qy - qx * (b[:, 1] - a[:, 1])) / den
+        inside = ok & (l1 > eps) & (l2 > eps) & (1 - l1 - l2 > eps)
+        count += np.bincount((py * W + px)[inside], minlength=H * W)
+    return count.reshape(H, W).astype(np.int32)
