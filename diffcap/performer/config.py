@@ -20,6 +20,9 @@ class PerformerConfig:
     """Standard deviation of seeded identity coefficients (ICT modes are ~N(0, 1))."""
     frames: int | None = None
     """Number of frames; None: the script's own length. --frames overrides it."""
+    fit: str = "compress"
+    """How a frame count shorter than the script is met: ``"compress"`` scales every segment to
+    fit (all segments appear, faster motion) or ``"truncate"`` keeps real-time speed and stops."""
     geomap_size: int = 256
     """Resolution of the per-frame geometry maps (the paper's 256)."""
     geomap_region: str = "face"
@@ -43,5 +46,7 @@ class PerformerConfig:
             raise ValueError(f"geomap_region must be 'face' or 'atlas', got {self.geomap_region!r}")
         if not 16 <= self.textures.size <= 8192:
             raise ValueError(f"textures.size {self.textures.size} outside 16..8192")
+        if self.fit not in ("compress", "truncate"):
+            raise ValueError(f"fit must be 'compress' or 'truncate', got {self.fit!r}")
         if self.frames is not None and self.frames < 1:
             raise ValueError("frames must be >= 1")

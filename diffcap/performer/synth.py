@@ -65,7 +65,10 @@ def synth_performer(cfg: PerformerConfig, out: str | os.PathLike, seed: int, *, 
             perf = perf.with_frames(frames)
         inputs["csv"] = csv
     else:
-        perf = generate_script(cfg.script, seed, model.expression_names, frames)
+        if frames is not None and cfg.fit == "truncate":
+            perf = generate_script(cfg.script, seed, model.expression_names, None).with_frames(frames)
+        else:
+            perf = generate_script(cfg.script, seed, model.expression_names, frames)
     N = perf.n_frames
     box, gparts = _geomap_box(model, cfg), _geomap_parts(model, cfg)
     from ..core.config import to_dict
