@@ -8,8 +8,8 @@ folds perpendicular to ``d``; stretch ``s = sqrt(lambda_max) - 1`` blanches the 
 
 The per-triangle compression tensor ``c d d^T`` is rasterized into UV space (<= 512^2), blurred,
 resized to the texture size and eigen-decomposed per texel. Wrinkle height (mm) is
-``-depth * g(c) * (1 - cos(2 pi (x . d) / spacing)) / 2`` with ``g`` a dead zone + saturation
-ramp, so the maps are exactly the neutral maps at the neutral frame and grow with the driving
+``-depth * g(c) * profile`` with ``g`` a dead zone + saturation ramp and ``profile`` narrow
+grooves perpendicular to ``d`` (:func:`fold_pattern`), so the maps are exactly the neutral maps at the neutral frame and grow with the driving
 shapes (forehead lines when the brows rise, crow's feet with squint/smile, nasolabial folds,
 frown lines between the brows). Blood fraction rises with compression and falls with stretch.
 """
@@ -149,6 +149,43 @@ def strain_maps(neutral: Mesh, mesh: Mesh, size: int, cfg: WrinkleConfig, parts=
     return cmax.astype(np.float32), np.stack([ex / n, ey / n], -1).astype(np.float32), st.astype(np.float32)
 
 
+N_ORIENT = 8
+
+
+def fold_pattern(direction: np.ndarray, spacing_px: float, where: np.ndarray) -> np.ndarray:
+    """Groove profile in [0, 1] (1 = groove floor) of folds perpendicular to ``direction``.
+
+    Straight parallel-line patterns at ``N_ORIENT`` fixed orientations (phase-coherent, with a
+    smooth fixed-seed phase wobble so lines are irregular) are blended per texel by how close
+    their orientation is to the local compression direction (H, W, 2, image x/y). Blending fixed
+    patterns avoids the moire a phase ``x . d(x)`` gives where ``d`` turns.
+    """
+    import cv2
+
+    H, W = direction.shape[:2]
+    theta = np.arctan2(direction[..., 1], direction[..., 0])
+    jj, ii = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    rng = np.random.default_rng(0x3A1E)
+    sig = 3.0 * spacing_px
+    f = max(1, int(sig // 4))
+    wob = rng.standard_normal((max(4, H // f), max(4, W // f))).astype(np.float32)
+    wob = cv2.GaussianBlur(wob, (0, 0), max(sig / f, 0.5))
+    wob = cv2.resize(wob, (W, H), interpolation=cv2.INTER_CUBIC)
+    wob *= 1.5 / max(float(wob.std()), 1e-12)
+    acc = np.zeros((H, W), np.float32)
+    wsum = np.zeros((H, W), np.float32)
+    for k in range(N_ORIENT):
+        tk = np.pi * k / N_ORIENT
+        wk = np.clip(np.cos(2 * (theta - tk)), 0, None) ** 8
+        wk = np.where(where, wk, 0).astype(np.float32)
+        if not wk.any():
+            continue
+        ph = 2 * np.pi * (jj * np.cos(tk) + ii * np.sin(tk)) / spacing_px + wob
+        acc += wk * ((0.5 * (1 + np.cos(ph))) ** 4).astype(np.float32)
+        wsum += wk
+    return np.where(wsum > 0, acc / np.maximum(wsum, 1e-12), 0).astype(np.float32)
+
+
 def wrinkle_fields(neutral: Mesh, mesh: Mesh, layers: SkinLayers, cfg: WrinkleConfig) -> WrinkleFields:
     """Wrinkle height, compression and blood change of ``mesh`` (un-posed) relative to ``neutral``."""
     S = layers.height.shape[0]
@@ -157,10 +194,7 @@ def wrinkle_fields(neutral: Mesh, mesh: Mesh, layers: SkinLayers, cfg: WrinkleCo
     reg = layers.regions
     prone = np.maximum.reduce([reg[k] for k in ("forehead", "crows_feet", "nasolabial", "glabella", "under_eyes")])
     amp = g * ((1 - cfg.prone_gain) + cfg.prone_gain * prone) * (1 - reg["lips"])
-    spacing_px = max(cfg.spacing_mm / layers.texel_mm, 4.0)
-    jj, ii = np.meshgrid(np.arange(S, dtype=np.float32), np.arange(S, dtype=np.float32))
-    phase = (jj * d[..., 0] + ii * d[..., 1]) / spacing_px
-    height = -cfg.depth_mm * amp * 0.5 * (1 - np.cos(2 * np.pi * phase))
+    height = -cfg.depth_mm * amp * fold_pattern(d, max(cfg.spacing_mm / layers.texel_mm, 4.0), amp > 0)
     blood_delta = cfg.blood_compression * np.clip(c - cfg.threshold, 0, None) - cfg.blood_stretch * np.clip(s - cfg.threshold, 0, None)
     blood_delta = np.clip(blood_delta, -0.6, 1.5)
     zero = c <= 0
