@@ -12,7 +12,7 @@ from typing import Callable, Union
 
 import numpy as np
 
-from ..core.structures import Mesh, PBRMaps
+from ..core.structures import Mesh, PBRMaps, vertex_normals
 from .materials import SurfaceMaterial, bsdf_dict, part_materials
 
 #: The performer's render parts (``Mesh.parts`` keys), each its own shape and material.
@@ -112,9 +112,31 @@ def mesh_content(mesh: Mesh, materials: dict[str, SurfaceMaterial] | SurfaceMate
     names = [p for p in (parts or mesh.parts) if p in materials and len(mesh.parts.get(p, ())) > 0]
     shapes = []
     for p in names:
-        P, F, UV, N, _ = mesh.render_arrays([p])
+        P, F, UV, N = _split(mesh, p)
         shapes.append(ShapeSpec(p, materials[p], P, F, UV, N))
     return SceneContent(tuple(shapes))
+
+
+_SPLITS: dict = {}
+
+
+def _split(mesh: Mesh, part: str):
+    """``mesh.render_arrays([part])`` with the topology-only half cached per (faces, uv, part).
+
+    A moving performer keeps its face/UV arrays, so later times only gather positions and
+    recompute smooth normals (the arrays are identical to ``render_arrays``'s).
+    """
+    key = (id(mesh.faces), id(mesh.face_uv), id(mesh.uv), part)
+    hit = _SPLITS.get(key)
+    if hit is not None and hit[0] is mesh.faces and hit[1] is mesh.face_uv and hit[2] is mesh.uv:
+        _, _, _, F, UV, vid, part_faces = hit
+        N = vertex_normals(mesh.positions, part_faces)
+        return mesh.positions[vid].astype(np.float32), F, UV, N[vid].astype(np.float32)
+    P, F, UV, N, vid = mesh.render_arrays([part])
+    if len(_SPLITS) > 64:
+        _SPLITS.clear()
+    _SPLITS[key] = (mesh.faces, mesh.face_uv, mesh.uv, F, UV, vid, mesh.faces[np.unique(mesh.parts[part])])
+    return P, F, UV, N
 
 
 def performer_source(run, maps: PBRMaps | None = None, frame: int = 0) -> Callable[[float], SceneContent]:

@@ -1,0 +1,62 @@
+"""Config of a rendered capture (``synth/capture_*.toml``), filled by ``core.config.from_dict``."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .camera_model import SensorConfig
+
+
+@dataclass(frozen=True)
+class ViewsConfig:
+    """Which cameras are rendered, and how small."""
+
+    machine_vision: tuple[str, ...] | None = None
+    """machine-vision camera names (None: every one of the dome)"""
+    high_speed: tuple[str, ...] | None = None
+    """high-speed camera names (None: every one of the dome)"""
+    machine_vision_scale: float = 1.0
+    """image scale of the machine-vision cameras (1 = full sensor resolution)"""
+    high_speed_scale: float = 1.0
+    """image scale of the high-speed cameras"""
+
+    def __post_init__(self):
+        if not (0 < self.machine_vision_scale <= 1 and 0 < self.high_speed_scale <= 1):
+            raise ValueError("views.*_scale must be in (0, 1]")
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    """A rendered capture."""
+
+    description: str = ""
+    """one line: what this preset is for"""
+    dome: str = "fastage"
+    """dome preset (scenes/)"""
+    renderer: str = "fast"
+    """'fast' (analytic, one pass per view and time) or 'reference' (polarizer sheets, stokes+volpath)"""
+    spp: int = 4
+    """pixel samples of the fast renderer (box filter)"""
+    reference_spp: int = 256
+    """samples per pixel of the reference renderer"""
+    reference_max_depth: int = 2
+    """volpath depth of the reference renderer (2 = direct light only, as the fast renderer)"""
+    static: bool = False
+    """render every subframe at its frame's start time (no motion within a frame)"""
+    frames: int = 2
+    """frames rendered when --frames is not given (from frame 0)"""
+    seed: int = 0
+    """seed of pixel jitter and sensor noise"""
+    components: bool = True
+    """store the pure-diffuse and pure-specular radiance of each image (ground truth for separation)"""
+    previews: bool = True
+    """write PNG previews per frame"""
+    views: ViewsConfig = field(default_factory=ViewsConfig)
+    """cameras and their sizes"""
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    """exposure, noise and quantization"""
+
+    def __post_init__(self):
+        if self.renderer not in ("fast", "reference"):
+            raise ValueError(f"renderer must be 'fast' or 'reference', got {self.renderer!r}")
+        if self.spp < 1 or self.reference_spp < 1 or self.frames < 1 or self.reference_max_depth < 2:
+            raise ValueError("spp, reference_spp, frames must be >= 1 and reference_max_depth >= 2")

@@ -1,0 +1,411 @@
+"""The rendered capture on disk: layout, resumable writer, checker (docs/CAPTURE_LAYOUT.md).
+
+Every file is written atomically; a frame is complete once its ``frame.json`` (written last,
+listing each of the frame's files with its SHA-256) exists and matches. A rerun skips complete
+frames and re-renders the others from scratch; rendering and sensor noise depend only on the
+seed, the frame, the camera and the subframe, so an interrupted-and-resumed dataset is
+byte-identical to an uninterrupted one (``manifest.json`` differs only in its timestamps).
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..core import exr
+from ..core.atomic import clean_temporaries, write_text
+from ..core.config import dump_toml, to_dict
+from ..core.errors import ConfigError, InputError
+from ..core.preview import colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
+from ..core.runfolder import RunFolder, progress, sha256_file
+from ..stage.cameras import read_calibration, write_calibration
+from ..stage.schedule import subframes as schedule_subframes
+from . import camera_model
+from .config import CaptureConfig
+
+FORMAT = "diffcap.capture/1"
+GT_COMPONENTS = {"alpha": None, "albedo": "RGB", "specular": None, "roughness": None, "normal": "XYZ",
+                 "geo_normal": "XYZ", "position": "XYZ", "uv": "UV", "depth": None, "part": None}
+
+
+def frame_dir(root: str | os.PathLike, f: int) -> Path:
+    """``ROOT/frames/fNNNN``."""
+    return Path(root) / "frames" / f"f{int(f):04d}"
+
+
+def select_views(dome, cfg: CaptureConfig):
+    """(machine-vision cameras, high-speed cameras), scaled as configured."""
+    def pick(kind, names, scale):
+        cams = dome.cameras_of(kind)
+        if names is not None:
+            have = {c.name: c for c in cams}
+            bad = [n for n in names if n not in have]
+            if bad:
+                raise ConfigError(f"views: unknown {kind} camera(s) {', '.join(bad)} (have {', '.join(have)})")
+            cams = [have[n] for n in names]
+        return [c.scaled(scale) if scale != 1.0 else c for c in cams]
+
+    v = cfg.views
+    return (pick("machine_vision", v.machine_vision, v.machine_vision_scale),
+            pick("high_speed", v.high_speed, v.high_speed_scale))
+
+
+def schedule_json(dome) -> list[dict]:
+    """The schedule as stored in ``schedule.json``."""
+    return [{"k": s.index, "name": s.name, "time_offset_s": s.time_offset, "pattern": s.spec.pattern,
+             "group": s.spec.group, "role": s.spec.role} for s in schedule_subframes(dome)]
+
+
+# ----------------------------------------------------------------------------- writing
+class _FrameWriter:
+    def __init__(self, root: Path, f: int):
+        self.root, self.f = root, f
+        self.dir = frame_dir(root, f)
+        self.files: dict[str, str] = {}
+
+    def exr(self, rel: str, layers: dict, components=None, metadata=None):
+        p = self.dir / rel
+        exr.write_exr(p, layers, components=components, metadata=metadata)
+        self.files[rel] = sha256_file(p)
+
+    def png(self, rel: str, img8: np.ndarray):
+        p = self.dir / rel
+        write_png(p, img8)
+        self.files[rel] = sha256_file(p)
+
+    def finish(self, info: dict):
+        info = dict(info, files=dict(sorted(self.files.items())))
+        write_text(self.dir / "frame.json", json.dumps(info, indent=1, sort_keys=True))
+
+
+def frame_complete(root: str | os.PathLike, f: int) -> bool:
+    """True if frame f's ``frame.json`` exists and every file it lists has its checksum."""
+    d = frame_dir(root, f)
+    try:
+        info = json.loads((d / "frame.json").read_text())
+    except (OSError, ValueError):
+        return False
+    for rel, sha in info.get("files", {}).items():
+        p = d / rel
+        if not p.is_file() or sha256_file(p) != sha:
+            return False
+    return True
+
+
+def _image_layers(rec, dif, spe, components: bool) -> dict:
+    layers = {"rgb": rec, "radiance": dif + spe}
+    if components:
+        layers["diffuse"], layers["specular"] = dif, spe
+    return layers
+
+
+def _gt_layers(gt: dict) -> tuple[dict, dict]:
+    layers = {k: gt[k] for k in GT_COMPONENTS}
+    comps = {k: c for k, c in GT_COMPONENTS.items() if c}
+    return layers, comps
+
+
+def _preview_exposure(cfg: CaptureConfig) -> float:
+    return 2.0 / cfg.sensor.saturation_radiance
+
+
+class CaptureJob:
+    """Renders frames of one capture into ``out`` (see module docstring)."""
+
+    def __init__(self, cfg: CaptureConfig, performer_dir: str | os.PathLike, out: str | os.PathLike):
+        from ..performer.run import PerformerRun
+        from ..stage.dome import load_dome
+
+        self.cfg = cfg
+        self.dome = load_dome(cfg.dome)
+        self.mv, self.hs = select_views(self.dome, cfg)
+        self.run = PerformerRun.open(performer_dir)
+        self.performer_dir = Path(performer_dir).resolve()
+        self.root = Path(out)
+        self.subs = schedule_subframes(self.dome)
+
+    def frame_start(self, f: int) -> float:
+        return f * self.dome.frame_period
+
+    def check_frames(self, frames) -> None:
+        last_t = (self.run.n_frames - 1) / self.run.fps
+        for f in frames:
+            t_end = self.frame_start(f) + (0 if self.cfg.static else self.subs[-1].time_offset)
+            if f < 0 or t_end > last_t + 1e-9:
+                raise InputError(f"frame {f}: its subframes reach t = {t_end:.4f} s but the performer "
+                                 f"{self.performer_dir} ends at {last_t:.4f} s ({self.run.n_frames} frames)")
+
+    def write_static(self) -> None:
+        """calibration.yml, schedule.json, dome.toml, performer.json (idempotent, deterministic)."""
+        write_calibration(list(self.mv) + list(self.hs), self.root / "calibration.yml")
+        write_text(self.root / "schedule.json", json.dumps(schedule_json(self.dome), indent=1))
+        dump_toml(self.root / "dome.toml", to_dict(self.dome.config))
+        ref = {"format": FORMAT, "performer_dir": str(self.performer_dir),
+               "performer_json_sha256": sha256_file(self.performer_dir / "performer.json"),
+               "performer_frames_dir": "frames (per frame: maps.exr, geometry.exr, frame.json)",
+               "n_frames": self.run.n_frames, "fps": self.run.fps}
+        write_text(self.root / "performer.json", json.dumps(ref, indent=1, sort_keys=True))
+
+    def _maps_frame(self, f: int) -> int:
+        return int(min(self.run.n_frames - 1, round(self.frame_start(f) * self.run.fps)))
+
+    def render_frame(self, f: int, bar=None) -> None:
+        """Render and write every file of frame f, ``frame.json`` last."""
+        from .content import performer_source
+
+        cfg = self.cfg
+        src = performer_source(self.run, maps=self.run.maps(self._maps_frame(f)))
+        start = self.frame_start(f)
+        w = _FrameWriter(self.root, f)
+        gt = self._render_gt(src, start)
+        if cfg.renderer == "fast":
+            hs_img, mv_img = self._render_fast(src, start, bar)
+        else:
+            hs_img, mv_img = self._render_reference(src, start, bar)
+        cam_index = {c.name: i for i, c in enumerate(list(self.mv) + list(self.hs))}
+        mv_slot = self.dome.config.timing.machine_vision_slot
+        exposure = _preview_exposure(cfg)
+        for cam in self.mv:
+            dif, spe = mv_img[cam.name]
+            rec = camera_model.record(dif + spe, cam, cfg.sensor, (cfg.seed, f, cam_index[cam.name], mv_slot))
+            meta = {"frame": f, "time_s": start + self.subs[mv_slot].time_offset, "pattern": "full", "group": "both",
+                    "analyzer_deg": None, **camera_model.metadata(cam, cfg.sensor)}
+            w.exr(f"mv/{cam.name}.exr", _image_layers(rec, dif, spe, cfg.components), metadata=meta)
+            if cfg.previews:
+                w.png(f"previews/{cam.name}.png", linear_to_srgb8(rec, exposure))
+        for cam in self.hs:
+            thumbs = []
+            for s in self.subs:
+                dif, spe = hs_img[(cam.name, s.index)]
+                rec = camera_model.record(dif + spe, cam, cfg.sensor, (cfg.seed, f, cam_index[cam.name], s.index))
+                t = start if cfg.static else start + s.time_offset
+                meta = {"frame": f, "k": s.index, "time_s": t, "pattern": s.spec.pattern, "group": s.spec.group,
+                        "role": s.spec.role, "analyzer_deg": cam.polarizer_deg, **camera_model.metadata(cam, cfg.sensor)}
+                w.exr(f"hs/{cam.name}/{s.name}.exr", _image_layers(rec, dif, spe, cfg.components), metadata=meta)
+                thumbs.append(linear_to_srgb8(rec, exposure))
+            if cfg.previews:
+                w.png(f"previews/{cam.name}_subframes.png", contact_sheet(thumbs, cols=10))
+        for cam in list(self.mv) + list(self.hs):
+            layers, comps = _gt_layers(gt[cam.name])
+            w.exr(f"gt/{cam.name}.exr", layers, components=comps,
+                  metadata={"frame": f, "time_s": start, "camera": cam.name,
+                            "depth": "z along the optical axis, metres", "frame_of_vectors": "world"})
+            if cfg.previews:
+                g = gt[cam.name]
+                m = g["alpha"] > 0
+                d = g["depth"]
+                lo, hi = (float(d[m].min()), float(d[m].max())) if m.any() else (0.0, 1.0)
+                dep = colormap8(d, lo, hi)
+                dep[~m] = 0
+                w.png(f"previews/gt_{cam.name}.png", contact_sheet(
+                    [linear_to_srgb8(g["albedo"]), normals_to_rgb8(g["normal"], g["alpha"]), dep], cols=3))
+        w.finish({"format": FORMAT, "frame": f, "time_s": start, "performer_maps_frame": self._maps_frame(f),
+                  "renderer": cfg.renderer, "static": cfg.static})
+
+    def _render_gt(self, src, start):
+        from ..core import mitsuba_env
+        from .content import content_at
+        from .fast import FastRenderer
+
+        mitsuba_env.init("rgb")
+        c = content_at(src, start)
+        out = {}
+        r = None
+        for cam in list(self.mv) + list(self.hs):
+            if r is None:
+                r = FastRenderer(self.dome, cam, c, spp=self.cfg.spp, seed=self.cfg.seed)
+            r.camera = cam
+            out[cam.name] = r.render([], gt=True)["gt"]
+        return out
+
+    def _times(self, start):
+        by_t: dict[float, list] = {}
+        for s in self.subs:
+            by_t.setdefault(start if self.cfg.static else start + s.time_offset, []).append(s)
+        return by_t
+
+    def _render_fast(self, src, start, bar):
+        from ..core import mitsuba_env
+        from .content import content_at
+        from .fast import FastRenderer, spec_key
+
+        mitsuba_env.init("rgb")
+        cfg = self.cfg
+        mv_slot = self.dome.config.timing.machine_vision_slot
+        r = None
+        hs_img, mv_img = {}, {}
+        for t, group in self._times(start).items():
+            c = content_at(src, t)
+            if r is None:
+                r = FastRenderer(self.dome, (self.hs or self.mv)[0], c, spp=cfg.spp, seed=cfg.seed)
+            else:
+                r.set_content(c)
+            for cam in self.hs:
+                r.camera = cam
+                res = r.render([s.spec for s in group])
+                for s in group:
+                    k = spec_key(s.spec)
+                    hs_img[(cam.name, s.index)] = (res["diffuse"][k], res["specular"][k])
+            if any(s.index == mv_slot for s in group):
+                for cam in self.mv:
+                    r.camera = cam
+                    spec = self.subs[mv_slot].spec
+                    res = r.render([spec])
+                    mv_img[cam.name] = (res["diffuse"][spec_key(spec)], res["specular"][spec_key(spec)])
+            if bar is not None:
+                bar.update(len(group))
+        return hs_img, mv_img
+
+    def _render_reference(self, src, start, bar):
+        from ..core import mitsuba_env
+        from .content import content_at
+        from .reference import render_reference
+
+        mitsuba_env.init("polarized")
+        cfg = self.cfg
+        mv_slot = self.dome.config.timing.machine_vision_slot
+
+        def one(cam, c, spec, k):
+            kw = dict(spp=cfg.reference_spp, seed=cfg.seed * 1000 + k, max_depth=cfg.reference_max_depth)
+            if cfg.components:
+                dif = render_reference(self.dome, cam, c, spec, components="diffuse", **kw)["image"]
+                spe = render_reference(self.dome, cam, c, spec, components="specular", **kw)["image"]
+            else:
+                dif = render_reference(self.dome, cam, c, spec, **kw)["image"]
+                spe = np.zeros_like(dif)
+            return dif.astype(np.float32), spe.astype(np.float32)
+
+        hs_img, mv_img = {}, {}
+        for t, group in self._times(start).items():
+            c = content_at(src, t)
+            for cam in self.hs:
+                for s in group:
+                    hs_img[(cam.name, s.index)] = one(cam, c, s.spec, s.index)
+            if any(s.index == mv_slot for s in group):
+                for cam in self.mv:
+                    mv_img[cam.name] = one(cam, c, self.subs[mv_slot].spec, mv_slot)
+            if bar is not None:
+                bar.update(len(group))
+        return hs_img, mv_img
+
+
+def _config_matches(root: Path, cfg_dict: dict) -> bool:
+    p = root / "config.toml"
+    if not p.is_file():
+        return True
+    import tomli_w
+
+    return p.read_text() == tomli_w.dumps(cfg_dict)
+
+
+def _previous_frames(root: Path) -> list[int]:
+    try:
+        return [int(f) for f in json.loads((root / "manifest.json").read_text()).get("frames", [])]
+    except (OSError, ValueError, TypeError):
+        return []
+
+
+def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None) -> RunFolder:
+    """Render (or resume) a capture: frames ``frames`` (iterable of ints; default ``range(cfg.frames)``)."""
+    root = Path(out)
+    cfg_dict = to_dict(cfg)
+    if root.exists() and not _config_matches(root, cfg_dict):
+        raise ConfigError(f"{root}: holds a capture with a different config.toml; use a new --out to render this one")
+    job = CaptureJob(cfg, performer_dir, root)
+    frames = list(frames if frames is not None else range(cfg.frames))
+    job.check_frames(frames)
+    if root.exists():
+        clean_temporaries(root)
+    all_frames = sorted(set(frames) | set(_previous_frames(root)))
+    run = RunFolder(root, "synth.capture", cfg_dict, seed=cfg.seed,
+                    inputs={"performer": job.performer_dir / "performer.json"},
+                    extra={"format": FORMAT, "frames": all_frames, **(extra or {})})
+    job.write_static()
+    todo = [f for f in frames if not frame_complete(root, f)]
+    total = len(todo) * len(job.subs)
+    with progress(total=total, desc=f"capture {root.name}", unit="subframe") as bar:
+        for f in todo:
+            job.render_frame(f, bar)
+    run.finish()
+    return run
+
+
+# ----------------------------------------------------------------------------- checking
+def check(root: str | os.PathLike) -> list[str]:
+    """Problems of a capture folder (empty list: it is complete and intact)."""
+    root = Path(root)
+    probs: list[str] = []
+    if not root.is_dir():
+        return [f"{root}: not a folder"]
+    try:
+        man = json.loads((root / "manifest.json").read_text())
+    except (OSError, ValueError) as exc:
+        return [f"{root / 'manifest.json'}: missing or unreadable ({exc})"]
+    if man.get("format") != FORMAT:
+        probs.append(f"{root / 'manifest.json'}: format {man.get('format')!r}, expected {FORMAT!r}")
+    if man.get("status") != "complete":
+        probs.append(f"{root}: capture not complete (status {man.get('status')!r}); rerun the same command to resume")
+    try:
+        cams = {c.name: c for c in read_calibration(root / "calibration.yml")}
+    except InputError as exc:
+        probs.append(str(exc))
+        cams = {}
+    try:
+        sched = json.loads((root / "schedule.json").read_text())
+    except (OSError, ValueError) as exc:
+        probs.append(f"{root / 'schedule.json'}: missing or unreadable ({exc})")
+        sched = []
+    for f in man.get("frames", []):
+        d = frame_dir(root, f)
+        try:
+            info = json.loads((d / "frame.json").read_text())
+        except (OSError, ValueError):
+            probs.append(f"{d / 'frame.json'}: missing or unreadable (frame {f} incomplete)")
+            continue
+        files = info.get("files", {})
+        for rel, sha in sorted(files.items()):
+            p = d / rel
+            if not p.is_file():
+                probs.append(f"{p}: missing")
+                continue
+            if sha256_file(p) != sha:
+                probs.append(f"{p}: checksum mismatch (corrupt or modified)")
+                continue
+            if p.suffix == ".exr":
+                probs.extend(_check_exr(p, rel, cams))
+        hs_names = [c for c, cam in cams.items() if cam.kind == "high_speed"]
+        for cam in hs_names:
+            for s in sched:
+                rel = f"hs/{cam}/{s['name']}.exr"
+                if rel not in files:
+                    probs.append(f"{d / rel}: missing from frame.json")
+    outputs = man.get("outputs") or {}
+    for rel, sha in sorted(outputs.items()):
+        p = root / rel
+        if rel.startswith("frames/"):
+            continue  # checked above through frame.json (same files)
+        if not p.is_file():
+            probs.append(f"{p}: missing")
+        elif sha256_file(p) != sha:
+            probs.append(f"{p}: checksum mismatch (corrupt or modified)")
+    return probs
+
+
+def _check_exr(p: Path, rel: str, cams: dict) -> list[str]:
+    parts = rel.split("/")
+    cam_name = parts[1] if parts[0] == "hs" else Path(parts[-1]).stem
+    try:
+        ch = exr.read_exr(p)
+    except InputError as exc:
+        return [str(exc)]
+    cam = cams.get(cam_name)
+    if cam is None:
+        return [f"{p}: camera {cam_name!r} not in calibration.yml"]
+    shape = next(iter(ch.values())).shape
+    if shape != (cam.height, cam.width):
+        return [f"{p}: {shape[1]}x{shape[0]} pixels, calibration says {cam.width}x{cam.height}"]
+    need = ("alpha", "depth", "normal") if parts[0] == "gt" else ("rgb", "radiance")
+    missing = [n for n in need if n not in ch and not any(c.startswith(n + ".") for c in ch)]
+    return [f"{p}: missing layer(s) {', '.join(missing)}"] if missing else []
