@@ -167,8 +167,12 @@ def test_builtin_fallback(builtin, ict):
 def test_xatlas_for_user_mesh():
     import trimesh
 
+    from diffcap.performer.fallback import mesh_with_atlas
+
     m = trimesh.creation.torus(0.05, 0.02)
-    uv, fuv = xatlas_atlas(m.vertices, m.faces)
+    mesh = mesh_with_atlas(m.vertices, m.faces)
+    np.testing.assert_array_equal(mesh.positions, m.vertices.astype(np.float32))
+    uv, fuv = mesh.uv, mesh.face_uv
     assert fuv.shape == m.faces.shape and uv.min() >= 0 and uv.max() <= 1
     c = coverage_count(uv_to_pixel(uv[fuv].astype(float), 512, 512), 512, 512)
     assert c.max() == 1 and (c > 0).mean() > 0.3

@@ -210,3 +210,18 @@ def build_fallback_arrays() -> dict:
         with open(tmp, "wb") as f:
             np.savez(f, **arrays)
     return arrays
+
+
+def mesh_with_atlas(positions: np.ndarray, faces: np.ndarray, parts: dict | None = None):
+    """A :class:`~diffcap.core.structures.Mesh` for user geometry without UVs: an xatlas atlas
+    (:func:`xatlas_atlas`), vertex order kept; ``parts`` defaults to everything as ``skin``
+    (other render parts empty)."""
+    from ..core.structures import Mesh
+
+    faces = np.asarray(faces, np.int32)
+    uv, fuv = xatlas_atlas(positions, faces)
+    if parts is None:
+        empty = np.zeros(0, np.int32)
+        parts = {"skin": np.arange(len(faces), dtype=np.int32), "eyes": empty, "teeth": empty, "gums": empty,
+                 "mouth": empty}
+    return Mesh(np.asarray(positions, np.float32), faces, uv, fuv, parts)
