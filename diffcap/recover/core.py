@@ -31,10 +31,14 @@ class RecoveryConfig:
     """polarization group whose images are parallel-polarized"""
     table_grid: int = 96
     """octahedral resolution of the dome response table"""
-    led_model: str = "point"
+    led_model: str = "disk"
     """LED emission model of the response table: 'point' (isotropic) or 'disk' (cosine toward the centre)"""
-    iterations: int = 4
-    """fixed-point steps of the diffuse-normal inversion (0 = Ma et al.'s closed form)"""
+    led_transmission: float = 0.5
+    """fraction of an LED's radiant intensity its polarizer passes (ideal linear polarizer: 0.5)"""
+    diffuse_fresnel: bool = True
+    """diffuse light crosses a smooth dielectric surface of IOR ``ior`` in and out (Mitsuba pplastic / capture.fast)"""
+    iterations: int = 8
+    """fixed-point steps of the diffuse-normal inversion after the inverse-table start (0 = Ma et al.'s closed form)"""
     near_field: bool = True
     """correct for the finite dome radius (first order in p/R for diffuse, exact reflection for specular)"""
     alpha_ref: float = 0.3
@@ -66,7 +70,8 @@ class Context:
 
     @staticmethod
     def build(dome, cfg: RecoveryConfig = RecoveryConfig()) -> "Context":
-        resp = nrm.dome_response(dome, cfg.cross_group, cfg.table_grid, cfg.led_model)
+        resp = nrm.dome_response(dome, cfg.cross_group, cfg.table_grid, cfg.led_model,
+                                 fresnel_ior=cfg.ior if cfg.diffuse_fresnel else None)
         return Context(cfg, resp, float(dome.config.lights.radius), alb.equivalent_radiance(dome, cfg.parallel_group))
 
 
@@ -115,6 +120,9 @@ def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: n
     if cross.shape != parallel.shape or cross.ndim != 3 or cross.shape[0] != 7:
         raise ValueError(f"cross {cross.shape} / parallel {parallel.shape}: expected (7, M, 3) each")
     D, S = separate(cross, parallel, cfg.separation)
+    if cfg.led_transmission != 1.0:
+        D *= np.float32(1.0 / cfg.led_transmission)
+        S *= np.float32(1.0 / cfg.led_transmission)
     Dd = {name: D[i] for i, name in enumerate(PATTERNS)}
     Sg = {name: S[i].mean(-1) for i, name in enumerate(PATTERNS)}
     pn = p if cfg.near_field else None
@@ -123,7 +131,10 @@ def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: n
     # albedo per channel with its own normal
     M = D.shape[1]
     _, T = ctx.response.predict(nd.reshape(-1, 3), None if pn is None else np.repeat(pn, 3, axis=0))
-    rho = alb.albedo_from_full(D[0], T.reshape(M, 3))
+    T = T.reshape(M, 3)
+    if cfg.diffuse_fresnel:  # Fresnel transmission out toward the camera
+        T = T * (1.0 - alb.fresnel_dielectric(np.einsum("mci,mi->mc", nd, v), cfg.ior)).astype(np.float32)
+    rho = alb.albedo_from_full(D[0], T)
     dg = D[0].mean(-1)
     conf = (_smoothstep(w[:, 2], cfg.spec_min_wz, cfg.spec_min_wz + 0.15)
             * _smoothstep(Sg["full"] / np.maximum(dg, 1e-12), cfg.spec_min_ratio, 2 * cfg.spec_min_ratio))

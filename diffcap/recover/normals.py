@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 
 from ..stage.config import SubframeSpec
+from .albedo import fresnel_dielectric
 from ..stage.schedule import led_intensities
 
 AXES_PAIRS = (("gx", "gxc"), ("gy", "gyc"), ("gz", "gzc"))
@@ -71,12 +72,20 @@ class DomeResponse:
             13-15 dT/dp.
         radius: dome radius R, metres.
         group: the polarization group tabulated.
+        inverse: float32 (G, G, 3): the normal n whose distant-light difference vector g(n, 0)
+            points along each octahedral grid direction (the start of the inversion).
     """
 
     grid: int
     table: np.ndarray
     radius: float
     group: str
+    inverse: np.ndarray
+
+    def initial(self, g_dir: np.ndarray) -> np.ndarray:
+        """Normals (M, 3) whose distant-light response points along unit directions g_dir (M, 3)."""
+        uv = (oct_encode(g_dir) * 0.5 + 0.5) * self.grid - 0.5
+        return normalize(_remap_points(self.inverse, uv))
 
     def lookup(self, n: np.ndarray) -> np.ndarray:
         """Bilinear table values at unit normals float32 (M, 3) -> float32 (M, 16)."""
@@ -118,12 +127,15 @@ def _group_leds(dome, group: str, pattern: str) -> tuple[np.ndarray, np.ndarray]
 
 
 def lambert_response(dome, group: str, normals: np.ndarray, p: np.ndarray, led_model: str = "point",
-                     patterns=("full", "gx", "gxc", "gy", "gyc", "gz", "gzc")) -> dict[str, np.ndarray]:
+                     patterns=("full", "gx", "gxc", "gy", "gyc", "gz", "gzc"),
+                     fresnel_ior: float | None = None) -> dict[str, np.ndarray]:
     """Exact sum over LEDs: radiance (rho/pi = 1) of Lambertian points under each pattern.
 
     Args:
         normals: float (M, 3) unit normals; p: float (3,) or (M, 3) positions, metres.
         led_model: ``point`` (isotropic) or ``disk`` (one-sided, cosine emission toward the centre).
+        fresnel_ior: if given, weight each LED by the unpolarized Fresnel transmission 1 - F(n.omega)
+            into a dielectric of this IOR (diffuse under a smooth coat).
 
     Returns:
         pattern -> float64 (M,).
@@ -144,6 +156,8 @@ def lambert_response(dome, group: str, normals: np.ndarray, p: np.ndarray, led_m
             inv = 1.0 / np.sqrt(d2)
             cos = np.einsum("mlk,mk->ml", d, n) * inv
             val = np.maximum(cos, 0.0) / d2
+            if fresnel_ior is not None:
+                val = val * (1.0 - fresnel_dielectric(cos, fresnel_ior))
             if led_model == "disk":
                 ln = dome.led_normal[sel][c0:c0 + 64]
                 val = val * np.maximum(-np.einsum("mlk,lk->ml", d, ln) * inv, 0.0)
@@ -158,26 +172,48 @@ def _diff_and_full(resp: dict[str, np.ndarray]) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=8)
-def _cached_response(dome, group: str, grid: int, led_model: str, delta: float) -> DomeResponse:
+def _cached_response(dome, group: str, grid: int, led_model: str, delta: float, fresnel_ior) -> DomeResponse:
     j, i = np.meshgrid(np.arange(grid), np.arange(grid))
     oc = np.stack([(j + 0.5) / grid * 2 - 1, (i + 0.5) / grid * 2 - 1], -1).reshape(-1, 2)
     n = oct_decode(oc)
-    base = _diff_and_full(lambert_response(dome, group, n, np.zeros(3), led_model))
+    base = _diff_and_full(lambert_response(dome, group, n, np.zeros(3), led_model, fresnel_ior=fresnel_ior))
     jac = np.zeros((len(n), 4, 3))
     for a in range(3):
         e = np.zeros(3)
         e[a] = delta
-        plus = _diff_and_full(lambert_response(dome, group, n, e, led_model))
-        minus = _diff_and_full(lambert_response(dome, group, n, -e, led_model))
+        plus = _diff_and_full(lambert_response(dome, group, n, e, led_model, fresnel_ior=fresnel_ior))
+        minus = _diff_and_full(lambert_response(dome, group, n, -e, led_model, fresnel_ior=fresnel_ior))
         jac[:, :, a] = (plus - minus) / (2 * delta)
     table = np.concatenate([base[:, 0:3], base[:, 3:4], jac[:, 0:3, :].reshape(-1, 9), jac[:, 3, :]], 1)
-    return DomeResponse(grid, table.reshape(grid, grid, 16).astype(np.float32),
-                        float(dome.config.lights.radius), group)
+    resp = DomeResponse(grid, table.reshape(grid, grid, 16).astype(np.float32),
+                        float(dome.config.lights.radius), group, np.zeros((grid, grid, 3), np.float32))
+    return DomeResponse(resp.grid, resp.table, resp.radius, group, _inverse_table(resp, n))
 
 
-def dome_response(dome, group: str, grid: int = 96, led_model: str = "point", delta: float = 0.02) -> DomeResponse:
+def _inverse_table(resp: "DomeResponse", grid_dirs: np.ndarray, iterations: int = 60) -> np.ndarray:
+    """Invert g(n, 0) on the grid directions: nearest forward sample, then fixed-point refinement."""
+    from scipy.spatial import cKDTree
+
+    fine = 3 * resp.grid
+    j, i = np.meshgrid(np.arange(fine), np.arange(fine))
+    n_f = oct_decode(np.stack([(j + 0.5) / fine * 2 - 1, (i + 0.5) / fine * 2 - 1], -1).reshape(-1, 2))
+    g_f, _ = resp.predict(n_f.astype(np.float32), None)
+    ok = np.linalg.norm(g_f, axis=1) > 1e-6
+    tree = cKDTree(normalize(g_f[ok]))
+    target = grid_dirs.astype(np.float32)
+    _, idx = tree.query(target)
+    n = n_f[ok][idx].astype(np.float32)
+    for _ in range(iterations):
+        g, _ = resp.predict(n, None)
+        n = normalize(n + 0.7 * (target - normalize(g)))
+    return n.reshape(resp.grid, resp.grid, 3).astype(np.float32)
+
+
+def dome_response(dome, group: str, grid: int = 96, led_model: str = "point", delta: float = 0.02,
+                  fresnel_ior: float | None = None) -> DomeResponse:
     """The (cached) :class:`DomeResponse` of ``group``'s LEDs; ``delta``: finite-difference step in p, metres."""
-    return _cached_response(dome, group, int(grid), led_model, float(delta))
+    return _cached_response(dome, group, int(grid), led_model, float(delta),
+                            None if fresnel_ior is None else float(fresnel_ior))
 
 
 def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray | None = None,
@@ -188,7 +224,8 @@ def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray 
         D: pattern name (``gx``.. ``gzc``) -> float32 (M, C) diffuse radiance (C colour channels).
         resp: the response table of the group the diffuse images come from.
         p: float32 (M, 3) surface positions (metres) for the near-field term, or None (p = 0).
-        iterations: fixed-point steps (0 = Ma et al.'s closed form, distant full-sphere lighting).
+        iterations: fixed-point steps after the inverse-table start (0 = Ma et al.'s closed form,
+            distant full-sphere lighting, no table).
 
     Returns:
         float32 (M, C, 3) unit normals, world frame.
@@ -197,7 +234,7 @@ def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray 
     M, C, _ = g_meas.shape
     target = normalize(g_meas.reshape(M * C, 3))
     pp = None if p is None else np.repeat(np.asarray(p, np.float32), C, axis=0)
-    n = target.copy()
+    n = resp.initial(target) if iterations > 0 else target.copy()
     for _ in range(iterations):
         g, _ = resp.predict(n, pp)
         n = normalize(n + (target - normalize(g)))

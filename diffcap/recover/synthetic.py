@@ -293,3 +293,45 @@ def render_buffers(camera, shape: dict) -> dict[str, np.ndarray]:
     uvo = np.stack([uv[..., 0], 1.0 - uv[..., 1]], -1) * mask[..., None]
     return {"normal": (n * mask[..., None]).astype(np.float32), "position": pos.astype(np.float32),
             "uv": uvo.astype(np.float32), "mask": mask}
+
+
+def compose(diffuse: np.ndarray, specular: np.ndarray, t_depol: float = 0.5, t_led: float = 1.0
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Polarized stacks from separately rendered parts (the module docstring's analyzer model).
+
+    Args:
+        diffuse, specular: float32 (14, H, W, 3) renders of ``photometric_specs()`` (cross group
+            first, then parallel group).
+        t_depol: analyzer transmission of depolarized light; t_led: LED polarizer transmission.
+
+    Returns:
+        (cross, parallel) float32 (7, H, W, 3): cross = t_led t_depol D_cross;
+        parallel = t_led (t_depol D_par + S_par).
+    """
+    cross = t_led * t_depol * diffuse[:7]
+    par = t_led * (t_depol * diffuse[7:] + specular[7:])
+    return cross.astype(np.float32), par.astype(np.float32)
+
+
+def render_view(dome, camera, mesh_or_radius, mat: Material, *, t_depol: float = 0.5, t_led: float = 1.0,
+                offset=(0.0, 0.0, 0.0)) -> dict[str, np.ndarray]:
+    """Cross/parallel pattern stacks and truth of a sphere (radius, float) or a :class:`Mesh`.
+
+    Returns ``{"cross", "parallel": (7, H, W, 3), "diffuse", "specular": (14, H, W, 3) pure parts,
+    "normal", "position", "uv", "mask"}`` (buffers as :func:`render_buffers`).
+    """
+    dif, spe = bsdf_dicts(mat)
+    W = pattern_weights(dome, photometric_specs(dome.config.lights.groups))
+
+    def shape(b):
+        if isinstance(mesh_or_radius, Mesh):
+            m = mesh_or_radius.with_positions(mesh_or_radius.positions + np.asarray(offset, np.float32))
+            return {"obj": mitsuba_mesh(m, "obj", b)}
+        return {"obj": {"type": "sphere", "radius": float(mesh_or_radius), "center": list(map(float, offset)), "bsdf": b}}
+
+    D = render_patterns(dome, camera, shape(dif), W)
+    S = render_patterns(dome, camera, shape(spe), W) if mat.specular > 0 else np.zeros_like(D)
+    cross, par = compose(D, S, t_depol, t_led)
+    out = {"cross": cross, "parallel": par, "diffuse": D, "specular": S}
+    out.update(render_buffers(camera, shape(dif)))
+    return out

@@ -1,0 +1,106 @@
+"""Optional alignment of the subframes to the reference time by optical flow (Wilson et al. 2010).
+
+The pattern subframes are lit differently from each other, so flow is never computed between
+them: it is computed between the full-on *tracking* subframes (identical lighting), from the
+reference slot (the machine-vision slot, when the geometry is captured) to every other tracking
+slot, and the displacement of a pattern subframe is interpolated linearly in time between the
+tracking slots around it (extrapolated past the last one). Each subframe is then resampled at
+``x + d_k(x)`` so that pixel x shows, in every subframe, the surface point it shows at the
+reference time.
+
+Methods: ``dis`` (OpenCV's DIS, fast, default), ``deepflow`` and ``tvl1`` (OpenCV contrib
+``optflow``: slower, better on large low-texture motion), ``none``.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..core.errors import ConfigError
+from .views import tracking_slots
+
+METHODS = ("none", "dis", "deepflow", "tvl1")
+
+
+def to_gray8(img: np.ndarray, scale: float) -> np.ndarray:
+    """Linear RGB (H, W, 3) -> uint8 grey with a sqrt tone curve (flow methods want 8-bit input)."""
+    g = np.asarray(img, np.float32).mean(-1) * np.float32(scale)
+    return np.clip(np.sqrt(np.clip(g, 0, 1)) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+def _engine(method: str):
+    if method == "dis":
+        e = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        e.setFinestScale(0)
+        return e.calc
+    if method == "deepflow":
+        e = cv2.optflow.createOptFlow_DeepFlow()
+        return e.calc
+    if method == "tvl1":
+        e = cv2.optflow.DualTVL1OpticalFlow_create()
+        return e.calc
+    raise ConfigError(f"flow.method: unknown method {method!r} (one of {', '.join(METHODS)})")
+
+
+def tracking_flows(images: np.ndarray, dome, method: str = "dis", ref_slot: int | None = None) -> dict[int, np.ndarray]:
+    """Flow float32 (H, W, 2) from the reference slot to every tracking slot (pixel offsets x, y)."""
+    slots = tracking_slots(dome)
+    ref = dome.config.timing.machine_vision_slot if ref_slot is None else ref_slot
+    if ref not in slots:
+        raise ConfigError(f"flow reference slot {ref} is not a tracking slot ({slots})")
+    scale = 1.0 / max(float(np.percentile(images[ref].mean(-1), 99.5)), 1e-12)
+    g_ref = to_gray8(images[ref], scale)
+    calc = _engine(method)
+    H, W = g_ref.shape
+    out = {}
+    for s in slots:
+        if s == ref:
+            out[s] = np.zeros((H, W, 2), np.float32)
+        else:
+            out[s] = calc(g_ref, to_gray8(images[s], scale), None).astype(np.float32)
+    return out
+
+
+def subframe_flows(flows: dict[int, np.ndarray], dome) -> list[np.ndarray]:
+    """Per-slot displacement float32 (H, W, 2), linear in time between the tracking slots."""
+    from ..stage.schedule import subframes
+
+    subs = subframes(dome)
+    tslots = sorted(flows)
+    times = {s.index: s.time_offset for s in subs}
+    out = []
+    for s in subs:
+        k = s.index
+        if k in flows:
+            out.append(flows[k])
+            continue
+        after = [t for t in tslots if t > k]
+        before = [t for t in tslots if t < k]
+        if before and after:
+            a, b = before[-1], after[0]
+        elif len(before) >= 2:  # past the last tracking slot: extrapolate
+            a, b = before[-2], before[-1]
+        else:
+            a, b = after[0], after[1]
+        f = (times[k] - times[a]) / (times[b] - times[a])
+        out.append(((1.0 - f) * flows[a] + f * flows[b]).astype(np.float32))
+    return out
+
+
+def warp(img: np.ndarray, disp: np.ndarray) -> np.ndarray:
+    """Resample img (H, W, C) at x + disp(x) (bilinear, edge-replicated)."""
+    H, W = disp.shape[:2]
+    gx, gy = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    return cv2.remap(np.ascontiguousarray(img, np.float32), gx + disp[..., 0], gy + disp[..., 1],
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def align_subframes(images: np.ndarray, dome, method: str = "dis", ref_slot: int | None = None) -> np.ndarray:
+    """Subframes float32 (K, H, W, 3) resampled to the reference time (``method='none'``: unchanged)."""
+    if method == "none":
+        return images
+    if method not in METHODS:
+        raise ConfigError(f"flow.method: unknown method {method!r} (one of {', '.join(METHODS)})")
+    disp = subframe_flows(tracking_flows(images, dome, method, ref_slot), dome)
+    return np.stack([warp(images[k], disp[k]) if np.abs(disp[k]).max() > 0 else images[k]
+                     for k in range(len(images))]).astype(np.float32)
