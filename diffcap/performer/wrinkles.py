@@ -163,27 +163,40 @@ def fold_pattern(direction: np.ndarray, spacing_px: float, where: np.ndarray) ->
     import cv2
 
     H, W = direction.shape[:2]
-    theta = np.arctan2(direction[..., 1], direction[..., 0])
-    jj, ii = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    sel = np.flatnonzero(where)
+    out = np.zeros(H * W, np.float32)
+    if sel.size == 0:
+        return out.reshape(H, W)
+    dflat = direction.reshape(-1, 2)[sel]
+    theta = np.arctan2(dflat[:, 1], dflat[:, 0])
+    ii = (sel // W).astype(np.float32)
+    jj = (sel % W).astype(np.float32)
     rng = np.random.default_rng(0x3A1E)
     sig = 3.0 * spacing_px
     f = max(1, int(sig // 4))
     wob = rng.standard_normal((max(4, H // f), max(4, W // f))).astype(np.float32)
     wob = cv2.GaussianBlur(wob, (0, 0), max(sig / f, 0.5))
-    wob = cv2.resize(wob, (W, H), interpolation=cv2.INTER_CUBIC)
-    wob *= 1.5 / max(float(wob.std()), 1e-12)
-    acc = np.zeros((H, W), np.float32)
-    wsum = np.zeros((H, W), np.float32)
+    wob *= 1.5 / max(float(wob.std()), 1e-12)  # fixed per size: lines stay put from frame to frame
+    wob = cv2.resize(wob, (W, H), interpolation=cv2.INTER_CUBIC).reshape(-1)[sel]
+    acc = np.zeros(sel.size, np.float32)
+    wsum = np.zeros(sel.size, np.float32)
     for k in range(N_ORIENT):
         tk = np.pi * k / N_ORIENT
-        wk = np.clip(np.cos(2 * (theta - tk)), 0, None) ** 8
-        wk = np.where(where, wk, 0).astype(np.float32)
-        if not wk.any():
+        wk = np.clip(np.cos(2 * (theta - tk)), 0, None).astype(np.float32)
+        wk *= wk
+        wk *= wk
+        wk *= wk  # cos^8
+        on = wk > 1e-4
+        if not on.any():
             continue
-        ph = 2 * np.pi * (jj * np.cos(tk) + ii * np.sin(tk)) / spacing_px + wob
-        acc += wk * ((0.5 * (1 + np.cos(ph))) ** 4).astype(np.float32)
-        wsum += wk
-    return np.where(wsum > 0, acc / np.maximum(wsum, 1e-12), 0).astype(np.float32)
+        ph = 2 * np.pi * (jj[on] * np.cos(tk) + ii[on] * np.sin(tk)) / spacing_px + wob[on]
+        g = (0.5 * (1 + np.cos(ph))).astype(np.float32)
+        g *= g
+        g *= g  # groove profile ((1 + cos) / 2)^4
+        acc[on] += wk[on] * g
+        wsum[on] += wk[on]
+    out[sel] = np.where(wsum > 0, acc / np.maximum(wsum, 1e-12), 0)
+    return out.reshape(H, W)
 
 
 def wrinkle_fields(neutral: Mesh, mesh: Mesh, layers: SkinLayers, cfg: WrinkleConfig) -> WrinkleFields:
