@@ -1,0 +1,93 @@
+"""Full-on machine-vision views of a mesh, rendered with Mitsuba (a stand-in until the capture
+package's renderer is used; also the test scenes of the geometry stage).
+
+The full-on tracking subframe lights every LED of the dome, so a point of the face sees nearly
+uniform light from the front hemisphere. It is modelled here as a constant environment emitter
+(``constant``) with the ``direct`` integrator: for a Lambertian skin this is nearly noise-free at
+low spp (cosine-weighted BSDF sampling matches the integrand) and still has the occlusion
+shadows of a real dome. The caller sets the variant (``mitsuba_env.init("rgb")``).
+
+Textures: :func:`procedural_albedo` makes a skin-coloured albedo with multi-scale blotches and
+pores (what gives stereo its texture on a real face).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from ..core.structures import Mesh
+
+
+def procedural_albedo(size: int, seed: int = 0) -> np.ndarray:
+    """Skin-like albedo float32 (size, size, 3), linear RGB, UV image (row 0 at v = 1).
+
+    Multiplicative noise at feature sizes of 1/128 .. 1/8 of the atlas on a base of
+    (0.55, 0.38, 0.30); values stay in [0.05, 0.95].
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA1B]))
+    log = np.zeros((size, size), np.float64)
+    for cells, amp in ((8, 0.25), (32, 0.25), (128, 0.35), (size // 2, 0.2)):
+        c = max(2, min(int(cells), size))
+        noise = rng.standard_normal((c, c)).astype(np.float32)
+        log += amp * cv2.resize(noise, (size, size), interpolation=cv2.INTER_CUBIC)
+    base = np.array([0.55, 0.38, 0.30])
+    tint = 1.0 + 0.1 * rng.standard_normal(3)
+    alb = base * tint * np.exp(log)[..., None]
+    return np.clip(alb, 0.05, 0.95).astype(np.float32)
+
+
+def mitsuba_mesh(mesh: Mesh, albedo: np.ndarray, parts: Sequence[str] | None = ("skin",), name: str = "face"):
+    """A Mitsuba mesh (seams split, smooth normals of the unsplit mesh) with a diffuse albedo bitmap.
+
+    Args:
+        mesh: the mesh (world metres); parts: render parts to keep (None: every face).
+        albedo: float32 (H, W, 3) linear RGB UV image, row 0 at v = 1.
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    keep = [p for p in (parts or ()) if p in mesh.parts] or None
+    P, F, UV, N, _ = mesh.render_arrays(keep)
+    m = mi.Mesh(name, vertex_count=len(P), face_count=len(F), has_vertex_normals=True, has_vertex_texcoords=True)
+    p = mi.traverse(m)
+    p["vertex_positions"] = dr.ravel(mi.Point3f(np.ascontiguousarray(P.T)))
+    p["faces"] = dr.ravel(mi.Vector3u(np.ascontiguousarray(F.astype(np.uint32).T)))
+    p["vertex_normals"] = dr.ravel(mi.Normal3f(np.ascontiguousarray(N.T)))
+    uvm = np.stack([UV[:, 0], 1.0 - UV[:, 1]], axis=1).astype(np.float32)  # Mitsuba uv=(0,0) at row 0
+    p["vertex_texcoords"] = dr.ravel(mi.Point2f(np.ascontiguousarray(uvm.T)))
+    p.update()
+    m.set_bsdf(mi.load_dict({"type": "diffuse", "reflectance": {
+        "type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(albedo, np.float32)), "raw": True}}))
+    return m
+
+
+def render_views(mesh: Mesh, albedo: np.ndarray, cameras, *, spp: int = 16, radiance: float = 1.0,
+                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Render full-on views of ``mesh`` from stage cameras.
+
+    Args:
+        mesh: world-frame mesh; albedo: float32 (H, W, 3) texture.
+        cameras: sequence of :class:`~diffcap.stage.cameras.Camera` (V of them, equal sizes).
+        spp: samples per pixel; radiance: constant environment radiance.
+
+    Returns:
+        images float32 (V, H, W, 3) linear RGB (background 0) and masks float32 (V, H, W) coverage.
+    """
+    import mitsuba as mi
+
+    from ..stage.scene import sensor_dict
+
+    shape = mitsuba_mesh(mesh, albedo, parts=None)
+    imgs, masks = [], []
+    for k, cam in enumerate(cameras):
+        scene = mi.load_dict({
+            "type": "scene", "integrator": {"type": "direct", "hide_emitters": True},
+            "sensor": sensor_dict(cam, spp=spp, film={"pixel_format": "rgba"}),
+            "env": {"type": "constant", "radiance": {"type": "rgb", "value": [radiance] * 3}},
+            "face": shape}, optimize=False)
+        img = np.array(mi.render(scene, spp=spp, seed=seed * 7919 + k), np.float32)
+        imgs.append(img[..., :3])
+        masks.append(np.clip(img[..., 3], 0.0, 1.0))
+    return np.stack(imgs), np.stack(masks)
