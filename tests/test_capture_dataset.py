@@ -1,0 +1,175 @@
+"""The capture dataset: resume after SIGKILL is byte-identical, check catches damage, bad input,
+subframes at their own times."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from diffcap.core import exr
+
+ENV = dict(os.environ, DIFFCAP_NO_PROGRESS="1")
+
+
+def _cli(*args, check=False):
+    return subprocess.run([sys.executable, "-m", "diffcap", *map(str, args)], capture_output=True, text=True,
+                          env=ENV, check=check)
+
+
+class _Result:
+    def __init__(self, returncode, stderr):
+        self.returncode, self.stderr = returncode, stderr
+
+
+def _main(capsys, *args):
+    """The CLI in-process (saves the ~3 s import of a subprocess); stderr as the user sees it."""
+    from diffcap.cli import main
+
+    capsys.readouterr()
+    rc = main([str(a) for a in args])
+    return _Result(rc, capsys.readouterr().err)
+
+
+@pytest.fixture(scope="module")
+def performer_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("perf") / "run"
+    _cli("synth", "performer", "performer_tiny", "--out", out, "--seed", "0", "--frames", "3", check=True)
+    return out
+
+
+CAPTURE = ("capture_tiny", "--frames", "0:2", "--set", "static=true")
+
+
+@pytest.fixture(scope="module")
+def full_capture(performer_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("capA") / "cap"
+    r = _cli("synth", "capture", *CAPTURE, "--performer", performer_dir, "--out", out)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != "manifest.json"}
+
+
+def test_layout_and_channels(full_capture):
+    root = full_capture
+    sched = json.loads((root / "schedule.json").read_text())
+    assert len(sched) == 38
+    f0 = root / "frames" / "f0000"
+    hs = sorted((f0 / "hs" / "hs00").glob("*.exr"))
+    assert [p.stem for p in hs] == sorted(s["name"] for s in sched)
+    ch = exr.read_exr(hs[0])
+    for layer in ("rgb", "radiance", "diffuse", "specular"):
+        assert all(f"{layer}.{c}" in ch for c in "RGB")
+    rad = exr.layer(ch, "radiance")
+    assert np.allclose(rad, exr.layer(ch, "diffuse") + exr.layer(ch, "specular"), atol=1e-6)
+    meta = exr.read_metadata(hs[0])
+    assert meta["k"] == sched[0]["k"] and meta["analyzer_deg"] == 90.0 and meta["bit_depth"] == 12
+    gt = exr.read_exr(f0 / "gt" / "hs00.exr")
+    for name in ("alpha", "depth", "specular", "roughness", "part", "albedo.R", "normal.X", "position.Z", "uv.U"):
+        assert name in gt
+    man = json.loads((root / "manifest.json").read_text())
+    assert man["status"] == "complete" and man["frames"] == [0, 1]
+    assert "frames/f0001/mv/mv11.exr" in man["outputs"]
+
+
+def test_resume_after_sigkill_is_byte_identical(full_capture, performer_dir, tmp_path):
+    out = tmp_path / "capB"
+    cmd = [sys.executable, "-m", "diffcap", "synth", "capture", *CAPTURE, "--performer", str(performer_dir),
+           "--out", str(out)]
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    f1 = out / "frames" / "f0001"
+    t0 = time.time()
+    while time.time() - t0 < 120 and proc.poll() is None:
+        if f1.is_dir() and any(p.is_file() for p in f1.rglob("*")):
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (f1 / "frame.json").exists(), "the kill came too late to interrupt frame 1"
+    (f1 / "hs").mkdir(parents=True, exist_ok=True)
+    (f1 / "hs" / ".k00.abc.tmp.exr").write_bytes(b"half-written")    # what a killed writer leaves
+    r = _cli("synth", "check", out)
+    assert r.returncode == 1
+    r = subprocess.run(cmd, env=ENV, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    a, b = _files(full_capture), _files(out)
+    assert sorted(a) == sorted(b)
+    assert [k for k in a if a[k] != b[k]] == []
+    ma = json.loads((full_capture / "manifest.json").read_text())
+    mb = json.loads((out / "manifest.json").read_text())
+    assert ma["outputs"] == mb["outputs"]
+    assert _cli("synth", "check", out).returncode == 0
+
+
+def test_check_catches_corruption(full_capture, tmp_path, capsys):
+    c = tmp_path / "capC"
+    shutil.copytree(full_capture, c)
+    assert _main(capsys, "synth", "check", c).returncode == 0
+    bad = c / "frames" / "f0001" / "hs" / "hs00" / "k05_gx_lon.exr"
+    data = bytearray(bad.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    bad.write_bytes(bytes(data))
+    gone = c / "frames" / "f0000" / "gt" / "mv11.exr"
+    gone.unlink()
+    trunc = c / "calibration.yml"
+    trunc.write_text(trunc.read_text()[:50])
+    r = _main(capsys, "synth", "check", c)
+    assert r.returncode == 1
+    assert f"{bad}: checksum mismatch" in r.stderr
+    assert f"{gone}: missing" in r.stderr
+    assert "calibration.yml" in r.stderr
+    assert "3 problem(s)" in r.stderr or "problem(s)" in r.stderr
+
+
+def test_bad_input_is_one_line(performer_dir, tmp_path, full_capture, capsys):
+    r = _main(capsys, "synth", "capture", "capture_tiny", "--performer", tmp_path / "nope", "--out", tmp_path / "o")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "performer.json" in r.stderr
+    r = _main(capsys, "synth", "capture", "capture_tiny", "--performer", performer_dir, "--out", tmp_path / "o2",
+             "--frames", "0:9")
+    assert r.returncode == 2 and "frame" in r.stderr and r.stderr.count("\n") == 1
+    assert not (tmp_path / "o2" / "frames").exists()
+    r = _main(capsys, "synth", "capture", "capture_tiny", "--performer", performer_dir, "--out", full_capture,
+             "--frames", "0:2", "--set", "spp=3", "--set", "static=true")
+    assert r.returncode == 2 and "different config" in r.stderr
+    r = _main(capsys, "synth", "capture", "capture_tiny", "--performer", performer_dir, "--out", tmp_path / "o3",
+             "--set", "views.high_speed=['hs99']")
+    assert r.returncode == 2 and "hs99" in r.stderr
+    r = _main(capsys, "synth", "check", tmp_path / "missing")
+    assert r.returncode == 1
+
+
+def test_subframes_at_their_own_times(performer_dir):
+    """A moving subframe equals a static render at that subframe's time; static ones all equal."""
+    from diffcap.capture.content import performer_source
+    from diffcap.capture.fast import render_subframes
+    from diffcap.core import mitsuba_env
+    from diffcap.performer.run import PerformerRun
+    from diffcap.stage.dome import load_dome
+    from diffcap.stage.schedule import subframes
+
+    mitsuba_env.init("rgb")
+    dome = load_dome("fastage_small")
+    cam = dome.camera("hs00").scaled(48 / 4096)
+    src = performer_source(PerformerRun.open(performer_dir))
+    subs = [s for s in subframes(dome) if s.index in (0, 36)]
+    assert all(s.spec.pattern == "full" and s.spec.group == "both" for s in subs)
+    start = 1 / 24
+    moving = render_subframes(dome, cam, src, subs, frame_start=start, spp=2)
+    static = render_subframes(dome, cam, src, subs, frame_start=start, static=True, spp=2)
+    at36 = render_subframes(dome, cam, src, subs[1:], frame_start=start + subs[1].time_offset, static=True, spp=2)
+    n0, n36 = subs[0].name, subs[1].name
+    assert np.array_equal(static[n0], static[n36])
+    assert np.array_equal(moving[n0], static[n0])
+    assert np.array_equal(moving[n36], at36[n36])
+    assert np.abs(moving[n36] - moving[n0]).max() > 0.05 * moving[n0].max()   # the face moved in 39 ms
