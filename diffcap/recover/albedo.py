@@ -29,15 +29,19 @@ def albedo_from_full(D_full: np.ndarray, T_full: np.ndarray, eps: float = 1e-6) 
     return (D_full / np.maximum(T_full, eps)).astype(np.float32)
 
 
+def fresnel_sp(cos_i: np.ndarray, eta: float) -> tuple[np.ndarray, np.ndarray]:
+    """(R_s, R_p) Fresnel reflectances of a dielectric (outside index 1, inside ``eta`` > 1)."""
+    c = np.clip(cos_i, 0.0, 1.0)
+    ct = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
+    rs = (c - eta * ct) / np.maximum(c + eta * ct, 1e-12)
+    rp = (eta * c - ct) / np.maximum(eta * c + ct, 1e-12)
+    return rs * rs, rp * rp
+
+
 def fresnel_dielectric(cos_i: np.ndarray, eta: float) -> np.ndarray:
     """Unpolarized Fresnel reflectance of a dielectric interface (outside index 1, inside ``eta``)."""
-    c = np.clip(cos_i, 0.0, 1.0)
-    s2 = 1.0 - c * c
-    t2 = 1.0 - s2 / (eta * eta)
-    ct = np.sqrt(np.maximum(t2, 0.0))
-    rs = (c - eta * ct) / (c + eta * ct)
-    rp = (eta * c - ct) / (eta * c + ct)
-    return np.where(t2 <= 0, 1.0, 0.5 * (rs * rs + rp * rp))
+    Rs, Rp = fresnel_sp(cos_i, eta)
+    return 0.5 * (Rs + Rp)
 
 
 def ggx_d(cos_h: np.ndarray, alpha: float) -> np.ndarray:

@@ -29,14 +29,15 @@ class RecoveryConfig:
     """polarization group whose images are cross-polarized for the high-speed cameras"""
     parallel_group: str = "lon"
     """polarization group whose images are parallel-polarized"""
-    table_grid: int = 96
+    table_grid: int = 64
     """octahedral resolution of the dome response table"""
     led_model: str = "disk"
     """LED emission model of the response table: 'point' (isotropic) or 'disk' (cosine toward the centre)"""
     led_transmission: float = 0.5
     """fraction of an LED's radiant intensity its polarizer passes (ideal linear polarizer: 0.5)"""
     diffuse_fresnel: bool = True
-    """diffuse light crosses a smooth dielectric surface of IOR ``ior`` in and out (Mitsuba pplastic / capture.fast)"""
+    """diffuse light crosses a smooth dielectric surface of IOR ``ior`` in and out (Mitsuba pplastic / capture.fast),
+    with polarization-dependent transmission in (so the two groups' diffuse differ; separation corrects it)"""
     iterations: int = 8
     """fixed-point steps of the diffuse-normal inversion after the inverse-table start (0 = Ma et al.'s closed form)"""
     near_field: bool = True
@@ -49,7 +50,7 @@ class RecoveryConfig:
     """'specular', 'diffuse' (green channel) or 'blend' (specular where it is trusted, else diffuse)"""
     spec_min_wz: float = 0.25
     """specular normals are trusted where the reflected LED direction has w_z above this (away from the dome's rim)"""
-    spec_min_ratio: float = 0.02
+    spec_min_ratio: float = 0.03
     """... and where the specular full-on radiance exceeds this fraction of the diffuse"""
 
     def __post_init__(self):
@@ -67,12 +68,17 @@ class Context:
     response: nrm.DomeResponse
     radius: float
     L_eq: float
+    ratio: np.ndarray | None = None
 
     @staticmethod
     def build(dome, cfg: RecoveryConfig = RecoveryConfig()) -> "Context":
         resp = nrm.dome_response(dome, cfg.cross_group, cfg.table_grid, cfg.led_model,
                                  fresnel_ior=cfg.ior if cfg.diffuse_fresnel else None)
-        return Context(cfg, resp, float(dome.config.lights.radius), alb.equivalent_radiance(dome, cfg.parallel_group))
+        ratio = None
+        if cfg.diffuse_fresnel:
+            ratio = nrm.group_ratio(dome, cfg.cross_group, cfg.parallel_group, cfg.table_grid, cfg.led_model, cfg.ior)
+        return Context(cfg, resp, float(dome.config.lights.radius), alb.equivalent_radiance(dome, cfg.parallel_group),
+                       ratio)
 
 
 @dataclass(frozen=True)
@@ -105,8 +111,40 @@ def _smoothstep(x, a, b):
     return t * t * (3 - 2 * t)
 
 
+def analyzer_axes(camera, v: np.ndarray) -> np.ndarray | None:
+    """World-space analyzer transmission axes (M, 3) of ``camera`` for rays toward view directions v (M, 3).
+
+    The Stokes frame of docs/NOTATION.md / Mitsuba's ``stokes``: x = d x up (image +x for a
+    centred ray), y = (-d) x x (image up), axis = cos(theta) x + sin(theta) y. None if the camera
+    has no polarizer.
+    """
+    if camera.polarizer_deg is None:
+        return None
+    d = -np.asarray(v, np.float32)
+    up = -camera.R[1].astype(np.float32)  # world direction of image -y (up)
+    xs = nrm.normalize(np.cross(d, up[None, :]))
+    ys = np.cross(-d, xs)
+    th = np.radians(camera.polarizer_deg)
+    return (xs * np.float32(np.cos(th)) + ys * np.float32(np.sin(th))).astype(np.float32)
+
+
+def exit_transmission(n: np.ndarray, v: np.ndarray, ior: float, analyzer: np.ndarray | None) -> np.ndarray:
+    """Fresnel transmission out of the surface toward v (M,) seen through the analyzer, relative to t_depol.
+
+    Unpolarized: 1 - F. With an analyzer of axis a: T_p + (T_s - T_p) q, q = (a.s)^2 / |s|^2, s = n x v.
+    """
+    cos = np.einsum("mi,mi->m", n, v)
+    Rs, Rp = alb.fresnel_sp(cos, ior)
+    if analyzer is None:
+        return (1.0 - 0.5 * (Rs + Rp)).astype(np.float32)
+    so = np.cross(n, v)
+    s2 = np.einsum("mi,mi->m", so, so)
+    q = np.where(s2 > 1e-12, np.einsum("mi,mi->m", so, analyzer) ** 2 / np.maximum(s2, 1e-12), 0.5)
+    return ((1.0 - Rp) + (Rp - Rs) * q).astype(np.float32)
+
+
 def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: np.ndarray | None,
-                    ctx: Context) -> Recovered:
+                    ctx: Context, analyzer: np.ndarray | None = None) -> Recovered:
     """Recover albedo, specular intensity and normals at M points.
 
     Args:
@@ -115,6 +153,8 @@ def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: n
         v: float32 (M, 3) unit directions from the points to the camera centre.
         p: float32 (M, 3) point positions, metres (None: distant-light approximation, p = 0).
         ctx: :class:`Context`.
+        analyzer: float32 (M, 3) world analyzer axes (:func:`analyzer_axes`) for the polarized
+            Fresnel exit factor, or None (unpolarized exit factor).
     """
     cfg = ctx.cfg
     if cross.shape != parallel.shape or cross.ndim != 3 or cross.shape[0] != 7:
@@ -124,16 +164,22 @@ def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: n
         D *= np.float32(1.0 / cfg.led_transmission)
         S *= np.float32(1.0 / cfg.led_transmission)
     Dd = {name: D[i] for i, name in enumerate(PATTERNS)}
-    Sg = {name: S[i].mean(-1) for i, name in enumerate(PATTERNS)}
     pn = p if cfg.near_field else None
     nd = nrm.diffuse_normals(Dd, ctx.response, pn, cfg.iterations)  # (M, 3, 3)
+    if ctx.ratio is not None:
+        # the parallel group's diffuse differs from the cross group's by the ratio at the diffuse normal
+        r = nrm.lookup_table(ctx.ratio, nd[:, 1])  # (M, 7)
+        S = separate(cross * r.T[:, :, None], parallel, cfg.separation)[1]
+        if cfg.led_transmission != 1.0:
+            S *= np.float32(1.0 / cfg.led_transmission)
+    Sg = {name: S[i].mean(-1) for i, name in enumerate(PATTERNS)}
     ns, w = nrm.specular_normals(Sg, v, p, ctx.radius, near_field=cfg.near_field)
     # albedo per channel with its own normal
     M = D.shape[1]
     _, T = ctx.response.predict(nd.reshape(-1, 3), None if pn is None else np.repeat(pn, 3, axis=0))
     T = T.reshape(M, 3)
-    if cfg.diffuse_fresnel:  # Fresnel transmission out toward the camera
-        T = T * (1.0 - alb.fresnel_dielectric(np.einsum("mci,mi->mc", nd, v), cfg.ior)).astype(np.float32)
+    if cfg.diffuse_fresnel:  # Fresnel transmission out toward the camera, through the analyzer
+        T = T * np.stack([exit_transmission(nd[:, c], v, cfg.ior, analyzer) for c in range(3)], -1)
     rho = alb.albedo_from_full(D[0], T)
     dg = D[0].mean(-1)
     conf = (_smoothstep(w[:, 2], cfg.spec_min_wz, cfg.spec_min_wz + 0.15)

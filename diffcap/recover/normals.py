@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from ..stage.config import SubframeSpec
-from .albedo import fresnel_dielectric
+from .albedo import fresnel_sp
 from ..stage.schedule import led_intensities
 
 AXES_PAIRS = (("gx", "gxc"), ("gy", "gyc"), ("gz", "gzc"))
@@ -134,36 +134,42 @@ def lambert_response(dome, group: str, normals: np.ndarray, p: np.ndarray, led_m
     Args:
         normals: float (M, 3) unit normals; p: float (3,) or (M, 3) positions, metres.
         led_model: ``point`` (isotropic) or ``disk`` (one-sided, cosine emission toward the centre).
-        fresnel_ior: if given, weight each LED by the unpolarized Fresnel transmission 1 - F(n.omega)
-            into a dielectric of this IOR (diffuse under a smooth coat).
+        fresnel_ior: if given, weight each LED by its Fresnel transmission into a dielectric of this
+            IOR (diffuse under a smooth coat), for the LED's *polarized* light: T_p + (T_s - T_p) q
+            with q = (e'.s)^2, e' the LED's polarizer axis projected perpendicular to the ray and
+            s the normal of the plane of incidence (the capture's model). The two groups then
+            differ, which is what separation must undo (:func:`group_ratio`).
 
     Returns:
         pattern -> float64 (M,).
     """
-    out = {}
-    n = np.asarray(normals, np.float64)
-    p = np.broadcast_to(np.asarray(p, np.float64), n.shape)
-    for pat in patterns:
-        # gradient and full patterns light the same LEDs; only their drive differs
-        I = led_intensities(dome, SubframeSpec(pat, group))
-        sel = I > 0
-        L = dome.led_pos[sel]
-        acc = np.zeros(len(n))
-        for c0 in range(0, len(L), 64):
-            Lc = L[c0:c0 + 64]
-            d = Lc[None, :, :] - p[:, None, :]
-            d2 = np.einsum("mlk,mlk->ml", d, d)
-            inv = 1.0 / np.sqrt(d2)
-            cos = np.einsum("mlk,mk->ml", d, n) * inv
-            val = np.maximum(cos, 0.0) / d2
-            if fresnel_ior is not None:
-                val = val * (1.0 - fresnel_dielectric(cos, fresnel_ior))
-            if led_model == "disk":
-                ln = dome.led_normal[sel][c0:c0 + 64]
-                val = val * np.maximum(-np.einsum("mlk,lk->ml", d, ln) * inv, 0.0)
-            acc += val @ I[sel][c0:c0 + 64]
-        out[pat] = acc / math.pi
-    return out
+    n = np.asarray(normals, np.float32)
+    p = np.broadcast_to(np.asarray(p, np.float32), n.shape)
+    Wp = np.stack([led_intensities(dome, SubframeSpec(pat, group)) for pat in patterns], 1)  # (L, P)
+    sel = Wp.max(1) > 0
+    L, Wp, ln = dome.led_pos[sel].astype(np.float32), Wp[sel].astype(np.float32), dome.led_normal[sel].astype(np.float32)
+    ax = dome.led_pol_axis[sel].astype(np.float32)
+    acc = np.zeros((len(n), len(patterns)))
+    for c0 in range(0, len(L), 64):
+        d = L[None, c0:c0 + 64, :] - p[:, None, :]
+        d2 = np.einsum("mlk,mlk->ml", d, d)
+        inv = 1.0 / np.sqrt(d2)
+        cos = np.einsum("mlk,mk->ml", d, n) * inv
+        val = np.maximum(cos, 0.0) / d2
+        if fresnel_ior is not None:
+            l = d * inv[..., None]
+            e = ax[None, c0:c0 + 64, :]
+            ep = e - l * np.einsum("mlk,mlk->ml", l, e)[..., None]
+            sdir = np.cross(n[:, None, :], l)
+            q = np.einsum("mlk,mlk->ml", ep, sdir) ** 2 / np.maximum(
+                np.einsum("mlk,mlk->ml", ep, ep) * np.einsum("mlk,mlk->ml", sdir, sdir), 1e-12)
+            q = np.where(np.einsum("mlk,mlk->ml", sdir, sdir) > 1e-10, q, 0.5)
+            Rs, Rp = fresnel_sp(cos, fresnel_ior)
+            val = val * ((1.0 - Rp) + (Rp - Rs) * q)
+        if led_model == "disk":
+            val = val * np.maximum(-np.einsum("mlk,lk->ml", d, ln[c0:c0 + 64]) * inv, 0.0)
+        acc += (val @ Wp[c0:c0 + 64]).astype(np.float64)
+    return {pat: acc[:, i] / math.pi for i, pat in enumerate(patterns)}
 
 
 def _diff_and_full(resp: dict[str, np.ndarray]) -> np.ndarray:
@@ -188,6 +194,32 @@ def _cached_response(dome, group: str, grid: int, led_model: str, delta: float, 
     resp = DomeResponse(grid, table.reshape(grid, grid, 16).astype(np.float32),
                         float(dome.config.lights.radius), group, np.zeros((grid, grid, 3), np.float32))
     return DomeResponse(resp.grid, resp.table, resp.radius, group, _inverse_table(resp, n))
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_ratio(dome, cross: str, parallel: str, grid: int, led_model: str, fresnel_ior) -> np.ndarray:
+    j, i = np.meshgrid(np.arange(grid), np.arange(grid))
+    n = oct_decode(np.stack([(j + 0.5) / grid * 2 - 1, (i + 0.5) / grid * 2 - 1], -1).reshape(-1, 2))
+    pats = ("full", "gx", "gy", "gz", "gxc", "gyc", "gzc")
+    a = lambert_response(dome, cross, n, np.zeros(3), led_model, pats, fresnel_ior)
+    b = lambert_response(dome, parallel, n, np.zeros(3), led_model, pats, fresnel_ior)
+    r = np.stack([np.where(a[p] > 1e-9, b[p] / np.maximum(a[p], 1e-12), 1.0) for p in pats], -1)
+    return r.reshape(grid, grid, 7).astype(np.float32)
+
+
+def group_ratio(dome, cross: str, parallel: str, grid: int, led_model: str, fresnel_ior: float | None):
+    """float32 (G, G, 7) octahedral table of (parallel-group / cross-group) Lambertian diffuse per pattern.
+
+    With polarization-dependent Fresnel transmission the two groups' diffuse images differ by a
+    few percent at oblique light; ``parallel - ratio * cross`` then removes the diffuse exactly.
+    """
+    return _cached_ratio(dome, cross, parallel, int(grid), led_model, None if fresnel_ior is None else float(fresnel_ior))
+
+
+def lookup_table(table: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Bilinear values (M, C) of an octahedral (G, G, C) table at unit vectors (M, 3)."""
+    G = table.shape[0]
+    return _remap_points(table, (oct_encode(n) * 0.5 + 0.5) * G - 0.5)
 
 
 def _inverse_table(resp: "DomeResponse", grid_dirs: np.ndarray, iterations: int = 60) -> np.ndarray:

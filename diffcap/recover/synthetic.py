@@ -215,6 +215,63 @@ def photometric_specs(groups=("lat", "lon")) -> list[SubframeSpec]:
     return [SubframeSpec(p, g) for g in groups for p in PATTERNS]
 
 
+class PatternScene:
+    """A loaded scene (one ``shape`` dict entry + every LED as a point emitter) rendered under patterns.
+
+    Build once, then :meth:`render` any (K, L) weights and :meth:`translate` the shape between
+    renders (moving content) without reloading the 876 emitters.
+    """
+
+    def __init__(self, dome, camera, shape: dict):
+        import mitsuba as mi
+
+        from ..stage.scene import sensor_dict
+
+        _register()
+        self.dome = dome
+        self._K = None
+        self._shape = dict(shape)
+        self._base = {"type": "scene", "sensor": sensor_dict(camera, spp=1)}
+        for i in range(dome.n_leds):
+            self._base[f"led{i:04d}"] = {"type": "point", "position": dome.led_pos[i].tolist(),
+                                         "intensity": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
+        self._scene = None
+        self._mi = mi
+
+    def _load(self, K: int):
+        mi = self._mi
+        d = _center_sampler(dict(self._base, integrator={"type": "diffcap_patterns", "patterns": K}))
+        d["sensor"] = dict(d["sensor"])
+        d.update(self._shape)
+        self._scene = mi.load_dict(d, optimize=False)
+        self._K = K
+        self._params = mi.traverse(self._scene)
+        pos = np.array([_point_pos(e) for e in self._scene.emitters()])
+        self._order = _match_leds(pos, self.dome.led_pos)
+        self._T0 = {k: np.array(self._params[k].matrix, np.float64).reshape(4, 4) for k in self._params.keys()
+                    if k.endswith("to_world") and k.split(".")[0] in self._shape}
+
+    def translate(self, offset) -> None:
+        """Move every shape by ``offset`` (metres) from its initial placement."""
+        if self._scene is None:
+            raise RuntimeError("render once before translating")
+        mi = self._mi
+        for k, T0 in self._T0.items():
+            M = T0.copy()
+            M[:3, 3] += np.asarray(offset, np.float64)
+            self._params[k] = mi.Transform4f(M.tolist())
+        self._params.update()
+
+    def render(self, W: np.ndarray) -> np.ndarray:
+        """float32 (K, H, W, 3) images under the pattern weights W float32 (K, L)."""
+        K = int(W.shape[0])
+        if self._scene is None or K != self._K:
+            self._load(K)
+        self._scene.integrator().set_weights(W[:, self._order])
+        img = np.array(self._mi.render(self._scene, spp=1))
+        return np.ascontiguousarray(img[..., 3:3 + 3 * K].reshape(img.shape[0], img.shape[1], K, 3).transpose(2, 0, 1, 3))
+
+
 def render_patterns(dome, camera, shape: dict, W: np.ndarray) -> np.ndarray:
     """Render a scene (one ``shape`` dict entry, e.g. a sphere or ``mitsuba_mesh``) under K patterns.
 
@@ -227,34 +284,15 @@ def render_patterns(dome, camera, shape: dict, W: np.ndarray) -> np.ndarray:
     Returns:
         float32 (K, H, W, 3) linear radiance images.
     """
-    import mitsuba as mi
-
-    from ..stage.scene import sensor_dict
-
-    _register()
-    K = int(W.shape[0])
-    scene = _center_sampler({"type": "scene", "integrator": {"type": "diffcap_patterns", "patterns": K},
-                             "sensor": sensor_dict(camera, spp=1)})
-    scene.update(shape)
-    for i in range(dome.n_leds):
-        scene[f"led{i:04d}"] = {"type": "point", "position": dome.led_pos[i].tolist(),
-                                 "intensity": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
-    sc = mi.load_dict(scene, optimize=False)
-    integ = sc.integrator()
-    # emitters_dr() follows scene.emitters() order; map each to its LED index by position
-    pos = np.array([np.array(e.get_shape().bbox().center()) if e.get_shape() else _point_pos(e) for e in sc.emitters()])
-    order = _match_leds(pos, dome.led_pos)
-    integ.set_weights(W[:, order])
-    img = np.array(mi.render(sc, spp=1))
-    return np.ascontiguousarray(img[..., 3:3 + 3 * K].reshape(img.shape[0], img.shape[1], K, 3).transpose(2, 0, 1, 3))
+    return PatternScene(dome, camera, shape).render(W)
 
 
 def _point_pos(e):
     import mitsuba as mi
 
-    p = mi.traverse(e)["position"] if "position" in mi.traverse(e).keys() else None
-    if p is not None:
-        return np.array(p).ravel()[:3]
+    params = mi.traverse(e)
+    if "position" in params.keys():
+        return np.array(params["position"]).ravel()[:3]
     return np.array(e.world_transform().translation()).ravel()[:3]
 
 
@@ -277,22 +315,23 @@ def render_buffers(camera, shape: dict) -> dict[str, np.ndarray]:
     """Ground-truth buffers from Mitsuba's ``aov`` integrator, one ray through each pixel centre.
 
     Returns ``{"normal": float32 (H, W, 3) world shading normal, "position": (H, W, 3) metres,
-    "uv": (H, W, 2) in the OBJ convention (v up), "mask": float32 (H, W) 1 where the ray hits}``.
+    "uv": (H, W, 2) in the OBJ convention (v up), "mask": float32 (H, W) 1 where the ray hits,
+    "albedo": (H, W, 3) the BSDF's diffuse reflectance}``.
     """
     import mitsuba as mi
 
     from ..stage.scene import sensor_dict
 
     scene = _center_sampler({"type": "scene", "sensor": sensor_dict(camera, spp=1),
-                             "integrator": {"type": "aov", "aovs": "nn:sh_normal,pos:position,uv:uv,dd:depth"}})
+                             "integrator": {"type": "aov", "aovs": "nn:sh_normal,pos:position,uv:uv,dd:depth,al:albedo"}})
     scene.update(shape)
     img = np.array(mi.render(mi.load_dict(scene, optimize=False), spp=1))
-    nn, pos, uv, dd = img[..., 0:3], img[..., 3:6], img[..., 6:8], img[..., 8]
+    nn, pos, uv, dd, al = img[..., 0:3], img[..., 3:6], img[..., 6:8], img[..., 8], img[..., 9:12]
     mask = (dd > 0).astype(np.float32)
     n = nn / np.maximum(np.linalg.norm(nn, axis=-1, keepdims=True), 1e-12)
     uvo = np.stack([uv[..., 0], 1.0 - uv[..., 1]], -1) * mask[..., None]
     return {"normal": (n * mask[..., None]).astype(np.float32), "position": pos.astype(np.float32),
-            "uv": uvo.astype(np.float32), "mask": mask}
+            "uv": uvo.astype(np.float32), "mask": mask, "albedo": al.astype(np.float32)}
 
 
 def compose(diffuse: np.ndarray, specular: np.ndarray, t_depol: float = 0.5, t_led: float = 1.0

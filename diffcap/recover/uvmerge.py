@@ -28,7 +28,7 @@ from ..core.structures import Mesh
 from ..performer.geomap import uv_raster
 from ..performer.raster import dilate, rasterize
 from . import tangent as tan
-from .core import Context, recover_samples
+from .core import Context, analyzer_axes, recover_samples
 from .normals import normalize
 
 
@@ -255,7 +255,8 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
                 continue
             s = sel[on]
             w = wgt[on]
-            rec = recover_samples(sample_stack(cross, xy[on]), sample_stack(par, xy[on]), v[on], surf.position[s], ctx)
+            rec = recover_samples(sample_stack(cross, xy[on]), sample_stack(par, xy[on]), v[on], surf.position[s], ctx,
+                                  analyzer_axes(cam, v[on]) if ctx.cfg.diffuse_fresnel else None)
             acc["w"][s] += w
             acc["alb"][s] += w[:, None] * rec.albedo
             acc["spec"][s] += w * rec.specular

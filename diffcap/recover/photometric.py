@@ -1,0 +1,350 @@
+"""The photometric pipeline: a capture folder -> per-frame UV maps (and per-camera image maps).
+
+Input: a capture written by ``diffcap synth capture`` (diffcap/capture/dataset.py layout:
+``calibration.yml``, ``schedule.json``, ``dome.toml``, ``performer.json``,
+``frames/fNNNN/hs/<camera>/<subframe>.exr``, ``frames/fNNNN/gt/<camera>.exr``) or a user's own
+captures in the same layout. Geometry: the performer's ground-truth mesh at the machine-vision
+slot of each frame (``performer.json`` names the performer run), or a folder of recovered
+meshes (``geometry/fNNNN.ply``-style, see :func:`load_geometry`).
+
+Output (``diffcap recover photometric CAPTURE --out DIR``)::
+
+    DIR/config.toml, manifest.json      the run folder (resolved config, versions, checksums)
+    DIR/frames/fNNNN/maps.exr           albedo.R/G/B, specular, normal.X/Y/Z (object space),
+                                        normal_tangent.X/Y/Z (Mitsuba normalmap, OpenGL Y+),
+                                        normal_specular.X/Y/Z, normal_diffuse_r/g/b.X/Y/Z, weight, views
+    DIR/frames/fNNNN/views/<cam>.exr    image-space estimates of each high-speed camera:
+                                        albedo, specular, normal_diffuse_r/g/b, normal_specular,
+                                        normal, spec_conf, diffuse_full, specular_full, mask
+    DIR/previews/fNNNN.png              albedo | specular | object normal | tangent normal
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..core import exr
+from ..core.errors import InputError
+from ..core.preview import auto_exposure, colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
+from ..stage.cameras import read_calibration
+from ..stage.schedule import subframes
+from . import flow as flw
+from .core import Context, RecoveryConfig, analyzer_axes, recover_samples
+from .uvmerge import MergeConfig, UVMaps, depth_view, merge_uv, texel_layout
+from .views import ViewCapture, check_view, pattern_stacks
+
+
+@dataclass(frozen=True)
+class FlowConfig:
+    """Subframe alignment (``[flow]`` table)."""
+
+    method: str = "none"
+    """'none', 'dis', 'deepflow' or 'tvl1' (diffcap.recover.flow)"""
+
+
+@dataclass(frozen=True)
+class PhotometricConfig:
+    """A photometric recovery run (an ``eval/photometric_*.toml`` preset)."""
+
+    description: str = ""
+    """one line saying what the preset is for"""
+    layer: str = "rgb"
+    """image layer of the subframe EXRs: 'rgb' (what the camera recorded) or 'radiance' (noise-free)"""
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    """the per-sample math"""
+    merge: MergeConfig = field(default_factory=MergeConfig)
+    """the UV merge"""
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    """subframe alignment"""
+    image_maps: bool = True
+    """also write the per-camera image-space estimates (needed by ``diffcap validate``)"""
+
+
+# ----------------------------------------------------------------------------- reading a capture
+class CaptureFolder:
+    """Read access to a capture folder (layout in the module docstring)."""
+
+    def __init__(self, root: str | os.PathLike):
+        from ..stage.config import DomeConfig
+        from ..stage.dome import Dome
+        from ..stage.schedule import validate_schedule
+        from ..core.config import from_dict, load_toml
+
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise InputError(f"{self.root}: capture folder not found")
+        self.dome = Dome(from_dict(DomeConfig, load_toml(self.root / "dome.toml"), where=str(self.root / "dome.toml")))
+        validate_schedule(self.dome)
+        self.cameras = {c.name: c for c in read_calibration(self.root / "calibration.yml")}
+        self.hs = [c for c in self.cameras.values() if c.kind == "high_speed"]
+        if not self.hs:
+            raise InputError(f"{self.root / 'calibration.yml'}: no high-speed cameras")
+        try:
+            man = json.loads((self.root / "manifest.json").read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{self.root / 'manifest.json'}: missing or unreadable ({exc})") from None
+        self.frames = [int(f) for f in man.get("frames", [])]
+        self._check_schedule()
+
+    def _check_schedule(self):
+        p = self.root / "schedule.json"
+        try:
+            sched = json.loads(p.read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{p}: missing or unreadable ({exc})") from None
+        mine = subframes(self.dome)
+        if len(sched) != len(mine) or any(s["name"] != m.name for s, m in zip(sched, mine)):
+            raise InputError(f"{p}: schedule does not match dome.toml's ({len(sched)} vs {len(mine)} subframes)")
+
+    def frame_dir(self, f: int) -> Path:
+        return self.root / "frames" / f"f{int(f):04d}"
+
+    def view(self, f: int, camera, layer: str = "rgb") -> ViewCapture:
+        """All K subframes of one high-speed camera (float32 (K, H, W, 3)); missing/bad files raise InputError."""
+        d = self.frame_dir(f) / "hs" / camera.name
+        imgs = []
+        for s in subframes(self.dome):
+            p = d / f"{s.name}.exr"
+            if not p.is_file():
+                raise InputError(f"{p}: missing subframe {s.index} ({s.spec.pattern}, {s.spec.group}) of camera {camera.name}")
+            a = exr.read_layers(p, {layer: "RGB"}, shape=(camera.height, camera.width))[layer]
+            imgs.append(a)
+        v = ViewCapture(camera, np.stack(imgs).astype(np.float32), source=str(d))
+        check_view(v, self.dome)
+        return v
+
+    def components(self, f: int, camera, pattern: str, group: str) -> tuple[np.ndarray, np.ndarray]:
+        """(diffuse, specular) float32 (H, W, 3) ground-truth parts of a subframe (capture written with components)."""
+        from .views import slots_of
+
+        k = slots_of(self.dome, pattern, group)[0]
+        s = subframes(self.dome)[k]
+        p = self.frame_dir(f) / "hs" / camera.name / f"{s.name}.exr"
+        L = exr.read_layers(p, {"diffuse": "RGB", "specular": "RGB"})
+        return L["diffuse"], L["specular"]
+
+    def gt(self, f: int, camera) -> dict[str, np.ndarray]:
+        """Ground-truth buffers of one camera (alpha, albedo, specular, normal, position, depth, part ...)."""
+        p = self.frame_dir(f) / "gt" / f"{camera.name}.exr"
+        ch = exr.read_exr(p)
+        out = {}
+        for name, comps in (("alpha", None), ("albedo", "RGB"), ("specular", None), ("roughness", None),
+                            ("normal", "XYZ"), ("geo_normal", "XYZ"), ("position", "XYZ"), ("depth", None), ("part", None)):
+            a = exr.layer(ch, name, comps, source=p)
+            out[name] = a[..., 0] if a.shape[-1] == 1 else a
+        return out
+
+    def performer(self):
+        from ..performer.run import PerformerRun
+
+        p = self.root / "performer.json"
+        try:
+            info = json.loads(p.read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{p}: missing or unreadable ({exc})") from None
+        return PerformerRun.open(info["performer_dir"])
+
+    def frame_time(self, f: int) -> float:
+        """Time of frame f's machine-vision slot (when its geometry is captured), seconds."""
+        slot = self.dome.config.timing.machine_vision_slot
+        return f * self.dome.frame_period + subframes(self.dome)[slot].time_offset
+
+
+def load_geometry(capture: CaptureFolder, f: int, geometry: str | os.PathLike | None, run=None):
+    """The frame's mesh: ground truth from the performer (``geometry=None``) or ``geometry/fNNNN.ply``.
+
+    A recovered mesh must have the performer's topology (same vertex count); its positions
+    replace the ground truth's, UVs and parts are kept.
+    """
+    run = run or capture.performer()
+    mesh = run.mesh_at(capture.frame_time(f))
+    if geometry is None:
+        return mesh
+    g = Path(geometry)
+    cands = [g / f"f{f:04d}.ply", g / "frames" / f"f{f:04d}" / "mesh.ply", g / f"f{f:04d}.npz"]
+    for p in cands:
+        if p.is_file():
+            if p.suffix == ".npz":
+                pos = np.load(p)["positions"]
+            else:
+                import trimesh
+
+                tm = trimesh.load(p, process=False)
+                pos = np.asarray(tm.vertices)
+                vid = getattr(tm, "metadata", {}).get("_ply_raw", {}).get("vertex", {}).get("data", None)
+                if vid is not None and "vid" in vid.dtype.names:
+                    full = np.zeros_like(mesh.positions)
+                    full[np.asarray(vid["vid"], np.int64)] = pos
+                    pos = full
+            if pos.shape != mesh.positions.shape:
+                raise InputError(f"{p}: {pos.shape[0]} vertices, the performer mesh has {mesh.positions.shape[0]}")
+            return mesh.with_positions(np.asarray(pos, np.float32))
+    raise InputError(f"{g}: no geometry for frame {f} (looked for {', '.join(c.name for c in cands)})")
+
+
+# ----------------------------------------------------------------------------- recovery
+def view_stacks(view: ViewCapture, dome, cfg: PhotometricConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(cross, parallel) (7, H, W, 3) of a view, after optional flow alignment."""
+    imgs = flw.align_subframes(view.images, dome, cfg.flow.method)
+    return pattern_stacks(imgs, dome, cfg.recovery.cross_group, cfg.recovery.parallel_group, view.source)
+
+
+def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.ndarray, mask: np.ndarray,
+                  ctx: Context) -> dict[str, np.ndarray]:
+    """Image-space estimates of one camera.
+
+    Args:
+        cross, parallel: float32 (7, H, W, 3); position: float32 (H, W, 3) surface points
+            (metres); mask: bool (H, W) pixels to recover.
+
+    Returns:
+        name -> float32 (H, W[, C]) maps (zero outside the mask): albedo, specular, normal,
+        normal_specular, normal_diffuse_r/g/b, spec_conf, diffuse_full, specular_full, mask.
+    """
+    H, W = mask.shape
+    m = mask.ravel()
+    v = -camera.pixel_rays().reshape(-1, 3)[m].astype(np.float32)
+    rec = recover_samples(cross.reshape(7, -1, 3)[:, m], parallel.reshape(7, -1, 3)[:, m], v,
+                          position.reshape(-1, 3)[m].astype(np.float32), ctx, analyzer_axes(camera, v))
+
+    def img(vals):
+        out = np.zeros((H * W,) + vals.shape[1:], np.float32)
+        out[m] = vals
+        return out.reshape((H, W) + vals.shape[1:])
+
+    out = {"albedo": img(rec.albedo), "specular": img(rec.specular), "normal": img(rec.normal),
+           "normal_specular": img(rec.normal_specular), "spec_conf": img(rec.spec_conf),
+           "diffuse_full": img(rec.diffuse_full), "specular_full": img(rec.specular_full),
+           "mask": mask.astype(np.float32)}
+    for c, ch in enumerate("rgb"):
+        out[f"normal_diffuse_{ch}"] = img(rec.normal_diffuse[:, c])
+    return out
+
+
+def image_components():
+    """EXR component names of the image-space and UV layers."""
+    comps = {k: "XYZ" for k in ("normal", "normal_specular", "normal_tangent", "normal_diffuse_r",
+                                 "normal_diffuse_g", "normal_diffuse_b")}
+    comps.update({"albedo": "RGB", "diffuse_full": "RGB", "specular_full": "RGB"})
+    return comps
+
+
+def uv_layers(maps: UVMaps) -> dict[str, np.ndarray]:
+    """EXR layers of merged maps (see module docstring)."""
+    out = {"albedo": maps.albedo, "specular": maps.specular, "normal": maps.normal,
+           "normal_tangent": maps.normal_tangent, "normal_specular": maps.normal_specular,
+           "weight": maps.weight, "views": maps.views.astype(np.float32)}
+    for c, ch in enumerate("rgb"):
+        out[f"normal_diffuse_{ch}"] = np.ascontiguousarray(maps.normal_diffuse[:, :, c])
+    return out
+
+
+def read_uv_maps(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read a ``maps.exr`` written by :func:`run_photometric` into layer -> array."""
+    ch = exr.read_exr(path)
+    comps = image_components()
+    out = {}
+    for name in ("albedo", "specular", "normal", "normal_tangent", "normal_specular", "weight", "views",
+                 "normal_diffuse_r", "normal_diffuse_g", "normal_diffuse_b"):
+        a = exr.layer(ch, name, comps.get(name), source=path)
+        out[name] = a[..., 0] if a.shape[-1] == 1 else a
+    return out
+
+
+def preview_maps(maps: UVMaps) -> np.ndarray:
+    """uint8 contact sheet: albedo | specular | object normal | tangent normal."""
+    m = maps.weight > 0
+    alb = linear_to_srgb8(maps.albedo)
+    spec = colormap8(maps.specular, 0.0, max(1.5, float(np.percentile(maps.specular[m], 99))) if m.any() else 1.0)
+    spec[~m] = 0
+    return contact_sheet([alb, spec, normals_to_rgb8(maps.normal, m), normals_to_rgb8(maps.normal_tangent, m)], cols=4)
+
+
+def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: Context, layout=None, mesh=None,
+                  progress=None) -> tuple[UVMaps, dict[str, dict[str, np.ndarray]]]:
+    """Recover one frame: (merged UV maps, {camera: image-space maps} if ``cfg.image_maps``)."""
+    views, images = [], {}
+    for cam in capture.hs:
+        v = capture.view(f, cam, cfg.layer)
+        cross, par = view_stacks(v, capture.dome, cfg)
+        views.append((cam, cross, par))
+    if mesh is None:
+        mesh = load_geometry(capture, f, None)
+    if layout is None:
+        layout = texel_layout(mesh, cfg.merge.size, cfg.merge.parts)
+    dvs = [depth_view(cam, mesh, cfg.merge) for cam, _, _ in views]
+    maps = merge_uv(views, mesh, layout, ctx, cfg.merge, depth_views=dvs, progress=progress)
+    if cfg.image_maps:
+        for (cam, cross, par) in views:
+            pos, mask = surface_image(cam, mesh)
+            images[cam.name] = recover_image(cam, cross, par, pos, mask, ctx)
+    return maps, images
+
+
+def surface_image(camera, mesh) -> tuple[np.ndarray, np.ndarray]:
+    """(position float32 (H, W, 3), mask bool (H, W)) of the mesh seen through each pixel centre.
+
+    Ray-plane intersection with the z-buffered triangle (performer.raster, depth test), exact for
+    the geometry given (ground truth or recovered).
+    """
+    from ..performer.raster import rasterize
+    from .uvmerge import project
+
+    xy, z = project(camera, mesh.positions)
+    F = mesh.faces[(z[mesh.faces] > 1e-3).all(1)]
+    r = rasterize(xy[F], camera.height, camera.width, depth=-z[F])
+    mask = r.tri >= 0
+    P = mesh.positions.astype(np.float64)
+    tri = F[np.maximum(r.tri, 0)]
+    a, b, c = P[tri[..., 0]], P[tri[..., 1]], P[tri[..., 2]]
+    n = np.cross(b - a, c - a)
+    d = camera.pixel_rays()
+    C = camera.center
+    den = np.einsum("hwi,hwi->hw", n, d)
+    t = np.einsum("hwi,hwi->hw", n, a - C) / np.where(np.abs(den) < 1e-12, 1e-12, den)
+    pos = (C + t[..., None] * d).astype(np.float32)
+    pos[~mask] = 0
+    return pos, mask
+
+
+def write_frame(out: Path, f: int, maps: UVMaps, images: dict) -> None:
+    """Write a frame's maps.exr, views/<cam>.exr and preview."""
+    d = out / "frames" / f"f{f:04d}"
+    comps = image_components()
+    exr.write_exr(d / "maps.exr", uv_layers(maps), components=comps, metadata={"frame": f})
+    for cam, im in images.items():
+        exr.write_exr(d / "views" / f"{cam}.exr", im, components=comps, metadata={"frame": f, "camera": cam})
+    write_png(out / "previews" / f"f{f:04d}.png", preview_maps(maps))
+
+
+def run_photometric(capture_dir, out, cfg: PhotometricConfig, frames=None, geometry=None, preset: str = ""):
+    """``diffcap recover photometric``: every requested frame, with a progress bar; returns the RunFolder."""
+    from ..core.config import to_dict
+    from ..core.runfolder import RunFolder, progress
+
+    cap = CaptureFolder(capture_dir)
+    frames = list(frames) if frames is not None else cap.frames
+    bad = [f for f in frames if f not in cap.frames]
+    if bad:
+        raise InputError(f"{cap.root}: frame(s) {bad} not in the capture (has {cap.frames})")
+    out = Path(out)
+    run = RunFolder(out, "recover.photometric", to_dict(cfg), inputs={"calibration": cap.root / "calibration.yml"},
+                    extra={"capture": str(cap.root.resolve()), "frames": frames, "preset": preset,
+                           "geometry": str(geometry) if geometry else "ground truth (performer)"})
+    ctx = Context.build(cap.dome, cfg.recovery)
+    perf = cap.performer()
+    layout = None
+    with progress(total=len(frames), desc=f"recover {cap.root.name}", unit="frame") as bar:
+        for f in frames:
+            mesh = load_geometry(cap, f, geometry, perf)
+            if layout is None:
+                layout = texel_layout(mesh, cfg.merge.size, cfg.merge.parts)
+            maps, images = recover_frame(cap, f, cfg, ctx, layout=layout, mesh=mesh)
+            write_frame(out, f, maps, images)
+            bar.update(1)
+    run.finish()
+    return run

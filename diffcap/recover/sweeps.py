@@ -1,0 +1,201 @@
+"""Sweeps that explain the recovery errors, on small noise-free sphere renders (``synthetic``).
+
+Each sweep renders a sphere of known albedo/specular in the dome (point LEDs, the cross/parallel
+analyzer model of :func:`synthetic.compose`), recovers it in image space with the exact surface
+points and reports the errors against the rendered truth:
+
+- ``roughness``: specular-normal error and specular-intensity bias vs the GGX alpha (the
+  reference lobe of the intensity normalization stays at ``alpha_ref``);
+- ``dome_radius``: diffuse/specular normal and albedo errors vs the dome radius, with and without
+  the near-field correction (distant-light assumption error grows as p/R);
+- ``motion``: a textured sphere moving during the 1/24 s interval, errors with no alignment and
+  with optical-flow alignment to the reference slot;
+- ``view_angle`` is computed from the real capture in :mod:`validate` (errors binned by n.v).
+
+Mitsuba must be initialised (``mitsuba_env.init("rgb")``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import synthetic as sy
+from .core import Context, RecoveryConfig
+from .normals import angle_deg
+from .photometric import recover_image
+
+SYNTH_RECOVERY = RecoveryConfig(led_model="point", led_transmission=1.0, diffuse_fresnel=False)
+"""recovery settings matching ``synthetic``'s renders (point LEDs, no LED polarizer loss, Lambertian diffuse)"""
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """Which sweeps ``diffcap validate`` runs and at what size (``[sweeps]`` table)."""
+
+    enabled: tuple[str, ...] = ("roughness", "dome_radius", "motion")
+    """sweeps to run ('roughness', 'dome_radius', 'motion'); empty: none"""
+    camera_scale: float = 0.03125
+    """high-speed camera scale of the sweep renders (1/32: 128 x 72 pixels)"""
+    roughness: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.45)
+    """GGX alphas of the roughness sweep"""
+    dome_radius: tuple[float, ...] = (0.8, 1.2, 1.6, 2.4, 4.0)
+    """dome radii (metres) of the radius sweep"""
+    speeds: tuple[float, ...] = (0.0, 0.15, 0.3)
+    """head speeds (m/s, along +x) of the motion sweep"""
+    flow_methods: tuple[str, ...] = ("none", "dis")
+    """alignment methods compared in the motion sweep"""
+    dome: str = "fastage"
+    """dome preset of the sweeps"""
+
+
+def sphere_errors(dome, camera, mat: sy.Material, cfg: RecoveryConfig = SYNTH_RECOVERY, radius: float = 0.1,
+                  rendered=None) -> dict[str, float]:
+    """Render (or reuse ``rendered``) a static sphere, recover it, return error statistics."""
+    r = rendered if rendered is not None else sy.render_view(dome, camera, radius, mat)
+    ctx = Context.build(dome, cfg)
+    mask = r["mask"] > 0.5
+    est = recover_image(camera, r["cross"], r["parallel"], r["position"], mask, ctx)
+    return image_errors(est, r["normal"], mask, albedo=np.asarray(mat.albedo, np.float32), specular=mat.specular)
+
+
+def _stats(x: np.ndarray) -> dict[str, float]:
+    if x.size == 0:
+        return {"mean": float("nan"), "median": float("nan"), "p95": float("nan"), "n": 0}
+    return {"mean": float(x.mean()), "median": float(np.median(x)), "p95": float(np.percentile(x, 95)), "n": int(x.size)}
+
+
+def image_errors(est: dict, gt_normal: np.ndarray, mask: np.ndarray, albedo=None, specular=None,
+                 spec_conf_min: float = 0.5) -> dict:
+    """Angular (degrees) and relative errors of image-space estimates against truth on ``mask``."""
+    m = mask & (est["mask"] > 0)
+    out = {}
+    for ch in "rgb":
+        out[f"diffuse_normal_{ch}_deg"] = _stats(angle_deg(est[f"normal_diffuse_{ch}"][m], gt_normal[m]))
+    ms = m & (est["spec_conf"] > spec_conf_min)
+    out["specular_normal_deg"] = _stats(angle_deg(est["normal_specular"][ms], gt_normal[ms]))
+    out["specular_trusted_fraction"] = float(ms.sum() / max(m.sum(), 1))
+    out["normal_deg"] = _stats(angle_deg(est["normal"][m], gt_normal[m]))
+    if albedo is not None:
+        a = np.broadcast_to(np.asarray(albedo, np.float32), est["albedo"].shape)[m]
+        rel = est["albedo"][m] / np.maximum(a, 1e-6) - 1.0
+        out["albedo_rel"] = {c: {**_stats(np.abs(rel[:, i])), "bias": float(rel[:, i].mean())} for i, c in enumerate("RGB")}
+    if specular is not None:
+        s = np.broadcast_to(np.asarray(specular, np.float32), est["specular"].shape)[ms]
+        rel = est["specular"][ms] / np.maximum(s, 1e-6) - 1.0
+        out["specular_rel"] = {**_stats(np.abs(rel)), "bias": float(rel.mean()) if rel.size else float("nan")}
+    return out
+
+
+def roughness_sweep(dome, camera, alphas) -> list[dict]:
+    """Errors vs GGX alpha (albedo 0.5 grey-ish sphere, rho_s = 1)."""
+    rows = []
+    for a in alphas:
+        e = sphere_errors(dome, camera, sy.Material(roughness=float(a)))
+        rows.append({"alpha": float(a), **e})
+    return rows
+
+
+def radius_sweep(dome_preset: str, camera_scale: float, radii) -> list[dict]:
+    """Errors vs dome radius, near-field correction on and off (same render for both)."""
+    from ..stage.dome import load_dome
+
+    rows = []
+    for R in radii:
+        dome = load_dome(dome_preset, {"lights": {"radius": float(R)}})
+        cam = dome.cameras_of("high_speed")[0].scaled(camera_scale)
+        mat = sy.Material(roughness=0.15)
+        r = sy.render_view(dome, cam, 0.1, mat)
+        for nf in (True, False):
+            e = sphere_errors(dome, cam, mat, replace(SYNTH_RECOVERY, near_field=nf), rendered=r)
+            rows.append({"radius_m": float(R), "near_field": nf, **e})
+    return rows
+
+
+def noise_texture(size: int = 256, seed: int = 0) -> np.ndarray:
+    """float32 (size, 2 size, 3) smooth random albedo in [0.25, 0.75] (trackable by optical flow)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    base = rng.random((size // 8, size // 4, 3)).astype(np.float32)
+    t = cv2.resize(base, (2 * size, size), interpolation=cv2.INTER_CUBIC)
+    return np.clip(0.25 + 0.5 * t, 0.05, 0.95).astype(np.float32)
+
+
+def render_moving(dome, camera, mat: sy.Material, velocity, radius: float = 0.1) -> dict:
+    """Every subframe of a sphere moving at ``velocity`` (m/s): images (K, H, W, 3) + truth at slot 0's time."""
+    from ..stage.config import SubframeSpec
+    from ..stage.schedule import subframes
+
+    subs = subframes(dome)
+    ref_t = subs[dome.config.timing.machine_vision_slot].time_offset
+    dif, spe = sy.bsdf_dicts(mat)
+    sh = lambda b: {"obj": {"type": "sphere", "radius": radius, "center": [0.0, 0.0, 0.0], "bsdf": b}}
+    scenes = [sy.PatternScene(dome, camera, sh(dif))] + ([sy.PatternScene(dome, camera, sh(spe))] if mat.specular > 0 else [])
+    v = np.asarray(velocity, np.float64)
+    cg, pg = "lat", "lon"
+    imgs = []
+    for s in subs:
+        groups = [s.spec.group] if s.spec.group != "both" else [cg, pg]
+        # weights: diffuse of every lit group through the analyzer (t_depol), specular of the parallel group
+        Wd = sy.pattern_weights(dome, [SubframeSpec(s.spec.pattern, g) for g in groups]).sum(0, keepdims=True)
+        Ws = sy.pattern_weights(dome, [SubframeSpec(s.spec.pattern, pg)]) if pg in groups else 0.0 * Wd
+        img = 0.0
+        for sc, Wk, f in zip(scenes, (Wd, Ws), (0.5, 1.0)):
+            sc.render(Wk[:1] * 0) if sc._scene is None else None
+            sc.translate(v * (s.time_offset - ref_t))
+            img = img + f * sc.render(Wk)[0]
+        imgs.append(np.asarray(img, np.float32))
+    truth = sy.render_buffers(camera, {"obj": {"type": "sphere", "radius": radius, "center": [0.0, 0.0, 0.0], "bsdf": dif}})
+    return {"images": np.stack(imgs), **truth}
+
+
+def motion_errors(dome, camera, rendered: dict, mat: sy.Material, method: str) -> dict:
+    """Image-space errors of a moving render after alignment ``method``."""
+    import cv2
+
+    from .flow import align_subframes
+    from .views import pattern_stacks
+
+    imgs = align_subframes(rendered["images"], dome, method)
+    cross, par = pattern_stacks(imgs, dome)
+    ctx = Context.build(dome, SYNTH_RECOVERY)
+    mask = rendered["mask"] > 0.5
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    est = recover_image(camera, cross, par, rendered["position"], mask, ctx)
+    e = image_errors(est, rendered["normal"], inner, albedo=rendered["albedo"], specular=mat.specular)
+    return e
+
+
+def motion_sweep(dome, camera, speeds, methods) -> list[dict]:
+    """Errors vs head speed with each alignment method (textured sphere, rho_s = 1, alpha 0.2)."""
+    mat = sy.Material(albedo=noise_texture(), roughness=0.2)
+    rows = []
+    for sp in speeds:
+        r = render_moving(dome, camera, mat, (float(sp), 0.0, 0.0))
+        for m in methods:
+            rows.append({"speed_m_s": float(sp), "flow": m, **motion_errors(dome, camera, r, mat, m)})
+    return rows
+
+
+def run_sweeps(cfg: SweepConfig, progress=None) -> dict[str, list[dict]]:
+    """Run the enabled sweeps; returns name -> rows."""
+    from ..stage.dome import load_dome
+
+    dome = load_dome(cfg.dome)
+    cam = dome.cameras_of("high_speed")[0].scaled(cfg.camera_scale)
+    out = {}
+    for name in cfg.enabled:
+        if name == "roughness":
+            out[name] = roughness_sweep(dome, cam, cfg.roughness)
+        elif name == "dome_radius":
+            out[name] = radius_sweep(cfg.dome, cfg.camera_scale, cfg.dome_radius)
+        elif name == "motion":
+            out[name] = motion_sweep(dome, cam, cfg.speeds, cfg.flow_methods)
+        else:
+            from ..core.errors import ConfigError
+
+            raise ConfigError(f"sweeps.enabled: unknown sweep {name!r} (roughness, dome_radius, motion)")
+        if progress is not None:
+            progress(1)
+    return out
