@@ -1,0 +1,216 @@
+"""Benchmark of the capture renderers (prints numbers; not a test).
+
+(a) naive: one ``mi.render`` per lighting pattern with Mitsuba's own polarization (polarizer
+    sheets in front of the lit LEDs, stokes + volpath, a polarized variant) = the reference
+    renderer at a given spp;
+(b) fast: diffcap.capture.fast, one pass for all patterns (static) or one pass per pattern
+    (subframes at their own times).
+Both against a high-spp reference render of the same scene (relative RMSE over the pixels fully
+covered by the face/sphere, luminance, mono_polarized by default), same machine. The speed
+ratio is taken at equal or lower RMSE: the naive spp needed to reach the fast renderer's RMSE
+(measured if one of the tried spp reaches it, else extrapolated with RMSE ~ spp^-1/2).
+
+Then the per-frame cost (all views, all subframes) of the capture presets, estimated from
+measured per-view pass times (a full default-size frame is too slow for this 2-core box).
+
+    .venv/bin/python benchmarks/bench_capture.py [--performer DIR] [--width 64] [--quick]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+
+def _timeit(fn, repeat=3):
+    fn()  # warm-up (JIT compile)
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts)), out
+
+
+def rel_rmse(x, ref, m):
+    return float(np.sqrt(np.mean((x[m] - ref[m]) ** 2)) / np.mean(ref[m]))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--performer", default=None, help="performer run folder (default: a grey sphere)")
+    ap.add_argument("--dome", default="fastage_small")
+    ap.add_argument("--width", type=int, default=64, help="high-speed camera width in pixels")
+    ap.add_argument("--variant", default="mono_polarized", choices=("mono_polarized", "polarized"))
+    ap.add_argument("--truth-spp", type=int, default=8192)
+    ap.add_argument("--quick", action="store_true", help="fewer spp settings, lower truth spp")
+    args = ap.parse_args(argv)
+
+    from diffcap.capture.content import content_at, performer_source, sphere_content
+    from diffcap.capture.materials import SurfaceMaterial
+    from diffcap.core import mitsuba_env
+    from diffcap.stage.dome import load_dome
+    from diffcap.stage.schedule import subframes
+
+    dome = load_dome(args.dome)
+    cam = dome.camera("hs00").scaled(args.width / 4096)
+    if args.performer:
+        from diffcap.performer.run import PerformerRun
+
+        content = content_at(performer_source(PerformerRun.open(args.performer)), 0.0)
+        what = f"head ({args.performer})"
+    else:
+        content = sphere_content(SurfaceMaterial(albedo=(0.6, 0.45, 0.35), specular=1.0, roughness=0.25))
+        what = "sphere r=0.1 m"
+    subs = subframes(dome)
+    specs = [s.spec for s in subs]
+    uniq = list(dict.fromkeys((s.pattern, s.group) for s in specs))
+    probe = [s for s in specs if (s.pattern, s.group) in {("full", "lon"), ("gx", "lat"), ("gzc", "lon")}]
+    probe = list({(s.pattern, s.group): s for s in probe}.values())
+    truth_spp = 4096 if args.quick else args.truth_spp
+    print(f"scene: {what}, dome {args.dome} ({dome.n_leds} LEDs), camera hs00 {cam.width}x{cam.height}, "
+          f"{len(subs)} subframes / {len(uniq)} distinct conditions; reference variant {args.variant}")
+
+    # ---- fast
+    mi = mitsuba_env.init("rgb")
+    from diffcap.capture.fast import FastRenderer
+    from diffcap.capture.reference import luminance
+
+    print(f"fast renderer variant: {mi.variant()}")
+    fast = {}
+    r = FastRenderer(dome, cam, content, spp=1)
+    gt = r.render([], gt=True)["gt"]
+    mask = (gt["alpha"] > 0.999) & (gt["part"] >= 1)
+    fast_spps = (1, 4, 16) if args.quick else (1, 2, 4, 8, 16)
+    for spp in fast_spps:
+        r.spp = spp
+        t_all, res = _timeit(lambda: r.render(specs))
+        t_one, _ = _timeit(lambda: r.render([probe[0]]))
+        fast[spp] = (t_all, t_one, {k: luminance(res["diffuse"][k] + res["specular"][k]) for k in
+                                    [(s.pattern, s.group) for s in probe]})
+
+    # ---- naive + truth
+    mi_p = mitsuba_env.init(args.variant)
+    from diffcap.capture.reference import render_reference
+
+    def ref_img(sp, spp, seed):
+        out = render_reference(dome, cam, content, sp, spp=spp, seed=seed)["image"]
+        return out[..., 0] if out.shape[-1] == 1 else luminance(out)
+
+    def render_only_time(sp, spp):
+        """Seconds of mi.render alone on an already loaded scene (naive's lower bound)."""
+        from diffcap.capture.content import shape_entries
+        from diffcap.stage.scene import build_scene
+        from diffcap.stage.schedule import led_intensities
+
+        d = build_scene(dome, cam, led_intensities(dome, sp), shape_entries(content), reference=True,
+                        integrator={"type": "stokes", "nested": {"type": "volpath", "max_depth": 2}}, spp=spp)
+        scene = mi_p.load_dict(d, optimize=False)
+        t, _ = _timeit(lambda: np.asarray(mi_p.render(scene, spp=spp, seed=3)), repeat=2)
+        return t
+
+    t0 = time.perf_counter()
+    truth = {(s.pattern, s.group): ref_img(s, truth_spp, 12345) for s in probe}
+    print(f"truth: reference at {truth_spp} spp ({time.perf_counter() - t0:.1f} s for {len(probe)} patterns)")
+    naive = {}
+    naive_spps = (16, 64, 256) if args.quick else (16, 64, 256, 1024)
+    for spp in naive_spps:
+        ts, errs = [], []
+        for s in probe:
+            t, img = _timeit(lambda: ref_img(s, spp, 1), repeat=1)
+            ts.append(t)
+            errs.append(rel_rmse(img, truth[(s.pattern, s.group)], mask))
+        naive[spp] = (float(np.mean(ts)), float(np.mean(errs)), render_only_time(probe[0], spp))
+    # the truth's own noise (it inflates every RMSE below by about this much in quadrature)
+    truth_noise = naive[naive_spps[-1]][1] * math.sqrt(naive_spps[-1] / truth_spp)
+
+    print("\n(a) naive mi.render per pattern (reference renderer)")
+    print(f"{'spp':>6} {'s/pattern':>10} {'(render only)':>14} {'relRMSE':>8}")
+    for spp, (t, e, t_r) in naive.items():
+        print(f"{spp:>6} {t:>10.3f} {t_r:>14.3f} {e:>8.4f}")
+    print(f"\n(b) fast renderer: {len(subs)} subframes of a frame ({len(uniq)} conditions) in one pass / one condition per pass")
+    print(f"{'spp':>6} {'s/pattern(all)':>15} {'s/pattern(1)':>13} {'relRMSE':>8}")
+    rows = []
+    for spp, (t_all, t_one, imgs) in fast.items():
+        e = float(np.mean([rel_rmse(imgs[k], truth[k], mask) for k in imgs]))
+        rows.append((spp, t_all / len(subs), t_one, e))
+        print(f"{spp:>6} {t_all / len(subs):>15.4f} {t_one:>13.4f} {e:>8.4f}")
+    print(f"(truth noise estimate: relRMSE {truth_noise:.4f}; fast errors near it are truth-limited)")
+
+    print("\nspeed ratio at equal or lower RMSE (naive time / fast time, per pattern image):")
+    s_n = np.array(list(naive)), np.array([v[1] for v in naive.values()]), np.array([v[2] for v in naive.values()])
+    print("  (naive timed by mi.render alone on a loaded scene, its most favourable count; loading a scene per")
+    print("   pattern, as the capture has to, adds the difference between the two naive columns above)")
+    for spp, t_all, t_one, e in rows:
+        ok = [(sp, t) for sp, t, en in zip(*[s_n[0], s_n[2], s_n[1]]) if en <= e]
+        e_n = np.sqrt(np.maximum(s_n[1] ** 2 - truth_noise ** 2, 1e-12))  # noise of naive alone
+        e_f = math.sqrt(max(e ** 2 - truth_noise ** 2, 1e-12))
+        if ok:
+            sp, t = ok[0]
+            how = f"measured: naive {sp} spp reaches it"
+        else:
+            sp = float(s_n[0][-1] * (e_n[-1] / e_f) ** 2)
+            t = float(s_n[2][-1] * sp / s_n[0][-1])
+            how = f"extrapolated: naive needs ~{sp:.0f} spp"
+        print(f"  fast {spp:>2} spp (relRMSE {e:.4f}): x{t / t_all:8.1f} (static, all patterns per pass), "
+              f"x{t / t_one:7.1f} (one pattern per pass); {how}")
+
+    # ---- per-frame cost of the presets
+    mitsuba_env.init("rgb")
+    print("\nper-frame cost (all views, all subframes; subframes at their own times), fast renderer:")
+    for preset in ("capture_tiny", "capture_default"):
+        frame_cost(preset, args.performer, content if not args.performer else None)
+
+
+def frame_cost(preset, performer_dir, fallback_content):
+    """Estimate one frame of a preset from timed passes of one camera of each kind."""
+    from diffcap.capture.cli import load_capture_config
+    from diffcap.capture.content import content_at, performer_source
+    from diffcap.capture.dataset import select_views
+    from diffcap.capture.fast import FastRenderer
+    from diffcap.stage.dome import load_dome
+    from diffcap.stage.schedule import subframes
+
+    cfg = load_capture_config(preset)
+    dome = load_dome(cfg.dome)
+    mv, hs = select_views(dome, cfg)
+    subs = subframes(dome)
+    if performer_dir:
+        from diffcap.performer.run import PerformerRun
+
+        src = performer_source(PerformerRun.open(performer_dir))
+    else:
+        src = fallback_content
+    c0 = content_at(src, 0.0)
+    r = FastRenderer(dome, (hs or mv)[0], c0, spp=cfg.spp)
+    t_hs = t_mv = t_gt = t_upd = 0.0
+    t_hs_all = 0.0
+    if hs:
+        r.camera = hs[0]
+        t_hs, _ = _timeit(lambda: r.render([subs[1].spec]), repeat=2)
+        t_hs_all, _ = _timeit(lambda: r.render([s.spec for s in subs]), repeat=1)
+        t_gt, _ = _timeit(lambda: r.render([], gt=True), repeat=2)
+    if mv:
+        r.camera = mv[0]
+        t_mv, _ = _timeit(lambda: r.render([subs[0].spec]), repeat=2)
+    if performer_dir:
+        ts = []
+        for k in range(4):
+            t = time.perf_counter()
+            r.set_content(content_at(src, (k + 1) / 912))
+            ts.append(time.perf_counter() - t)
+        t_upd = float(np.median(ts))
+    n = len(subs)
+    total = n * (t_upd + len(hs) * t_hs) + len(mv) * t_mv + (len(hs) + len(mv)) * t_gt
+    static = len(hs) * t_hs_all + len(mv) * t_mv + (len(hs) + len(mv)) * t_gt  # one pass per view
+    print(f"  {preset}: {len(hs)} HS {hs[0].width if hs else 0}x{hs[0].height if hs else 0}, {len(mv)} MV "
+          f"{mv[0].width if mv else 0}x{mv[0].height if mv else 0}, {cfg.spp} spp, {dome.n_leds} LEDs: "
+          f"HS pass {t_hs:.3f} s (all {n} subframes: {t_hs_all:.3f} s), MV pass {t_mv:.3f} s, GT pass {t_gt:.3f} s, scene update {t_upd:.3f} s "
+          f"-> ~{total:.1f} s per frame with motion ({n} x (update + {len(hs)} HS) + {len(mv)} MV + GT), "
+          f"static mode ~{static:.1f} s (estimated from per-view timings)")
+
+
+if __name__ == "__main__":
+    main()
