@@ -1,0 +1,129 @@
+"""Loss terms of Sec. 5 (Eqs. 6-10, 12-13, 15-16, 18), one function per network.
+
+Conventions: ``l1`` is the mean absolute difference; ``l2`` is the paper's ||.||_2 taken per
+sample as a root-mean-square (sqrt(mean of squares + 1e-8), averaged over the batch), which keeps
+terms on the scale of the data; masks select geometry-map texels on the mesh. Every function
+returns a dict of *unweighted* terms; :func:`weighted_total` applies :class:`LossWeights`.
+
+Two departures from the printed equations, where they cannot mean what they say:
+- Eq. 8 reconstructs I^{t,j} from (Z_e^{t,j}, Z_v^{s,i}), which carries view i; we use
+  (Z_e^{t,i}, Z_v^{t,j}) (expression swapped across views), the swap that can reconstruct I^{t,j}.
+- Eq. 12 compares Z_g^{t,a} with Z_g^{s,a} for both L_geo and L_pos; following Fig. 8 ("same
+  geometry latent for the same expression, same pose latent for the same pose") we use
+  L_geo = l2(Z_g^{t,a}, Z_g^{t,b}) and L_pos = l2(Z_p^{t,a}, Z_p^{s,a}); L_cro mirrors Eq. 8.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .nets import kl_divergence, reparameterize
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Balancing weights (the paper omits them; these defaults are ours)."""
+
+    rec: float = 1.0
+    """Reconstruction (L_rec) of every VAE."""
+    cyc: float = 0.1
+    """Cycled-latent consistency (L_cyc)."""
+    exp: float = 0.5
+    """Expression latent agreement across views (L_exp)."""
+    view: float = 0.5
+    """View latent agreement across frames (L_view)."""
+    geo: float = 0.5
+    """Geometry latent agreement across augmentations (L_geo)."""
+    pos: float = 0.5
+    """Pose latent agreement across close frames (L_pos)."""
+    cro: float = 1.0
+    """Cross reconstructions (L_cro, expression and geometry)."""
+    kl: float = 1e-3
+    """KL divergence of every VAE latent to N(0, I)."""
+    map: float = 1.0
+    """Latent mapping (L_map)."""
+    e2e: float = 1.0
+    """Stage 3: geometry / textures decoded from mapped latents vs truth."""
+    render: float = 0.0
+    """Stage 3: differentiable-render L1 against the crops (0 = off)."""
+
+
+TERM_WEIGHT = {"rec": "rec", "cyc": "cyc", "exp": "exp", "view": "view", "geo": "geo", "pos": "pos",
+               "cro": "cro", "kl": "kl", "map": "map", "e2e": "e2e", "render": "render"}
+
+
+def l1(a, b):
+    return (a - b).abs().mean()
+
+
+def l2(a, b, mask=None):
+    d2 = (a - b) ** 2
+    if mask is not None:
+        d2 = d2 * mask
+        n = mask.flatten(1).sum(1).clamp_min(1.0) * (a.shape[1] if a.ndim == 4 else 1)
+        ms = d2.flatten(1).sum(1) / n
+    else:
+        ms = d2.flatten(1).mean(1)
+    return torch.sqrt(ms + 1e-8).mean()
+
+
+def weighted_total(terms: dict[str, torch.Tensor], w: LossWeights) -> torch.Tensor:
+    """Sum of terms, each scaled by the weight named by its prefix (``"tex.rec"`` -> ``w.rec``)."""
+    total = 0.0
+    for k, v in terms.items():
+        total = total + getattr(w, TERM_WEIGHT[k.split(".")[-1]]) * v
+    return total
+
+
+def expression_terms(vae, I_ti, I_tj, I_si, sample: bool = True) -> dict[str, torch.Tensor]:
+    """Eqs. 6-10 + KL for a triplet of crops (B, 3, S, S): frame t views i, j; frame s view i."""
+    enc = [vae.encode(x) for x in (I_ti, I_tj, I_si)]
+    ze = [reparameterize(*e["exp"], sample) for e in enc]
+    zv = [reparameterize(*e["view"], sample) for e in enc]
+    imgs = (I_ti, I_tj, I_si)
+    rec = [vae.decode(ze[k], zv[k]) for k in range(3)]
+    cyc = 0.0
+    for k in range(3):
+        e2 = vae.encode(rec[k])
+        cyc = cyc + l2(e2["exp"][0], enc[k]["exp"][0]) + l2(e2["view"][0], enc[k]["view"][0])
+    cro = (l1(vae.decode(ze[0], zv[2]), I_ti) + l1(vae.decode(ze[0], zv[1]), I_tj)
+           + l1(vae.decode(ze[2], zv[0]), I_si))
+    kl = sum(kl_divergence(*e["exp"]) + kl_divergence(*e["view"]) for e in enc) / 3
+    return {"expr.rec": sum(l1(r, x) for r, x in zip(rec, imgs)) / 3, "expr.cyc": cyc / 3,
+            "expr.exp": l2(enc[0]["exp"][0], enc[1]["exp"][0]), "expr.view": l2(enc[0]["view"][0], enc[2]["view"][0]),
+            "expr.cro": cro / 3, "expr.kl": kl}
+
+
+def geometry_terms(vae, G_ta, G_tb, G_sa, M_t, M_s, sample: bool = True) -> dict[str, torch.Tensor]:
+    """Eqs. 12-13 + KL: frame t under augmentations a, b and close frame s under a, (B, 3, G, G);
+    masks M_t, M_s (B, 1, G, G)."""
+    enc = [vae.encode(x) for x in (G_ta, G_tb, G_sa)]
+    zg = [reparameterize(*e["geo"], sample) for e in enc]
+    zp = [reparameterize(*e["pose"], sample) for e in enc]
+    maps, masks = (G_ta, G_tb, G_sa), (M_t, M_t, M_s)
+    rec = [vae.decode(zg[k], zp[k]) for k in range(3)]
+    cyc = 0.0
+    for k in range(3):
+        e2 = vae.encode(rec[k] * masks[k])
+        cyc = cyc + l2(e2["geo"][0], enc[k]["geo"][0]) + l2(e2["pose"][0], enc[k]["pose"][0])
+    cro = (l2(vae.decode(zg[0], zp[2]), G_ta, M_t) + l2(vae.decode(zg[0], zp[1]), G_tb, M_t)
+           + l2(vae.decode(zg[2], zp[0]), G_sa, M_s))
+    kl = sum(kl_divergence(*e["geo"]) + kl_divergence(*e["pose"]) for e in enc) / 3
+    return {"geom.rec": sum(l2(r, x, m) for r, x, m in zip(rec, maps, masks)) / 3, "geom.cyc": cyc / 3,
+            "geom.geo": l2(enc[0]["geo"][0], enc[1]["geo"][0]), "geom.pos": l2(enc[0]["pose"][0], enc[2]["pose"][0]),
+            "geom.cro": cro / 3, "geom.kl": kl}
+
+
+def texture_terms(vae, T, sample: bool = True) -> dict[str, torch.Tensor]:
+    """Eqs. 14-16 + KL for stacks (B, 7, T, T)."""
+    mu, lv = vae.encode(T)["tex"]
+    rec = vae.decode(reparameterize(mu, lv, sample))
+    mu2 = vae.encode(rec)["tex"][0]
+    return {"tex.rec": l1(rec, T), "tex.cyc": l2(mu2, mu), "tex.kl": kl_divergence(mu, lv)}
+
+
+def mapping_terms(mapping, ze, zg, zt) -> dict[str, torch.Tensor]:
+    """Eq. 18: mapped latents vs encoded ones (B, D)."""
+    pg, pt = mapping(ze)
+    return {"map.map": l2(pg, zg) + l2(pt, zt)}

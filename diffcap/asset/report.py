@@ -1,0 +1,116 @@
+"""Held-out metrics, reconstruction previews and loss plots of a training run.
+
+Metrics (test split, un-augmented):
+- ``geo_rmse_vae``: RMSE over mesh texels and xyz of the geometry VAE's reconstruction
+  D_g(E_g(G)) vs G, normalised [-1, 1] units (``data.GeometryNorm``).
+- ``geo_rmse_infer``: the same for Eq. 19 from every view's crop, D_g(M_e(E_e(I))) with the
+  canonical pose; ``geo_rmse_infer_mm`` in millimetres.
+- ``geo_rmse_mean_shape``: the baseline predicting the mean training geometry map for every frame.
+- ``tex_l1_vae`` / ``tex_l1_infer`` / ``tex_l1_neutral``: mean absolute error of the 7-channel stack
+  (VAE reconstruction, Eq. 19 from the crops, and the neutral-texture baseline).
+- ``expr_l1``: expression VAE reconstruction L1 of the test crops (scaled units).
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..core import preview
+
+
+def _rmse(a, b, m):
+    d2 = ((a - b) ** 2 * m).sum()
+    return float(torch.sqrt(d2 / (m.sum() * a.shape[1]).clamp_min(1)))
+
+
+@torch.no_grad()
+def evaluate(model, data, dev) -> dict[str, float]:
+    idx = data.test_idx or data.train_idx
+    G, M, T = data.geometry[idx].to(dev), data.geometry_mask[idx].to(dev), data.textures[idx].to(dev)
+    eg = model.geom.encode(G)
+    G_vae = model.geom.decode(eg["geo"][0], eg["pose"][0])
+    T_vae = model.tex.decode(model.tex.encode(T)["tex"][0])
+    mean_shape = data.geometry[data.train_idx].mean(0, keepdim=True).to(dev)
+    V = len(data.views)
+    g_inf, t_inf, e_l1 = [], [], []
+    for v in range(V):
+        I = data.images[idx, v].to(dev)
+        Gi, _, Ti = model.infer(I)
+        g_inf.append(_rmse(Gi, G, M))
+        t_inf.append(float((Ti - T).abs().mean()))
+        e = model.expr.encode(I)
+        e_l1.append(float((model.expr.decode(e["exp"][0], e["view"][0]) - I).abs().mean()))
+    out = {"geo_rmse_vae": _rmse(G_vae, G, M), "geo_rmse_infer": float(np.mean(g_inf)),
+           "geo_rmse_mean_shape": _rmse(mean_shape.expand_as(G), G, M),
+           "tex_l1_vae": float((T_vae - T).abs().mean()), "tex_l1_infer": float(np.mean(t_inf)),
+           "tex_l1_neutral": float((model.tex.neutral[None] - T).abs().mean()), "expr_l1": float(np.mean(e_l1))}
+    out["geo_rmse_infer_mm"] = out["geo_rmse_infer"] * data.norm.scale * 1000.0
+    return out
+
+
+def _to8(x: torch.Tensor, kind: str) -> np.ndarray:
+    a = x.detach().cpu().float().permute(1, 2, 0).numpy()
+    if kind == "img":
+        return preview.linear_to_srgb8(a, 1.0)
+    if kind == "geo":
+        return preview.normals_to_rgb8(np.clip(a, -1, 1))
+    return preview.linear_to_srgb8(np.clip(a, 0, 1), 1.0)
+
+
+@torch.no_grad()
+def save_previews(model, data, dev, path: Path, n: int = 3) -> Path:
+    """Rows of [crop | expression recon | true geometry | inferred geometry | true albedo | inferred albedo]."""
+    idx = (data.test_idx or data.train_idx)[:n]
+    tiles = []
+    for k in idx:
+        I = data.images[k, 0:1].to(dev)
+        e = model.expr.encode(I)
+        rec = model.expr.decode(e["exp"][0], e["view"][0])
+        Gi, _, Ti = model.infer(I)
+        size = data.images.shape[-1]
+
+        def fit(img8):
+            import cv2
+
+            return cv2.resize(img8, (size, size), interpolation=cv2.INTER_NEAREST)
+
+        tiles += [_to8(I[0] / 2, "img"), _to8(rec[0] / 2, "img"), fit(_to8(data.geometry[k], "geo")),
+                  fit(_to8(Gi[0], "geo")), fit(_to8(data.textures[k, :3], "tex")), fit(_to8(Ti[0, :3], "tex"))]
+    return preview.write_png(path, preview.contact_sheet(tiles, 6))
+
+
+def plot_run(out: Path) -> None:
+    """``losses.png`` from metrics.csv and ``eval.png`` from eval.csv (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for name, ylog in (("metrics", True), ("eval", True)):
+        p = Path(out) / f"{name}.csv"
+        if not p.is_file():
+            continue
+        with open(p, newline="") as f:
+            rows = list(csv.DictReader(f))
+        if not rows:
+            continue
+        cols = [c for c in rows[0] if c not in ("step", "stage", "samples_per_s") and any(r[c] for r in rows)]
+        fig, ax = plt.subplots(figsize=(9, 5))
+        for c in cols:
+            pts = [(int(r["step"]), float(r[c])) for r in rows if r[c] not in ("", None)]
+            if pts:
+                ax.plot(*zip(*pts), label=c, lw=1)
+        if ylog:
+            ax.set_yscale("log")
+        ax.set_xlabel("step")
+        ax.legend(fontsize=6, ncol=3)
+        ax.set_title(f"{name}.csv")
+        fig.tight_layout()
+        from ..core.atomic import atomic_path
+
+        with atomic_path(Path(out) / ("losses.png" if name == "metrics" else "eval.png")) as tmp:
+            fig.savefig(tmp, dpi=90)
+        plt.close(fig)

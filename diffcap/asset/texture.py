@@ -1,0 +1,55 @@
+"""Texture VAE (Sec. 5.3): 7-channel texture stack -> Z_tex -> wrinkle maps W; T = W + N (Eq. 14).
+
+Stacks are (B, 7, T, T) float32: albedo (linear RGB) 3, tangent-space normal 3, specular 1
+(``diffcap.dataset.layout.TEXTURE_CHANNELS``). At inference W is upsampled bilinearly and added
+to the full-resolution neutral textures (:func:`compose_full`).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .nets import Decoder, Encoder, GaussianHead, NetConfig
+
+N_CHANNELS = 7
+
+
+class TextureVAE(nn.Module):
+    """E_tex and D_tex with the neutral stack as a buffer.
+
+    Args:
+        size: stack side T; z_tex: latent size; net: layer widths;
+        neutral: float32 (7, T, T) neutral stack at training resolution (saved with the model).
+    """
+
+    def __init__(self, size: int, z_tex: int, net: NetConfig, neutral: torch.Tensor | None = None):
+        super().__init__()
+        self.enc = Encoder(N_CHANNELS, size, net.enc_channels)
+        self.head = GaussianHead(self.enc.out_features, {"tex": z_tex})
+        self.dec = Decoder(z_tex, N_CHANNELS, size, net.dec_channels)
+        self.register_buffer("neutral", neutral if neutral is not None else torch.zeros(N_CHANNELS, size, size))
+
+    def encode(self, tex: torch.Tensor) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+        """(B, 7, T, T) -> {"tex": (mu, logvar)}."""
+        return self.head(self.enc(tex))
+
+    def wrinkles(self, z: torch.Tensor) -> torch.Tensor:
+        """Z_tex (B, D) -> wrinkle maps W (B, 7, T, T)."""
+        return self.dec(z)
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """Z_tex -> reconstructed stack W + N (B, 7, T, T)."""
+        return self.wrinkles(z) + self.neutral
+
+
+def compose_full(w: torch.Tensor, neutral_full: torch.Tensor) -> torch.Tensor:
+    """Wrinkle maps (B, 7, T, T) upsampled to the neutral's size and added: (B, 7, H, W).
+
+    ``neutral_full`` is (7, H, W). Normals are renormalised to unit length.
+    """
+    h, wd = neutral_full.shape[-2:]
+    up = F.interpolate(w, size=(h, wd), mode="bilinear", align_corners=False)
+    out = up + neutral_full
+    n = F.normalize(out[:, 3:6], dim=1, eps=1e-8)
+    return torch.cat([out[:, :3], n, out[:, 6:]], dim=1)

@@ -1,0 +1,430 @@
+"""Staged training of the asset (Sec. 5.5), readable top to bottom.
+
+Stage 1: the three VAEs, each on its own losses (their parameters are disjoint, so one Adam over
+all three is the same as three separate runs). Stage 2: VAEs frozen, M_e on L_map. Stage 3:
+expression VAE frozen; geometry, texture and M_e fine-tuned jointly on L_G + L_T + L_map +
+end-to-end reconstruction from the mapped latents (+ the optional differentiable-render loss).
+
+One global step counter runs through the stages. Every ``eval_interval`` steps (and at each
+stage end) the held-out metrics are computed, ``last.pt`` is written (model args, weights,
+optimizer, RNG states: resume is bit-for-bit) and ``best.pt`` when the held-out inference
+geometry RMSE improves. A non-finite loss stops the run with :class:`TrainingDiverged`; the last
+good checkpoint stays. Run-folder outputs: ``metrics.csv`` (loss terms, samples/s), ``eval.csv``
+(held-out metrics), ``losses.png``, ``eval.png``, ``previews/step_XXXXXX.png``.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..core.config import from_dict, to_dict
+from ..core.errors import ConfigError, DiffcapError, InputError
+from ..core.runfolder import RunFolder, progress
+from ..dataset.layout import TrainingSet
+from . import losses as L
+from .data import AssetData, GeometryNorm
+from .geometry import augment, random_rigid
+from .model import FacialAsset, ModelConfig, model_args
+
+STAGES = ("1", "2", "3", "all")
+
+
+class TrainingDiverged(DiffcapError):
+    """A loss became NaN/Inf; the message names the term, the step and the checkpoint kept."""
+
+
+@dataclass(frozen=True)
+class ScheduleConfig:
+    """Steps per stage and bookkeeping intervals."""
+
+    stage1_steps: int = 2000
+    """Steps of stage 1 (the three VAEs)."""
+    stage2_steps: int = 500
+    """Steps of stage 2 (M_e alone)."""
+    stage3_steps: int = 500
+    """Steps of stage 3 (joint fine-tuning)."""
+    eval_interval: int = 250
+    """Steps between held-out evaluations and checkpoints."""
+    log_interval: int = 10
+    """Steps between rows of metrics.csv."""
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam settings and batch."""
+
+    batch_size: int = 8
+    """Triplets (or frames) per step."""
+    lr: float = 2e-4
+    """Learning rate of stage 1 and 2."""
+    lr_finetune: float = 5e-5
+    """Learning rate of stage 3."""
+    grad_clip: float = 1.0
+    """Global gradient-norm clip (0 = off)."""
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Geometry triplets (Sec. 5.2)."""
+
+    max_deg: float = 10.0
+    """Largest random rotation angle of an augmentation, degrees."""
+    max_trans: float = 0.1
+    """Largest random translation per axis, normalised geometry units."""
+    window: int = 2
+    """Frames s are drawn within +-window of t in the same segment."""
+
+
+@dataclass(frozen=True)
+class RenderLossConfig:
+    """Stage-3 differentiable-render loss (weight in ``loss.render``)."""
+
+    every: int = 1
+    """Add the render term every N stage-3 steps."""
+    size: int = 48
+    """Rendered image side (the crop is downsampled to it)."""
+    spp: int = 8
+    """Samples per pixel (primal and adjoint)."""
+    views: int = 1
+    """Crops (random views of the batch's first frame) rendered per step."""
+    vertex_grad: bool = True
+    """Also send gradients to the vertices (projective integrator, slower)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training preset (``train/*.toml``)."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """Architecture (saved in checkpoints as the model args)."""
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    """Steps per stage, eval / log intervals."""
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    """Optimiser and batch."""
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    """Geometry augmentation and triplet window."""
+    loss: L.LossWeights = field(default_factory=L.LossWeights)
+    """Loss weights."""
+    render: RenderLossConfig = field(default_factory=RenderLossConfig)
+    """Render-loss settings (active when loss.render > 0)."""
+    seed: int = 0
+    """Seed of weights, triplet sampling and VAE noise."""
+    threads: int = 0
+    """torch CPU threads (0 = leave torch's default)."""
+    device: str = "auto"
+    """``cpu``, ``cuda`` or ``auto`` (cuda when available)."""
+    debug_nan_step: int = -1
+    """Make the loss NaN at this step (tests the divergence guard; -1 = never)."""
+
+
+def load_config(preset: str, overrides: list[str] = ()) -> TrainConfig:
+    """Preset name/path (+ ``key=value`` overrides) -> TrainConfig."""
+    from ..core.config import deep_merge, load_preset, parse_override
+
+    d = load_preset(preset, "train")
+    for o in overrides:
+        d = deep_merge(d, parse_override(o))
+    return from_dict(TrainConfig, d, "train")
+
+
+# ---------------------------------------------------------------------------------------------
+def _bounds(s: ScheduleConfig) -> tuple[int, int, int]:
+    b1 = s.stage1_steps
+    return b1, b1 + s.stage2_steps, b1 + s.stage2_steps + s.stage3_steps
+
+
+def stage_of(step: int, s: ScheduleConfig) -> int:
+    b1, b2, _ = _bounds(s)
+    return 1 if step < b1 else 2 if step < b2 else 3
+
+
+def _stage_params(model: FacialAsset, stage: int):
+    nets = {1: (model.expr, model.geom, model.tex), 2: (model.map,), 3: (model.geom, model.tex, model.map)}[stage]
+    for p in model.parameters():
+        p.requires_grad_(False)
+    params = []
+    for n in nets:
+        for p in n.parameters():
+            p.requires_grad_(True)
+            params.append(p)
+    return params
+
+
+@torch.no_grad()
+def _latent_tables(model: FacialAsset, data: AssetData, dev) -> dict[str, torch.Tensor]:
+    """Means of Z_e per (frame, view), Z_g / Z_p / Z_tex per frame (unaugmented), for all frames."""
+    n, v = data.images.shape[:2]
+    ze = torch.cat([model.expr.encode(data.images[k].to(dev))["exp"][0][None] for k in range(n)])
+    eg = [model.geom.encode(data.geometry[k:k + 1].to(dev)) for k in range(n)]
+    zt = torch.cat([model.tex.encode(data.textures[k:k + 1].to(dev))["tex"][0] for k in range(n)])
+    return {"ze": ze, "zg": torch.cat([e["geo"][0] for e in eg]), "zp": torch.cat([e["pose"][0] for e in eg]), "zt": zt}
+
+
+class Trainer:
+    """State of one training run (model, data, optimiser, RNGs); :meth:`run` is the loop."""
+
+    def __init__(self, cfg: TrainConfig, data_dir: str | os.PathLike, out: str | os.PathLike, resume: bool = False):
+        self.cfg = cfg
+        self.out = Path(out)
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        self.dev = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else
+                                ("cpu" if cfg.device == "auto" else cfg.device))
+        self.ts = TrainingSet.open(data_dir)
+        ck = None
+        if resume:
+            p = self.out / "last.pt"
+            if not p.is_file():
+                raise InputError(f"{p}: no checkpoint to resume from")
+            ck = torch.load(p, map_location="cpu", weights_only=False)
+            check_model_args(ck["model_args"], model_args(cfg.model), p)
+        m = cfg.model
+        norm = GeometryNorm(**ck["norm"]) if ck else None
+        self.data = AssetData(self.ts, m.image_size, m.geometry_size, m.texture_size, norm=norm,
+                              image_scale=ck["image_scale"] if ck else None)
+        torch.manual_seed(cfg.seed)
+        self.model = FacialAsset(m, self.data.neutral).to(self.dev)
+        self.model.geom.template.copy_(self.data.geometry[self.data.train_idx].mean(0, keepdim=True))
+        self.gen = torch.Generator().manual_seed(cfg.seed + 1)
+        self.step, self.best = 0, math.inf
+        self.opt, self.opt_stage, self.tables = None, None, None
+        self._opt_state = None
+        if ck:
+            self.model.load_state_dict(ck["model"])
+            self.step, self.best = ck["step"], ck["best"]
+            self.gen.set_state(ck["gen"])
+            torch.set_rng_state(ck["rng"])
+            self._opt_state = (ck["opt_stage"], ck["optimizer"])
+        self.render_loss = None
+        self.run_folder = RunFolder(self.out, "asset.train", cfg, cfg.seed,
+                                    inputs={"training_set_index": self.ts.root / "index.json"},
+                                    extra={"data": str(self.ts.root), "device": str(self.dev)})
+
+    # -- one step per stage --------------------------------------------------------------------
+    def _geometry_batch(self, t, s):
+        c, d, B = self.cfg.augment, self.data, len(t)
+        Ra, ta = random_rigid(B, c.max_deg, c.max_trans, self.gen)
+        Rb, tb = random_rigid(B, c.max_deg, c.max_trans, self.gen)
+        Gt, Gs, Mt, Ms = (x.to(self.dev) for x in (d.geometry[t], d.geometry[s], d.geometry_mask[t], d.geometry_mask[s]))
+        Ra, ta, Rb, tb = (x.to(self.dev) for x in (Ra, ta, Rb, tb))
+        return augment(Gt, Mt, Ra, ta), augment(Gt, Mt, Rb, tb), augment(Gs, Ms, Ra, ta), Mt, Ms
+
+    def _stage1(self, B):
+        d = self.data
+        I = [x.to(self.dev) for x in d.expression_triplet(B, self.gen)]
+        terms = L.expression_terms(self.model.expr, *I)
+        t, s = d.geometry_pair(B, self.cfg.augment.window, self.gen)
+        terms |= L.geometry_terms(self.model.geom, *self._geometry_batch(t, s))
+        f = d.frames_batch(B, self.gen)
+        terms |= L.texture_terms(self.model.tex, d.textures[f].to(self.dev))
+        return terms
+
+    def _stage2(self, B):
+        f = self.data.frames_batch(B, self.gen)
+        v = torch.randint(len(self.data.views), (B,), generator=self.gen)
+        tb = self.tables
+        return L.mapping_terms(self.model.map, tb["ze"][f, v], tb["zg"][f], tb["zt"][f])
+
+    def _stage3(self, B):
+        d, mdl = self.data, self.model
+        t, s = d.geometry_pair(B, self.cfg.augment.window, self.gen)
+        terms = L.geometry_terms(mdl.geom, *self._geometry_batch(t, s))
+        terms |= L.texture_terms(mdl.tex, d.textures[t].to(self.dev))
+        v = torch.randint(len(d.views), (B,), generator=self.gen)
+        Gt, Mt, Tt = d.geometry[t].to(self.dev), d.geometry_mask[t].to(self.dev), d.textures[t].to(self.dev)
+        eg = mdl.geom.encode(Gt)
+        zt = mdl.tex.encode(Tt)["tex"][0]
+        ze = self.tables["ze"][t, v]
+        terms |= L.mapping_terms(mdl.map, ze, eg["geo"][0], zt)
+        pg, pt = mdl.map(ze)
+        G_hat = mdl.geom.decode(pg, eg["pose"][0].detach())
+        T_hat = mdl.tex.decode(pt)
+        terms["e2e.e2e"] = L.l2(G_hat, Gt, Mt) + L.l1(T_hat, Tt)
+        if self.cfg.loss.render > 0 and (self.step % self.cfg.render.every == 0):
+            terms["render.render"] = self._render_term(t, v, pg, pt)
+        return terms
+
+    def _render_term(self, t, v, pg, pt):
+        from .render_loss import RenderLoss
+
+        if self.render_loss is None:
+            self.render_loss = RenderLoss(self.ts, self.data, self.cfg.render)
+        mdl = self.model
+        zp = self.tables["zp"][t[:1]]
+        G = mdl.geom.decode(pg[:1], zp)
+        T = mdl.tex.decode(pt[:1])
+        return self.render_loss(G[0], T[0], int(t[0]), self.gen)
+
+    # -- the loop ------------------------------------------------------------------------------
+    def _enter_stage(self, stage: int):
+        params = _stage_params(self.model, stage)
+        lr = self.cfg.optim.lr_finetune if stage == 3 else self.cfg.optim.lr
+        self.opt = torch.optim.Adam(params, lr=lr)
+        if self._opt_state is not None and self._opt_state[0] == stage:
+            self.opt.load_state_dict(self._opt_state[1])
+        self._opt_state = None
+        self.opt_stage = stage
+        self.tables = _latent_tables(self.model, self.data, self.dev) if stage >= 2 else None
+        self.model.train()
+
+    def run(self, stage: str = "all", stop_at: int | None = None) -> dict:
+        """Train up to the end of ``stage`` (``"1"``, ``"2"``, ``"3"`` or ``"all"``) or ``stop_at``.
+        Returns the last held-out metrics."""
+        if stage not in STAGES:
+            raise ConfigError(f"--stage must be one of {', '.join(STAGES)}, got {stage!r}")
+        sch = self.cfg.schedule
+        b = _bounds(sch)
+        target = b[2] if stage == "all" else b[int(stage) - 1]
+        start_of = {"1": 0, "2": b[0], "3": b[1], "all": 0}[stage]
+        if self.step < start_of:
+            raise ConfigError(f"stage {stage} starts at step {start_of} but the run is at step {self.step}; "
+                              f"train the earlier stage(s) first (--stage {int(stage) - 1}, then --resume)")
+        if stop_at is not None:
+            target = min(target, stop_at)
+        logf = _CsvLog(self.out / "metrics.csv", ["step", "stage", "loss", *ALL_TERMS, "samples_per_s"], self.step)
+        evalf = _CsvLog(self.out / "eval.csv", ["step", "stage", *EVAL_KEYS], self.step)
+        metrics = {}
+        bar = progress(total=target - self.step, desc="train")
+        t0, n0 = time.perf_counter(), 0
+        while self.step < target:
+            st = stage_of(self.step, sch)
+            if st != self.opt_stage:
+                self._enter_stage(st)
+            B = self.cfg.optim.batch_size
+            terms = {1: self._stage1, 2: self._stage2, 3: self._stage3}[st](B)
+            total = L.weighted_total(terms, self.cfg.loss)
+            if self.step == self.cfg.debug_nan_step:
+                total = total * float("nan")
+            if not torch.isfinite(total):
+                bad = [k for k, v in terms.items() if not torch.isfinite(v)] or ["total"]
+                msg = (f"loss {', '.join(bad)} became non-finite at step {self.step} (stage {st}); stopped; "
+                       f"last good checkpoint kept: {self.out / 'last.pt'}")
+                (self.out / "diverged.txt").write_text(msg + "\n")
+                bar.close()
+                raise TrainingDiverged(msg)
+            self.opt.zero_grad(set_to_none=True)
+            total.backward()
+            if self.cfg.optim.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(self.opt.param_groups[0]["params"], self.cfg.optim.grad_clip)
+            self.opt.step()
+            self.step += 1
+            n0 += B
+            bar.update(1)
+            if self.step % sch.log_interval == 0 or self.step == target:
+                dt = time.perf_counter() - t0
+                row = {"step": self.step, "stage": st, "loss": float(total), "samples_per_s": n0 / max(dt, 1e-9)}
+                row |= {k: float(v) for k, v in terms.items()}
+                logf.write(row)
+                t0, n0 = time.perf_counter(), 0
+                bar.set_postfix(stage=st, loss=f"{float(total):.4f}")
+            stage_end = self.step in b
+            if self.step % sch.eval_interval == 0 or stage_end or self.step == target:
+                metrics = self.evaluate()
+                evalf.write({"step": self.step, "stage": st, **metrics})
+                self.save("last.pt")
+                score = metrics["geo_rmse_infer"] if st >= 2 else math.inf
+                if score < self.best:
+                    self.best = score
+                    self.save("best.pt")
+                    self.save("last.pt")
+                self.model.train()
+        bar.close()
+        logf.close()
+        evalf.close()
+        if not metrics:
+            metrics = self.evaluate()
+        from .report import plot_run
+
+        plot_run(self.out)
+        self.run_folder.finish(exclude=("manifest.json", "last.pt", "best.pt"))
+        return metrics
+
+    # -- evaluation and checkpoints ------------------------------------------------------------
+    @torch.no_grad()
+    def evaluate(self) -> dict[str, float]:
+        """Held-out metrics on the test split (see :func:`diffcap.asset.report.evaluate`)."""
+        from .report import evaluate, save_previews
+
+        self.model.eval()
+        tables = _latent_tables(self.model, self.data, self.dev)
+        self.model.geom.canonical_pose.copy_(tables["zp"][self.data.train_idx].mean(0))
+        m = evaluate(self.model, self.data, self.dev)
+        save_previews(self.model, self.data, self.dev, self.out / "previews" / f"step_{self.step:06d}.png")
+        return m
+
+    def save(self, name: str) -> Path:
+        from ..core.atomic import atomic_path
+
+        ck = {"model_args": model_args(self.cfg.model), "model": self.model.state_dict(), "step": self.step,
+              "best": self.best, "gen": self.gen.get_state(), "rng": torch.get_rng_state(),
+              "opt_stage": self.opt_stage, "optimizer": self.opt.state_dict() if self.opt else None,
+              "norm": asdict(self.data.norm), "image_scale": self.data.image_scale, "views": self.data.views,
+              "config": to_dict(self.cfg), "neutral_full": self.data.neutral_full.half(),
+              "template": _template(self.ts), "geometry_uv_box": list(self.ts.geometry_uv_box),
+              "geometry_mask": (self.data.geometry_mask[self.data.train_idx].mean(0)[0] > 0.5).float().numpy()}
+        p = self.out / name
+        with atomic_path(p) as tmp:
+            torch.save(ck, tmp)
+        return p
+
+
+def _template(ts: TrainingSet) -> dict:
+    m = ts.template_mesh()
+    return {"positions": m.positions, "faces": m.faces, "uv": m.uv, "face_uv": m.face_uv}
+
+
+def check_model_args(saved: dict, wanted: dict, where) -> None:
+    """Refuse a checkpoint whose architecture differs; names the first differing key."""
+    if saved != wanted:
+        diff = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
+        k = diff[0]
+        raise ConfigError(f"{where}: checkpoint architecture differs from the preset at model.{k} "
+                          f"(checkpoint {saved.get(k)!r}, preset {wanted.get(k)!r}); refusing to resume")
+
+
+ALL_TERMS = [f"{n}.{t}" for n, ts in (("expr", ("rec", "cyc", "exp", "view", "cro", "kl")),
+                                      ("geom", ("rec", "cyc", "geo", "pos", "cro", "kl")),
+                                      ("tex", ("rec", "cyc", "kl")), ("map", ("map",)), ("e2e", ("e2e",)),
+                                      ("render", ("render",))) for t in ts]
+EVAL_KEYS = ["geo_rmse_vae", "geo_rmse_infer", "geo_rmse_mean_shape", "geo_rmse_infer_mm", "tex_l1_vae",
+             "tex_l1_infer", "tex_l1_neutral", "expr_l1"]
+
+
+class _CsvLog:
+    """Append rows to a CSV; on resume, rows after ``from_step`` (an interrupted tail) are dropped."""
+
+    def __init__(self, path: Path, cols: list[str], from_step: int):
+        self.cols = cols
+        rows = []
+        if path.is_file() and from_step > 0:
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= from_step]
+        self.f = open(path, "w", newline="")
+        self.w = csv.DictWriter(self.f, fieldnames=cols, extrasaction="ignore")
+        self.w.writeheader()
+        for r in rows:
+            self.w.writerow(r)
+        self.f.flush()
+
+    def write(self, row: dict):
+        self.w.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in row.items()})
+        self.f.flush()
+
+    def close(self):
+        self.f.close()
+
+
+def train(cfg: TrainConfig, data_dir, out, stage: str = "all", resume: bool = False, stop_at: int | None = None) -> dict:
+    """Train (or resume) a run; returns the final held-out metrics."""
+    return Trainer(cfg, data_dir, out, resume=resume).run(stage, stop_at)
+
+
+def as_numpy_metrics(m: dict) -> dict[str, float]:
+    return {k: float(np.asarray(v)) for k, v in m.items()}

@@ -1,0 +1,125 @@
+"""Aligned face crops rendered with Mitsuba (the ground-truth switch's stand-in for capture images).
+
+Pure scene-building functions (numpy in, Mitsuba scene dict out) shared with
+``diffcap.asset.render_bridge``, plus crop cameras aligned by projecting fixed landmark vertices.
+The caller sets the variant (``diffcap.core.mitsuba_env.init("rgb")``); Mitsuba is imported lazily.
+
+Shading model (also the render loss's): a diffuse BSDF with the albedo texture (linear RGB) on
+the skin mesh, lit by a few point lights, ``direct`` integrator, box pixel filter, black background.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from .layout import Camera, PointLight
+
+DEFAULT_LIGHTS = (PointLight((0.35, 0.3, 0.6), (0.5, 0.5, 0.5)), PointLight((-0.45, 0.1, 0.5), (0.3, 0.3, 0.3)))
+
+
+def look_at_camera(centre: np.ndarray, target: np.ndarray, fov_deg: float, size: int,
+                   up: Sequence[float] = (0.0, 1.0, 0.0)) -> Camera:
+    """An OpenCV camera at ``centre`` looking at ``target`` with vertical/horizontal field of view
+    ``fov_deg`` on a square ``size`` x ``size`` image (principal point at the image centre)."""
+    c, tgt, upv = (np.asarray(a, np.float64) for a in (centre, target, up))
+    z = tgt - c
+    z /= np.linalg.norm(z)
+    x = np.cross(-upv, z)  # OpenCV: x right, y down
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    f = 0.5 * size / np.tan(np.radians(fov_deg) / 2)
+    K = np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1.0]])
+    return Camera(K, R, -R @ c, size, size)
+
+
+def aligned_crop_camera(cam_centre: np.ndarray, landmarks: np.ndarray, extent: float, size: int) -> Camera:
+    """Crop camera of a fixed stage camera at ``cam_centre``: rotated to look at the landmarks'
+    centroid and zoomed so that ``extent`` metres at that distance span the crop. This equals a
+    rotation-only homography of the fixed camera's image, i.e. an aligned crop of it.
+
+    Args:
+        cam_centre: float (3,) stage camera centre, world metres.
+        landmarks: float (M, 3) world positions of the fixed landmark vertices this frame.
+        extent: crop side in metres at the landmark centroid.
+        size: crop side in pixels.
+    """
+    centroid = np.asarray(landmarks, np.float64).mean(axis=0)
+    dist = np.linalg.norm(centroid - np.asarray(cam_centre, np.float64))
+    fov = 2 * np.degrees(np.arctan(0.5 * extent / dist))
+    return look_at_camera(cam_centre, centroid, fov, size)
+
+
+def sensor_dict(cam: Camera, spp: int = 16, rgba: bool = False) -> dict:
+    """Mitsuba perspective sensor for an OpenCV camera (square pixels, centred principal point)."""
+    import mitsuba as mi
+
+    c = cam.centre
+    M = np.eye(4)
+    M[:3, :3] = cam.R.T @ np.diag([-1.0, -1.0, 1.0])
+    M[:3, 3] = c
+    fov = 2 * np.degrees(np.arctan(0.5 * cam.height / cam.K[1, 1]))
+    return {"type": "perspective", "fov": float(fov), "fov_axis": "y", "near_clip": 0.01, "far_clip": 100.0,
+            "to_world": mi.ScalarTransform4f(M.tolist()),
+            "sampler": {"type": "independent", "sample_count": int(spp)},
+            "film": {"type": "hdrfilm", "width": int(cam.width), "height": int(cam.height),
+                     "pixel_format": "rgba" if rgba else "rgb", "rfilter": {"type": "box"}}}
+
+
+def face_mesh(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: np.ndarray, name: str = "face"):
+    """A Mitsuba mesh with smooth vertex normals and a diffuse albedo bitmap.
+
+    Args:
+        positions: float32 (N, 3) world metres (one UV per vertex: split seams first, e.g.
+            ``Mesh.render_arrays``; weld for vertex gradients, see MITSUBA_NOTES section 5).
+        faces: int (F, 3); uv: float32 (N, 2) OBJ convention (v up); albedo: float32 (H, W, 3)
+            linear RGB, row 0 at v = 1.
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    m = mi.Mesh(name, vertex_count=len(positions), face_count=len(faces), has_vertex_normals=True,
+                has_vertex_texcoords=True)
+    p = mi.traverse(m)
+    p["vertex_positions"] = dr.ravel(mi.Point3f(np.ascontiguousarray(positions, np.float32).T))
+    p["faces"] = dr.ravel(mi.Vector3u(np.ascontiguousarray(faces, np.uint32).T))
+    uvm = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1).astype(np.float32)
+    p["vertex_texcoords"] = dr.ravel(mi.Point2f(np.ascontiguousarray(uvm.T)))
+    p.update()
+    m.recompute_vertex_normals()
+    bmp = mi.Bitmap(np.ascontiguousarray(albedo, np.float32))
+    m.set_bsdf(mi.load_dict({"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": bmp, "raw": True,
+                                                                "filter_type": "bilinear"}}))
+    return m
+
+
+def scene_dict(mesh, cam: Camera, lights: Sequence[PointLight], spp: int = 16, rgba: bool = False,
+               integrator: dict | None = None) -> dict:
+    """Scene dict: ``mesh`` (from :func:`face_mesh`) under point ``lights`` seen by ``cam``."""
+    d = {"type": "scene", "integrator": integrator or {"type": "direct", "hide_emitters": True},
+         "sensor": sensor_dict(cam, spp, rgba), "face": mesh}
+    for k, L in enumerate(lights):
+        d[f"light{k:02d}"] = {"type": "point", "position": list(map(float, L.position)),
+                              "intensity": {"type": "rgb", "value": list(map(float, L.intensity))}}
+    return d
+
+
+def render_crops(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: np.ndarray,
+                 cameras: dict[str, Camera], lights: Sequence[PointLight] = DEFAULT_LIGHTS, spp: int = 16,
+                 seed: int = 0) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Render one frame from every camera.
+
+    Returns:
+        (crops, masks): view id -> float32 (S, S, 3) linear RGB, and -> float32 (S, S) coverage in [0, 1].
+    """
+    import mitsuba as mi
+
+    mesh = face_mesh(positions, faces, uv, albedo)
+    crops, masks = {}, {}
+    for k, (vid, cam) in enumerate(cameras.items()):
+        scene = mi.load_dict(scene_dict(mesh, cam, lights, spp, rgba=True), optimize=False)
+        img = np.array(mi.render(scene, spp=spp, seed=seed * 1009 + k), np.float32)
+        crops[vid] = np.ascontiguousarray(img[..., :3])
+        masks[vid] = np.ascontiguousarray(np.clip(img[..., 3], 0.0, 1.0))
+    return crops, masks
