@@ -46,10 +46,12 @@ class RecoveryConfig:
     """GGX roughness of the reference lobe in the specular-intensity normalization"""
     ior: float = 1.4
     """index of refraction of the reference specular lobe (skin)"""
-    normal_source: str = "blend"
+    normal_source: str = "diffuse"
     """'specular', 'diffuse' (green channel) or 'blend' (specular where it is trusted, else diffuse)"""
     spec_min_wz: float = 0.25
     """specular normals are trusted where the reflected LED direction has w_z above this (away from the dome's rim)"""
+    min_irradiance: float = 0.05
+    """albedo is left 0 where the predicted radiance for rho = 1 is below this fraction of the frontal one"""
     spec_min_ratio: float = 0.03
     """... and where the specular full-on radiance exceeds this fraction of the diffuse"""
 
@@ -180,7 +182,9 @@ def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: n
     T = T.reshape(M, 3)
     if cfg.diffuse_fresnel:  # Fresnel transmission out toward the camera, through the analyzer
         T = T * np.stack([exit_transmission(nd[:, c], v, cfg.ior, analyzer) for c in range(3)], -1)
-    rho = alb.albedo_from_full(D[0], T)
+    # where the dome barely lights the normal (or the exit Fresnel factor vanishes) the ratio is unstable
+    T_min = np.float32(cfg.min_irradiance * float(ctx.response.table[..., 3].max()))
+    rho = np.where(T > T_min, alb.albedo_from_full(D[0], T), 0.0).astype(np.float32)
     dg = D[0].mean(-1)
     conf = (_smoothstep(w[:, 2], cfg.spec_min_wz, cfg.spec_min_wz + 0.15)
             * _smoothstep(Sg["full"] / np.maximum(dg, 1e-12), cfg.spec_min_ratio, 2 * cfg.spec_min_ratio))

@@ -1,0 +1,343 @@
+"""``diffcap validate``: recovery error against the rendered truth, as metrics JSON and a report.
+
+For each frame of a capture (diffcap/capture/dataset.py layout) and each high-speed camera:
+
+- separation (captures written with ``components = true``): specular leakage of the
+  cross-polarized full-on image (its pure-specular energy over the parallel image's), and the
+  diffuse contamination of the specular estimate (``|S_est - S_true| / S_true`` and its signed
+  bias), on skin pixels;
+- normals: angular error (degrees; mean, median, 95th percentile) of the per-channel diffuse
+  normals, the specular normals (where trusted) and the output normal vs the ground-truth
+  shading normal, on skin pixels seen at n.v > ``min_cos``;
+- albedo and specular intensity: relative error per channel (mean |rel|, median, p95, bias);
+- view angle: the same errors binned by the angle between the true normal and the view;
+
+and for the merged UV maps, the same errors against the performer's maps (tangent-space
+normals compared in the mesh's frame). Sweeps on synthetic spheres (:mod:`sweeps`) explain
+where the errors come from. Outputs: ``metrics.json``, ``report.md``, ``figures/*.png``.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..core.atomic import write_text
+from ..core.preview import colormap8, contact_sheet, write_png
+from .normals import angle_deg
+from .photometric import CaptureFolder, PhotometricConfig, read_uv_maps
+from .sweeps import SweepConfig, _stats, image_errors
+
+
+@dataclass(frozen=True)
+class ValidateConfig:
+    """``[validate]`` table of an eval preset."""
+
+    min_cos: float = 0.1
+    """pixels whose true normal is seen more obliquely than acos(min_cos) are excluded"""
+    min_albedo: float = 0.02
+    """pixels with a true albedo (green) below this are excluded from relative albedo errors"""
+    angle_bins_deg: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0, 60.0, 75.0, 90.0)
+    """bin edges of the view-angle breakdown"""
+    sweeps: SweepConfig = field(default_factory=SweepConfig)
+    """error-explaining sweeps on synthetic spheres"""
+
+
+def _err_map(x, vmax, mask):
+    img = colormap8(x, 0.0, vmax)
+    img[~mask] = 0
+    return img
+
+
+def separation_metrics(cap: CaptureFolder, f: int, cam, est: dict, skin: np.ndarray, cfg: PhotometricConfig) -> dict:
+    """Leakage and contamination of one camera (empty dict if the capture has no components)."""
+    rc = cfg.recovery
+    try:
+        _, s_cross = cap.components(f, cam, "full", rc.cross_group)
+        _, s_par = cap.components(f, cam, "full", rc.parallel_group)
+    except Exception:  # noqa: BLE001 - captures without components: report nothing
+        return {}
+    m = skin
+    e_par = float(s_par[m].sum()) + 1e-30
+    s_est = est["specular_full"][m] * rc.led_transmission
+    return {"specular_leakage_cross": float(s_cross[m].sum()) / e_par,
+            "diffuse_contamination": float(np.abs(s_est - s_par[m]).sum()) / e_par,
+            "specular_bias": float((s_est - s_par[m]).sum()) / e_par}
+
+
+def view_angle_rows(errs: list[tuple[np.ndarray, np.ndarray, np.ndarray]], bins) -> list[dict]:
+    """Pooled (angle deg, diffuse-normal error deg, albedo |rel|) triples -> per-bin statistics."""
+    if not errs:
+        return []
+    ang = np.concatenate([e[0] for e in errs])
+    dn = np.concatenate([e[1] for e in errs])
+    ar = np.concatenate([e[2] for e in errs])
+    rows = []
+    for a, b in zip(bins[:-1], bins[1:]):
+        s = (ang >= a) & (ang < b)
+        rows.append({"view_angle_deg": [float(a), float(b)], "n": int(s.sum()),
+                     "diffuse_normal_deg": _stats(dn[s])["mean"] if s.any() else float("nan"),
+                     "albedo_rel": float(np.nanmean(ar[s])) if s.any() else float("nan")})
+    return rows
+
+
+def uv_metrics(maps: dict, truth, layout_mask: np.ndarray, cfg: ValidateConfig) -> tuple[dict, dict]:
+    """Errors of merged maps vs truth PBRMaps resized to the maps' size; returns (metrics, error images)."""
+    import cv2
+
+    S = maps["albedo"].shape[0]
+
+    def rs(a):
+        return cv2.resize(np.ascontiguousarray(a, np.float32), (S, S), interpolation=cv2.INTER_AREA)
+
+    t_alb, t_spec = rs(truth.albedo), rs(truth.specular)
+    t_n = rs(truth.normal)
+    t_n /= np.maximum(np.linalg.norm(t_n, axis=-1, keepdims=True), 1e-9)
+    m = (maps["weight"] > 0) & layout_mask
+    e_n = angle_deg(maps["normal_tangent"], t_n)
+    ma = m & (t_alb[..., 1] > cfg.min_albedo)
+    rel = maps["albedo"] / np.maximum(t_alb, 1e-6) - 1.0
+    srel = maps["specular"] / np.maximum(t_spec, 1e-6) - 1.0
+    out = {"coverage": float(m.sum() / max(layout_mask.sum(), 1)),
+           "normal_tangent_deg": _stats(e_n[m]),
+           "albedo_rel": {c: {**_stats(np.abs(rel[..., i][ma])), "bias": float(rel[..., i][ma].mean()) if ma.any() else float("nan")}
+                          for i, c in enumerate("RGB")},
+           "specular_rel": {**_stats(np.abs(srel[m])), "bias": float(srel[m].mean()) if m.any() else float("nan")}}
+    return out, {"normal_deg": np.where(m, e_n, 0), "albedo_rel": np.where(ma, np.abs(rel[..., 1]), 0), "mask": m}
+
+
+def _hist(path: Path, series: dict[str, np.ndarray], xlabel: str, vmax: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    bins = np.linspace(0, vmax, 41)
+    for name, x in series.items():
+        if x.size:
+            ax.hist(np.clip(x, 0, vmax), bins=bins, histtype="step", label=f"{name} (mean {x.mean():.2f})", density=True)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("density")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    from ..core.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp)
+    plt.close(fig)
+
+
+def _curves(path: Path, x: list, ys: dict[str, list], xlabel: str, ylabel: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..core.atomic import atomic_path
+
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    for name, y in ys.items():
+        ax.plot(x[: len(y)] if len(x) >= len(y) else x, y, marker="o", label=name)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp)
+    plt.close(fig)
+
+
+def sweep_figures(sweeps: dict, fig_dir: Path) -> list[str]:
+    """Plot each sweep; returns the figure file names."""
+    names = []
+    if "roughness" in sweeps:
+        r = sweeps["roughness"]
+        x = [row["alpha"] for row in r]
+        _curves(fig_dir / "sweep_roughness.png", x,
+                {"specular normal mean (deg)": [row["specular_normal_deg"]["mean"] for row in r],
+                 "diffuse normal mean (deg)": [row["diffuse_normal_g_deg"]["mean"] for row in r],
+                 "specular intensity bias (x10)": [10 * row["specular_rel"]["bias"] for row in r]},
+                "GGX alpha", "error")
+        names.append("sweep_roughness.png")
+    if "dome_radius" in sweeps:
+        r = sweeps["dome_radius"]
+        ys = {}
+        for nf in (True, False):
+            rows = [row for row in r if row["near_field"] == nf]
+            tag = "near-field" if nf else "distant"
+            ys[f"diffuse normal, {tag} (deg)"] = [row["diffuse_normal_g_deg"]["mean"] for row in rows]
+            ys[f"albedo |rel| x100, {tag}"] = [100 * row["albedo_rel"]["G"]["mean"] for row in rows]
+        _curves(fig_dir / "sweep_dome_radius.png", sorted({row["radius_m"] for row in r}), ys, "dome radius (m)", "error")
+        names.append("sweep_dome_radius.png")
+    if "motion" in sweeps:
+        r = sweeps["motion"]
+        ys = {}
+        for m in sorted({row["flow"] for row in r}):
+            rows = [row for row in r if row["flow"] == m]
+            ys[f"diffuse normal, flow={m} (deg)"] = [row["diffuse_normal_g_deg"]["mean"] for row in rows]
+            ys[f"albedo |rel| x100, flow={m}"] = [100 * row["albedo_rel"]["G"]["mean"] for row in rows]
+        _curves(fig_dir / "sweep_motion.png", sorted({row["speed_m_s"] for row in r}), ys, "head speed (m/s)", "error")
+        names.append("sweep_motion.png")
+    return names
+
+
+def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: ValidateConfig, frames=None,
+             run_sweeps: bool = True) -> dict:
+    """Compute metrics and write ``metrics.json``, ``report.md`` and ``figures/``; returns the metrics."""
+    from ..core.runfolder import progress
+    from .uvmerge import texel_layout
+
+    cap = CaptureFolder(capture_dir)
+    rec = Path(recovered_dir)
+    out = Path(out)
+    fig_dir = out / "figures"
+    frames = list(frames) if frames is not None else cap.frames
+    perf = cap.performer()
+    metrics = {"capture": str(cap.root), "recovered": str(rec), "frames": {}, "layer": cfg.layer}
+    hist_n = {"diffuse (G)": [], "specular": []}
+    va = []
+    layout_mask = None
+    bar = progress(total=len(frames), desc="validate", unit="frame")
+    for f in frames:
+        fm = {"cameras": {}}
+        sheets = []
+        for cam in cap.hs:
+            p = rec / "frames" / f"f{f:04d}" / "views" / f"{cam.name}.exr"
+            from ..core import exr
+
+            ch = exr.read_exr(p)
+            est = {}
+            for name in ("albedo", "specular", "normal", "normal_specular", "spec_conf", "diffuse_full",
+                         "specular_full", "mask", "normal_diffuse_r", "normal_diffuse_g", "normal_diffuse_b"):
+                comps = "XYZ" if name.startswith("normal") else ("RGB" if name in ("albedo", "diffuse_full", "specular_full") else None)
+                a = exr.layer(ch, name, comps, source=p)
+                est[name] = a[..., 0] if a.shape[-1] == 1 else a
+            gt = cap.gt(f, cam)
+            v = -cam.pixel_rays().astype(np.float32)
+            cos = np.einsum("hwi,hwi->hw", gt["normal"], v)
+            skin = (gt["part"] == 1) & (gt["alpha"] > 0.99) & (cos > vcfg.min_cos)
+            e = image_errors(est, gt["normal"], skin, albedo=None, specular=gt["specular"])
+            ma = skin & (gt["albedo"][..., 1] > vcfg.min_albedo) & (est["mask"] > 0)
+            rel = est["albedo"] / np.maximum(gt["albedo"], 1e-6) - 1.0
+            e["albedo_rel"] = {c: {**_stats(np.abs(rel[..., i][ma])), "bias": float(rel[..., i][ma].mean()) if ma.any() else float("nan")}
+                               for i, c in enumerate("RGB")}
+            e["separation"] = separation_metrics(cap, f, cam, est, skin, cfg)
+            e["skin_pixels"] = int(skin.sum())
+            fm["cameras"][cam.name] = e
+            dn = angle_deg(est["normal_diffuse_g"], gt["normal"])
+            sn = angle_deg(est["normal_specular"], gt["normal"])
+            ms = skin & (est["spec_conf"] > 0.5)
+            hist_n["diffuse (G)"].append(dn[skin])
+            hist_n["specular"].append(sn[ms])
+            va.append((np.degrees(np.arccos(np.clip(cos[ma], -1, 1))), dn[ma], np.abs(rel[..., 1][ma])))
+            sheets += [_err_map(dn, 10.0, skin), _err_map(sn, 10.0, ms), _err_map(np.abs(rel[..., 1]), 0.1, ma)]
+        write_png(fig_dir / f"f{f:04d}_image_errors.png", contact_sheet(sheets, cols=3))
+        # merged UV maps
+        maps = read_uv_maps(rec / "frames" / f"f{f:04d}" / "maps.exr")
+        if layout_mask is None:
+            S = maps["albedo"].shape[0]
+            lay = texel_layout(perf.mesh_at(cap.frame_time(f)), S, cfg.merge.parts)
+            layout_mask = np.zeros(S * S, bool)
+            layout_mask[lay.index] = True
+            layout_mask = layout_mask.reshape(S, S)
+        info = json.loads((cap.frame_dir(f) / "frame.json").read_text())
+        truth = perf.maps(int(info.get("performer_maps_frame", 0)))
+        um, uimg = uv_metrics(maps, truth, layout_mask, vcfg)
+        fm["merged"] = um
+        write_png(fig_dir / f"f{f:04d}_uv_errors.png", contact_sheet(
+            [_err_map(uimg["normal_deg"], 10.0, uimg["mask"]), _err_map(uimg["albedo_rel"], 0.1, uimg["mask"])], cols=2))
+        metrics["frames"][str(f)] = fm
+        bar.update(1)
+    bar.close()
+    metrics["view_angle"] = view_angle_rows(va, vcfg.angle_bins_deg)
+    _hist(fig_dir / "hist_normals.png", {k: np.concatenate(v) if v else np.zeros(0) for k, v in hist_n.items()},
+          "angular error vs true shading normal (deg)", 15.0)
+    figs = ["hist_normals.png"]
+    if run_sweeps and vcfg.sweeps.enabled:
+        from ..core import mitsuba_env
+        from .sweeps import run_sweeps as _run
+
+        mitsuba_env.init("rgb")
+        metrics["sweeps"] = _run(vcfg.sweeps)
+        figs += sweep_figures(metrics["sweeps"], fig_dir)
+    write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=_json_default))
+    write_text(out / "report.md", report_markdown(metrics, frames, [c.name for c in cap.hs], figs))
+    return metrics
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(type(o))
+
+
+def _f(x, nd=2):
+    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+
+def report_markdown(metrics: dict, frames, cams, figs) -> str:
+    """The human-readable report: tables per frame/camera, merged, view angle, sweeps, causes."""
+    L = ["# Photometric recovery vs rendered truth", "",
+         f"Capture `{metrics['capture']}`, recovered `{metrics['recovered']}`, subframe layer `{metrics['layer']}`.", ""]
+    for f in frames:
+        fm = metrics["frames"][str(f)]
+        L += [f"## Frame {f}", "", "| camera | diffuse n (G) mean/med/p95 deg | specular n mean/med/p95 (trusted %) | "
+              "albedo |rel| R/G/B | specular |rel| (bias) | spec leakage | diffuse contamination (bias) |",
+              "|---|---|---|---|---|---|---|"]
+        for c in cams:
+            e = fm["cameras"][c]
+            d, s = e["diffuse_normal_g_deg"], e["specular_normal_deg"]
+            a = e["albedo_rel"]
+            sep = e.get("separation") or {}
+            L.append(f"| {c} | {_f(d['mean'])}/{_f(d['median'])}/{_f(d['p95'])} | {_f(s['mean'])}/{_f(s['median'])}/{_f(s['p95'])} "
+                     f"({100 * e['specular_trusted_fraction']:.0f}%) | {_f(a['R']['mean'], 3)}/{_f(a['G']['mean'], 3)}/{_f(a['B']['mean'], 3)} | "
+                     f"{_f(e['specular_rel']['mean'], 3)} ({_f(e['specular_rel']['bias'], 3)}) | {_f(sep.get('specular_leakage_cross'), 4)} | "
+                     f"{_f(sep.get('diffuse_contamination'), 3)} ({_f(sep.get('specular_bias'), 3)}) |")
+        m = fm["merged"]
+        L += ["", f"Merged UV maps: coverage {100 * m['coverage']:.1f}% of the skin texels; tangent normal error "
+              f"mean {_f(m['normal_tangent_deg']['mean'])} / median {_f(m['normal_tangent_deg']['median'])} / p95 "
+              f"{_f(m['normal_tangent_deg']['p95'])} deg; albedo |rel| R/G/B {_f(m['albedo_rel']['R']['mean'], 3)}/"
+              f"{_f(m['albedo_rel']['G']['mean'], 3)}/{_f(m['albedo_rel']['B']['mean'], 3)}; specular |rel| "
+              f"{_f(m['specular_rel']['mean'], 3)} (bias {_f(m['specular_rel']['bias'], 3)}).", "",
+              f"![image errors](figures/f{f:04d}_image_errors.png)", "",
+              "Per camera (rows): diffuse-normal error (0-10 deg), specular-normal error (0-10 deg), albedo |rel| (0-0.1).", "",
+              f"![uv errors](figures/f{f:04d}_uv_errors.png)", "", "UV: tangent-normal error (0-10 deg), albedo |rel| (0-0.1).", ""]
+    if metrics.get("view_angle"):
+        L += ["## Error vs view angle (all cameras)", "", "| angle (deg) | pixels | diffuse n mean (deg) | albedo |rel| |", "|---|---|---|---|"]
+        for r in metrics["view_angle"]:
+            L.append(f"| {r['view_angle_deg'][0]:.0f}-{r['view_angle_deg'][1]:.0f} | {r['n']} | {_f(r['diffuse_normal_deg'])} | {_f(r['albedo_rel'], 3)} |")
+        L.append("")
+    for fig in figs:
+        L += [f"![{fig}](figures/{fig})", ""]
+    sw = metrics.get("sweeps", {})
+    if sw:
+        L += ["## Sweeps (synthetic spheres, noise-free)", ""]
+        for name, rows in sw.items():
+            L += [f"### {name}", "", "| setting | diffuse n mean (deg) | specular n mean (deg) | albedo |rel| G | specular bias |", "|---|---|---|---|---|"]
+            for r in rows:
+                key = ", ".join(f"{k}={r[k]}" for k in ("alpha", "radius_m", "near_field", "speed_m_s", "flow") if k in r)
+                L.append(f"| {key} | {_f(r['diffuse_normal_g_deg']['mean'])} | {_f(r['specular_normal_deg']['mean'])} | "
+                         f"{_f(r['albedo_rel']['G']['mean'], 4)} | {_f(r['specular_rel']['bias'], 3)} |")
+            L.append("")
+    L += ["## What causes the residuals", "",
+          "- **Diffuse normals / albedo**: the dome is tabulated exactly (LED positions, disk emission, polarized Fresnel "
+          "transmission in, analyzer-dependent Fresnel exit), to first order in p/R (near field). What remains on a head: "
+          "self-shadowing and occlusion (nose, eye sockets: the table assumes every LED above the tangent plane is visible), "
+          "motion during the 1/24 s interval unless flow alignment is on, pixel footprints that straddle normal-map detail "
+          "(the truth is a box average of normals, the estimate a ratio of averaged radiances), and grazing views (T_out -> 0).",
+          "- **Specular normals**: skin's specular is ~5% of its diffuse, so the parallel-minus-cross difference is small; "
+          "rough lobes are averaged over many LEDs and cut by the dome's rim (reflection directions outside the front "
+          "hemisphere), and narrow lobes see the LEDs' discreteness (roughness sweep). The lat/lon polarizers are only "
+          "approximately parallel for every LED, so the specular weighting across the lobe is uneven.",
+          "- **Specular intensity**: normalized with a reference lobe (alpha_ref) on a uniform dome of the LEDs' mean "
+          "radiance; bias follows the true roughness (roughness sweep) and the dome's coverage near the rim.",
+          "- **Merged maps**: views blend with view-angle and edge-distance weights; residual seams come from the views' "
+          "different errors at grazing angles and from geometry errors when recovered geometry is used.", ""]
+    return "\n".join(L)
