@@ -4,8 +4,8 @@ with the reference renderer (physical polarizer sheets, stokes + volpath) on a s
 Tolerances (measured values in the comments, fastage_small, 2-core CPU):
 - cross/parallel specular energy on a frontal sphere < 2 % (0.86 %).
 - gradient + complement = full-on to 1e-5 (float32 rounding; exact by construction).
-- fast vs reference: mean |relative difference| on the masked face < 2 % (sphere 1.5 %, head 1.6 %,
-  which is the reference's Monte Carlo noise at 4096 spp), means within 0.5 % (0.1-0.2 %).
+- fast vs reference: mean |relative difference| on the masked face < 2 % (sphere 1.2-1.3 % at 4096
+  reference spp, head ~1.2 % at 8192; both the reference's Monte Carlo noise), means within 0.5 % (0.04-0.2 %).
 """
 from __future__ import annotations
 
@@ -164,7 +164,7 @@ def _agreement(dome, cam, content, specs, fast_spp, ref_spp):
     mitsuba_env.init("rgb")
     from diffcap.capture.fast import FastRenderer
 
-    res = FastRenderer(dome, cam, content, spp=fast_spp).render(specs, gt=True)
+    res = FastRenderer(dome, cam, content, spp=fast_spp).render(specs, gt=True)  # camera's own analyzer
     m = (res["gt"]["alpha"] > 0.999) & (res["gt"]["part"] == 1)
     mitsuba_env.init("mono_polarized")
     from diffcap.capture.reference import luminance, render_reference
@@ -185,6 +185,18 @@ def test_fast_matches_reference_sphere(dome):
     res, n = _agreement(dome, cam, sphere_content(mat), [SubframeSpec("full", "lon"), SubframeSpec("gx", "lat")],
                         64, 4096)
     assert n > 100
+    for mean_rel, ratio in res:
+        assert mean_rel < 0.02
+        assert abs(ratio - 1) < 0.005
+
+
+def test_fast_matches_reference_machine_vision_s0(dome):
+    """A machine-vision camera has no analyzer: fast S0 against the reference's S0."""
+    cam = dome.camera("mv11").scaled(1 / 32)
+    assert cam.polarizer_deg is None and cam.width == 81
+    mat = SurfaceMaterial(albedo=(0.5, 0.5, 0.5), specular=1.0, roughness=0.15)
+    res, n = _agreement(dome, cam, sphere_content(mat), [SubframeSpec("full", "both")], 16, 4096)
+    assert n > 1000
     for mean_rel, ratio in res:
         assert mean_rel < 0.02
         assert abs(ratio - 1) < 0.005
