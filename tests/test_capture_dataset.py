@@ -173,3 +173,19 @@ def test_subframes_at_their_own_times(performer_dir):
     assert np.array_equal(moving[n0], static[n0])
     assert np.array_equal(moving[n36], at36[n36])
     assert np.abs(moving[n36] - moving[n0]).max() > 0.05 * moving[n0].max()   # the face moved in 39 ms
+
+
+@pytest.mark.slow
+def test_reference_renderer_dataset(performer_dir, tmp_path):
+    """--renderer reference writes a complete, checkable dataset (slow: ~2 min for one frame)."""
+    out = tmp_path / "capR"
+    r = _cli("synth", "capture", "capture_tiny", "--performer", performer_dir, "--out", out, "--frames", "0:1",
+             "--renderer", "reference", "--set", "static=true", "--set", "reference_spp=8", "--set", "components=false")
+    assert r.returncode == 0, r.stderr
+    assert _cli("synth", "check", out).returncode == 0
+
+
+def test_reference_renderer_refuses_non_square_pixels(performer_dir, tmp_path, capsys):
+    r = _main(capsys, "synth", "capture", "capture_tiny", "--performer", performer_dir, "--out", tmp_path / "o",
+              "--renderer", "reference", "--set", "views.machine_vision_scale=0.0185")
+    assert r.returncode == 2 and "non-square" in r.stderr and "mv11" in r.stderr

@@ -12,6 +12,7 @@ from typing import Callable, Union
 
 import numpy as np
 
+from ..core.errors import InputError
 from ..core.structures import Mesh, PBRMaps, vertex_normals
 from .materials import SurfaceMaterial, bsdf_dict, part_materials
 
@@ -50,8 +51,8 @@ class ShapeSpec:
                 a = getattr(self, nm)
                 if a is None or len(a) != m:
                     raise ValueError(f"shape {self.name!r}: {nm} must have {m} rows")
-            if not np.isfinite(self.positions).all():
-                raise ValueError(f"shape {self.name!r}: non-finite vertex positions")
+            if not np.isfinite(self.positions).all() or not np.isfinite(self.normals).all():
+                raise InputError(f"shape {self.name!r}: NaN/Inf in vertex positions or normals")
 
 
 @dataclass(frozen=True)

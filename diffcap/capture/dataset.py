@@ -121,6 +121,12 @@ class CaptureJob:
         self.cfg = cfg
         self.dome = load_dome(cfg.dome)
         self.mv, self.hs = select_views(self.dome, cfg)
+        if cfg.renderer == "reference":
+            for c in list(self.mv) + list(self.hs):
+                if abs(c.K[0, 0] - c.K[1, 1]) > 1e-6 * c.K[0, 0]:
+                    raise ConfigError(f"views: {c.name} scaled to {c.width}x{c.height} has non-square pixels "
+                                      f"(fx {c.K[0, 0]:.3f} != fy {c.K[1, 1]:.3f}); the reference renderer needs "
+                                      f"square pixels: pick a *_scale that divides the sensor size evenly")
         self.run = PerformerRun.open(performer_dir)
         self.performer_dir = Path(performer_dir).resolve()
         self.root = Path(out)

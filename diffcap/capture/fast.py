@@ -114,7 +114,8 @@ class FastRenderer:
 
     Args:
         dome: :class:`~diffcap.stage.dome.Dome`.
-        camera: :class:`~diffcap.stage.cameras.Camera` (render small with ``camera.scaled(s)``).
+        camera: :class:`~diffcap.stage.cameras.Camera` (render small with ``camera.scaled(s)``);
+            the attribute ``camera`` may be reassigned between renders (same scene, another view).
         content: the first :class:`SceneContent` (replace with :meth:`set_content`).
         spp: pixel samples (box filter).
         seed: pixel-jitter seed; the same seed gives bitwise-identical images.
