@@ -33,8 +33,8 @@ ICT_NARROW_FACE = 6706
 class GeometryConfig:
     """The geometry stage (eval/geometry_*.toml)."""
 
-    image_scale: float = 0.125
-    """Machine-vision images are resampled by this factor before stereo (1 = 2592 x 2048)."""
+    image_scale: float = 1.0
+    """Machine-vision images are resampled by this factor before stereo (1 = as given/captured)."""
     views: list[str] = field(default_factory=list)
     """Machine-vision camera names to use (empty = all 24)."""
     geomap_size: int = 256
@@ -119,14 +119,17 @@ def frame_geometry(frame: int, cloud: mvs_mod.PointCloud, model, template: Mesh,
     R, t = pose_mod.head_pose(result.positions, neutral_positions, rigid)
     free = pose_mod.pose_free(result.positions, (R, t))
     mesh = fit_mod.fitted_mesh(template, result)
-    parts = ("skin",) if "skin" in template.parts else ()
+    # the performer's convention: the face part over the face tile, else the skin over the atlas
+    parts = ("face",) if (cfg.geomap_region == "face" and "face" in template.parts) else (
+        ("skin",) if "skin" in template.parts else ())
     g, m = geometry_map(template.with_positions(free), cfg.geomap_size, parts, uv_box(model, cfg.geomap_region),
                         return_mask=True)
     return FrameGeometry(frame, mesh, R, t, free, g, m, result, len(cloud))
 
 
 def recover_sequence(frames, cameras, model, cfg: GeometryConfig = GeometryConfig(), *, neutral: int = 0,
-                     identity: np.ndarray | None = None, on_frame=None) -> list[FrameGeometry]:
+                     neutral_is_neutral: bool = True, identity: np.ndarray | None = None,
+                     on_frame=None) -> list[FrameGeometry]:
     """Recover geometry for a sequence.
 
     Args:
@@ -136,6 +139,8 @@ def recover_sequence(frames, cameras, model, cfg: GeometryConfig = GeometryConfi
         cameras: V stage cameras matching the images.
         model: the face model (:func:`~diffcap.performer.facemodel.load_face_model`).
         neutral: the frame index of the neutral frame (must be among ``frames``).
+        neutral_is_neutral: that frame shows a neutral expression (solve identity with zero
+            expression weights); False: solve identity and expression together there.
         identity: known identity coefficients (skip the identity solve) or None.
         on_frame: optional callback ``FrameGeometry -> None`` (streaming writers).
 
@@ -143,6 +148,8 @@ def recover_sequence(frames, cameras, model, cfg: GeometryConfig = GeometryConfi
         FrameGeometry per frame, in the input order.
     """
     frames = list(frames)
+    if not frames:
+        raise InputError("recover_sequence: no frames")
     ids = [f for f, _, _ in frames]
     if neutral not in ids:
         raise InputError(f"neutral frame {neutral} is not among the frames {ids[:10]}...")
@@ -158,7 +165,7 @@ def recover_sequence(frames, cameras, model, cfg: GeometryConfig = GeometryConfi
         if neutral_pos is None:
             fcfg = fit_mod.FitConfig(**{**cfg.fit.__dict__, "iterations": cfg.neutral_iterations})
             res = fit_mod.fit_frame(cloud, model, fcfg, identity=identity, fit_identity=identity is None,
-                                    fit_expression=False, cameras=cameras)
+                                    fit_expression=not neutral_is_neutral, cameras=cameras)
             identity = res.identity
             neutral_pos = res.positions
         else:

@@ -1,0 +1,71 @@
+"""``diffcap recover geometry CAPTURE --out DIR`` and ``diffcap recover stabilize RECOVERED --out DIR``.
+
+Registered by :mod:`diffcap.recover.cli` (shared with the photometric commands).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from ..core.config import deep_merge, from_dict, load_preset, parse_override
+
+GEOMETRY_PRESET = "geometry_default"
+STABILIZE_PRESET = "stabilize_default"
+
+
+def load_run_preset(cls, preset: str, overrides=()):
+    """A run config ``cls`` from an ``eval/`` preset plus ``key=value`` overrides."""
+    data = load_preset(preset, "eval")
+    data.pop("description", None)
+    for o in overrides or ():
+        data = deep_merge(data, parse_override(o))
+    return from_dict(cls, data, where=f"eval/{Path(str(preset)).stem}")
+
+
+def _geometry(args) -> int:
+    from .cli import parse_frames
+    from .geometry_run import GeometryRunConfig, run_geometry
+
+    cfg = load_run_preset(GeometryRunConfig, args.preset, args.set)
+    t0 = time.perf_counter()
+    run, results, m = run_geometry(args.capture, args.out, cfg, parse_frames(args.frames), preset=str(args.preset))
+    for r in m.get("vertex_error", []):
+        print(f"frame {r['frame']}: face-region vertex error mean {r['mean_mm']:.2f} mm, p95 {r['p95_mm']:.2f} mm")
+    for r in m.get("pose_error", []):
+        print(f"frame {r['frame']}: pose error {r['rot_err_deg']:.3f} deg, {r['trans_err_mm']:.2f} mm")
+    print(f"wrote {run.path} ({len(results)} frames, {time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def _stabilize(args) -> int:
+    from .cli import parse_frames
+    from .stabilize_run import StabilizeRunConfig, run_stabilize
+
+    cfg = load_run_preset(StabilizeRunConfig, args.preset, args.set)
+    t0 = time.perf_counter()
+    run, m = run_stabilize(args.recovered, args.out, cfg, parse_frames(args.frames), args.checkpoint,
+                           preset=str(args.preset))
+    b, a = m["l1_to_neutral_before"], m["l1_to_neutral_after"]
+    print(f"|T - N| mean over frames: before {sum(b) / len(b):.4f}, after {sum(a) / len(a):.4f}")
+    print(f"wrote {run.path} ({len(m['frames'])} frames, {time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def register(groups) -> None:
+    rc = groups["recover"]
+    p = rc.add_parser("geometry", help="machine-vision MVS -> fitted template meshes, head poses, geometry maps")
+    p.add_argument("capture", help="capture folder (docs/CAPTURE_LAYOUT.md)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--preset", default=GEOMETRY_PRESET, help=f"eval/ preset or .toml (default {GEOMETRY_PRESET})")
+    p.add_argument("--frames", default=None, help="A:B frame range (B exclusive); default all")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value (repeatable)")
+    p.set_defaults(func=_geometry)
+
+    s = rc.add_parser("stabilize", help="texture stabilization network Phi (Sec. 4.2): train or load, then warp every frame")
+    s.add_argument("recovered", help="output folder of 'diffcap recover photometric'")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--preset", default=STABILIZE_PRESET, help=f"eval/ preset or .toml (default {STABILIZE_PRESET})")
+    s.add_argument("--checkpoint", default=None, help="load Phi from this phi.pt instead of training")
+    s.add_argument("--frames", default=None, help="A:B frame range (B exclusive); default all")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value (repeatable)")
+    s.set_defaults(func=_stabilize)
