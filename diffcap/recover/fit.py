@@ -123,22 +123,34 @@ def _rigid_step(x: np.ndarray, q: np.ndarray, n: np.ndarray, w: np.ndarray):
 
 
 def _bounded_lsq(A: np.ndarray, b: np.ndarray, reg: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                 l1: np.ndarray | None = None) -> np.ndarray:
+                 l1: np.ndarray | None = None, fixed: np.ndarray | None = None,
+                 c0: np.ndarray | None = None) -> np.ndarray:
     """argmin |A c - b|^2 / P + sum reg c^2 + sum l1 c with lo <= c <= hi (P = rows; l1 only on
-    coefficients bounded below by 0, where it equals an L1 penalty).
+    coefficients bounded below by 0, where it equals an L1 penalty); coefficients flagged in
+    ``fixed`` keep their value in ``c0``.
 
     Reduced to a K x K problem through the Cholesky factor of the normal equations
     (|U c - U^-T A^T b|^2 equals the objective up to a constant), then BVLS.
     """
-    H = (A.T @ A) / len(b) + np.diag(reg)
+    K = A.shape[1]
+    c = np.zeros(K) if c0 is None else np.asarray(c0, np.float64).copy()
+    free = np.ones(K, bool) if fixed is None else ~np.asarray(fixed, bool)
+    if not free.any():
+        return c
+    b = b - A[:, ~free] @ c[~free]
+    A = A[:, free]
+    H = (A.T @ A) / len(b) + np.diag(reg[free])
     g = (A.T @ b) / len(b)
     if l1 is not None:
-        g = g - 0.5 * l1
+        g = g - 0.5 * l1[free]
     U = np.linalg.cholesky(H).T
     y = np.linalg.solve(U.T, g)
+    lo, hi = lo[free], hi[free]
     if np.isinf(lo).all() and np.isinf(hi).all():
-        return np.linalg.solve(U, y)
-    return lsq_linear(U, y, bounds=(lo, hi), method="bvls").x
+        c[free] = np.linalg.solve(U, y)
+    else:
+        c[free] = lsq_linear(U, y, bounds=(lo, hi), method="bvls").x
+    return c
 
 
 def _correspond(x, nx, tree, cloud: PointCloud, thr: float, cos_min: float):
@@ -223,10 +235,9 @@ def fit_frame(cloud: PointCloud, model, cfg: FitConfig = FitConfig(), *, identit
     faces_s = model.faces[fmask]
     lo = np.concatenate([np.full(M, -np.inf), np.zeros(E)])
     hi = np.concatenate([np.full(M, np.inf), np.ones(E)])
-    if not fit_identity:
-        lo[:M], hi[:M] = a - 1e-12, a + 1e-12
-    if not fit_expression:
-        lo[M:], hi[M:] = w - 1e-12, w + 1e-12
+    fixed = np.zeros(M + E, bool)
+    fixed[:M] = not fit_identity
+    fixed[M:] = not fit_expression
     reg = np.concatenate([np.full(M, cfg.reg_identity), np.full(E, cfg.reg_expression)])
     rms, matched = np.inf, 0
     for it in range(cfg.iterations):
@@ -250,7 +261,7 @@ def fit_frame(cloud: PointCloud, model, cfg: FitConfig = FitConfig(), *, identit
         # coefficient step: n^T R B_v c = n^T (q - t - R n0_v)
         A = np.einsum("pj,pjk->pk", nq @ R, B[ok])
         b = np.einsum("pi,pi->p", nq, q - t - n0[ok] @ R.T)
-        c = _bounded_lsq(A, b, reg, lo, hi, l1)
+        c = _bounded_lsq(A, b, reg, lo, hi, l1, fixed, np.concatenate([a, w]))
         a, w = c[:M], c[M:]
         res = A @ c - b
         rms, matched = float(np.sqrt(np.mean(res ** 2))), int(ok.sum())
