@@ -61,7 +61,7 @@ def test_near_field_correction_matters(dome, frontal):
     from dataclasses import replace
 
     errs = {}
-    for nf, it in ((True, 8), (False, 0)):
+    for nf, it in ((True, 2), (False, 0)):
         ctx = core.Context.build(dome, replace(SYNTH_RECOVERY, near_field=nf, iterations=it))
         est = recover_image(cam, r["cross"], r["parallel"], r["position"], mask, ctx)
         errs[nf] = image_errors(est, r["normal"], mask, albedo=ALBEDO)

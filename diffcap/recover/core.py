@@ -38,8 +38,8 @@ class RecoveryConfig:
     diffuse_fresnel: bool = True
     """diffuse light crosses a smooth dielectric surface of IOR ``ior`` in and out (Mitsuba pplastic / capture.fast),
     with polarization-dependent transmission in (so the two groups' diffuse differ; separation corrects it)"""
-    iterations: int = 8
-    """fixed-point steps of the diffuse-normal inversion after the inverse-table start (0 = Ma et al.'s closed form)"""
+    iterations: int = 2
+    """near-field correction steps of the diffuse-normal inversion after the inverse-table start (0 = Ma et al.'s closed form)"""
     near_field: bool = True
     """correct for the finite dome radius (first order in p/R for diffuse, exact reflection for specular)"""
     alpha_ref: float = 0.3

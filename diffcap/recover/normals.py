@@ -46,11 +46,13 @@ def normalize(v: np.ndarray, eps: float = 1e-12) -> np.ndarray:
 def oct_encode(n: np.ndarray) -> np.ndarray:
     """Unit vectors (..., 3) -> octahedral coordinates (..., 2) in [-1, 1]^2 (+z at the centre)."""
     n = np.asarray(n, np.float32)
-    s = np.abs(n).sum(-1, keepdims=True)
-    p = n[..., :2] / np.maximum(s, 1e-12)
-    back = n[..., 2:3] < 0
-    folded = (1.0 - np.abs(p[..., ::-1])) * np.where(p >= 0, 1.0, -1.0)
-    return np.where(back, folded, p).astype(np.float32)
+    a = np.abs(n)
+    inv = 1.0 / np.maximum(a[..., 0] + a[..., 1] + a[..., 2], 1e-12)
+    x, y = n[..., 0] * inv, n[..., 1] * inv
+    back = n[..., 2] < 0
+    fx = np.copysign(1.0 - np.abs(y), x)
+    fy = np.copysign(1.0 - np.abs(x), y)
+    return np.stack([np.where(back, fx, x), np.where(back, fy, y)], -1).astype(np.float32)
 
 
 def oct_decode(p: np.ndarray) -> np.ndarray:
@@ -97,10 +99,17 @@ class DomeResponse:
         t = self.lookup(n)
         g, T = t[:, 0:3], t[:, 3]
         if p is not None:
-            J = t[:, 4:13].reshape(-1, 3, 3)
-            g = g + np.einsum("mij,mj->mi", J, p)
-            T = T + np.einsum("mi,mi->m", t[:, 13:16], p)
+            g = g + near_field_terms(t, p)
+            T = T + t[:, 13] * p[:, 0] + t[:, 14] * p[:, 1] + t[:, 15] * p[:, 2]
         return g, T
+
+
+def near_field_terms(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """J(n) p (M, 3) from table rows t (M, 16) (channels 4-12, row-major dg/dp) and positions p (M, 3)."""
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    return np.stack([t[:, 4] * x + t[:, 5] * y + t[:, 6] * z,
+                     t[:, 7] * x + t[:, 8] * y + t[:, 9] * z,
+                     t[:, 10] * x + t[:, 11] * y + t[:, 12] * z], -1)
 
 
 def _remap_points(table: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -256,8 +265,9 @@ def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray 
         D: pattern name (``gx``.. ``gzc``) -> float32 (M, C) diffuse radiance (C colour channels).
         resp: the response table of the group the diffuse images come from.
         p: float32 (M, 3) surface positions (metres) for the near-field term, or None (p = 0).
-        iterations: fixed-point steps after the inverse-table start (0 = Ma et al.'s closed form,
-            distant full-sphere lighting, no table).
+        iterations: near-field correction steps after the inverse-table start (each: subtract the
+            predicted near-field term J(n) p, scaled to the measurement, and invert the distant-light
+            table again); 0 = Ma et al.'s closed form (distant full-sphere lighting, no table).
 
     Returns:
         float32 (M, C, 3) unit normals, world frame.
@@ -265,11 +275,21 @@ def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray 
     g_meas = np.stack([D[a] - D[b] for a, b in AXES_PAIRS], -1)  # (M, C, 3)
     M, C, _ = g_meas.shape
     target = normalize(g_meas.reshape(M * C, 3))
-    pp = None if p is None else np.repeat(np.asarray(p, np.float32), C, axis=0)
-    n = resp.initial(target) if iterations > 0 else target.copy()
-    for _ in range(iterations):
-        g, _ = resp.predict(n, pp)
-        n = normalize(n + (target - normalize(g)))
+    if iterations <= 0:
+        return target.reshape(M, C, 3).astype(np.float32)
+    n = resp.initial(target)
+    if p is not None:
+        pp = np.repeat(np.asarray(p, np.float32), C, axis=0)
+        g_m = g_meas.reshape(M * C, 3)
+        mag = np.sqrt(np.einsum("mi,mi->m", g_m, g_m))
+        for _ in range(iterations):
+            # remove the near-field term predicted at the current normal (scaled to the measurement),
+            # then invert the distant-light response exactly with the inverse table
+            t = resp.lookup(n)
+            Jp = near_field_terms(t, pp)
+            gp = t[:, 0:3] + Jp
+            k = mag / np.maximum(np.sqrt(np.einsum("mi,mi->m", gp, gp)), 1e-20)
+            n = resp.initial(normalize(g_m - k[:, None] * Jp))
     return n.reshape(M, C, 3).astype(np.float32)
 
 

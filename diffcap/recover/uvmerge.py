@@ -230,7 +230,8 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
     """Recover and merge one frame in UV space.
 
     Args:
-        views: sequence of ``(camera, cross, parallel)`` with stacks float32 (7, H, W, 3).
+        views: sequence of ``(camera, cross, parallel)`` with stacks float32 (7, H, W, 3), or of
+            ``(camera, loader)`` with ``loader() -> (cross, parallel)`` (one view in memory at a time).
         mesh: the frame's geometry (world frame), same topology/UVs as ``layout``.
         layout: :func:`texel_layout` of the mesh.
         ctx: recovery context (dome tables, config).
@@ -240,41 +241,46 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
     S = layout.size
     surf = texel_surface(mesh, layout)
     if depth_views is None:
-        depth_views = [depth_view(cam, mesh, cfg) for cam, _, _ in views]
+        depth_views = [depth_view(v[0], mesh, cfg) for v in views]
     M = len(layout.index)
     acc = {"w": np.zeros(M, np.float32), "alb": np.zeros((M, 3), np.float32), "spec": np.zeros(M, np.float32),
            "n": np.zeros((M, 3), np.float32), "ns": np.zeros((M, 3), np.float32), "nd": np.zeros((M, 3, 3), np.float32),
            "cnt": np.zeros(M, np.uint32), "sw": np.zeros(M, np.float32)}
 
-    def tile(a: int, b: int):
-        sel = np.arange(a, b)
-        for (cam, cross, par), dv in zip(views, depth_views):
+    bounds = [(a, min(M, a + cfg.tile_texels)) for a in range(0, M, cfg.tile_texels)]
+    for (cam, *stacks), dv in zip(views, depth_views):
+        # a view is (camera, cross, parallel) or (camera, loader) with loader() -> (cross, parallel):
+        # views are processed one at a time, so only one view's images are in memory
+        cross, par = stacks if len(stacks) == 2 else stacks[0]()
+        ana = ctx.cfg.diffuse_fresnel
+
+        def tile(ab, cam=cam, dv=dv, cross=cross, par=par):
+            sel = np.arange(*ab)
             wgt, xy, v = visibility_weights(cam, dv, surf, sel, cfg)
             on = wgt > 0
-            if not on.any():
-                continue
-            s = sel[on]
-            w = wgt[on]
-            rec = recover_samples(sample_stack(cross, xy[on]), sample_stack(par, xy[on]), v[on], surf.position[s], ctx,
-                                  analyzer_axes(cam, v[on]) if ctx.cfg.diffuse_fresnel else None)
-            acc["w"][s] += w
-            acc["alb"][s] += w[:, None] * rec.albedo
-            acc["spec"][s] += w * rec.specular
-            acc["n"][s] += w[:, None] * rec.normal
-            acc["ns"][s] += (w * rec.spec_conf)[:, None] * rec.normal_specular
-            acc["nd"][s] += w[:, None, None] * rec.normal_diffuse
-            acc["cnt"][s] += 1
-            acc["sw"][s] += w * rec.spec_conf
-        if progress is not None:
-            progress(b - a)
+            if on.any():
+                s = sel[on]
+                w = wgt[on]
+                rec = recover_samples(sample_stack(cross, xy[on]), sample_stack(par, xy[on]), v[on], surf.position[s],
+                                      ctx, analyzer_axes(cam, v[on]) if ana else None)
+                acc["w"][s] += w
+                acc["alb"][s] += w[:, None] * rec.albedo
+                acc["spec"][s] += w * rec.specular
+                acc["n"][s] += w[:, None] * rec.normal
+                acc["ns"][s] += (w * rec.spec_conf)[:, None] * rec.normal_specular
+                acc["nd"][s] += w[:, None, None] * rec.normal_diffuse
+                acc["cnt"][s] += 1
+                acc["sw"][s] += w * rec.spec_conf
+            if progress is not None:
+                progress(ab[1] - ab[0])
 
-    bounds = [(a, min(M, a + cfg.tile_texels)) for a in range(0, M, cfg.tile_texels)]
-    if cfg.threads > 1 and len(bounds) > 1:
-        with ThreadPoolExecutor(cfg.threads) as ex:
-            list(ex.map(lambda ab: tile(*ab), bounds))
-    else:
-        for ab in bounds:
-            tile(*ab)
+        if cfg.threads > 1 and len(bounds) > 1:
+            with ThreadPoolExecutor(cfg.threads) as ex:
+                list(ex.map(tile, bounds))
+        else:
+            for ab in bounds:
+                tile(ab)
+        del cross, par
 
     w = acc["w"]
     ok = w > 0

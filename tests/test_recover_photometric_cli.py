@@ -1,0 +1,105 @@
+"""End to end on the real chain: ``synth performer`` -> ``synth capture`` -> ``recover photometric``
+-> ``validate``; and bad inputs (missing subframe, mismatched resolution, NaN) -> one clear error."""
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from diffcap.cli import main
+from diffcap.core import exr
+from diffcap.core.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def capture_dir(tmp_path_factory, mi_rgb):
+    root = tmp_path_factory.mktemp("chain")
+    assert main(["synth", "performer", "performer_tiny", "--out", str(root / "perf"), "--seed", "0", "--set", "frames=2"]) == 0
+    assert main(["synth", "capture", "capture_tiny", "--performer", str(root / "perf"), "--out", str(root / "cap"),
+                 "--frames", "0:1", "--set", "static=true"]) == 0
+    return root / "cap"
+
+
+def test_recover_and_validate(capture_dir, tmp_path, capsys):
+    out = tmp_path / "rec"
+    assert main(["recover", "photometric", str(capture_dir), "--out", str(out), "--preset", "photometric_sphere",
+                 "--set", "merge.size=128"]) == 0
+    maps = exr.read_exr(out / "frames" / "f0000" / "maps.exr")
+    for ch in ("albedo.R", "specular", "normal.X", "normal_tangent.Z", "weight"):
+        assert ch in maps
+    w = maps["weight"] > 0
+    assert w.mean() > 0.05
+    # tangent normals are unit and point out of the surface
+    nt = np.stack([maps[f"normal_tangent.{c}"] for c in "XYZ"], -1)[w]
+    assert np.allclose(np.linalg.norm(nt, axis=-1), 1.0, atol=1e-3) and (nt[:, 2] > 0).all()
+    assert (out / "previews" / "f0000.png").is_file()
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["status"] == "complete" and "frames/f0000/maps.exr" in man["outputs"]
+
+    val = tmp_path / "val"
+    assert main(["validate", str(capture_dir), "--recovered", str(out), "--out", str(val), "--preset",
+                 "photometric_sphere", "--no-sweeps"]) == 0
+    m = json.loads((val / "metrics.json").read_text())
+    cam = m["frames"]["0"]["cameras"]["hs00"]
+    # a 64 x 36 pixel head, static, noise-free: measured ~4 deg / ~3 %; the bounds leave room for
+    # self-shadowing and pixel mixing at this size but catch a broken pipeline (tens of degrees)
+    assert cam["skin_pixels"] > 300
+    assert cam["diffuse_normal_g_deg"]["mean"] < 8.0
+    assert cam["albedo_rel"]["G"]["median"] < 0.06
+    sep = cam["separation"]
+    assert sep["specular_leakage_cross"] < 0.05
+    assert m["frames"]["0"]["merged"]["normal_tangent_deg"]["mean"] < 8.0
+    report = (val / "report.md").read_text()
+    assert "What causes the residuals" in report and "hs00" in report
+    assert (val / "figures" / "hist_normals.png").is_file()
+
+
+def _copy(capture_dir, tmp_path):
+    dst = tmp_path / "bad"
+    shutil.copytree(capture_dir, dst)
+    return dst
+
+
+def _recover(cap, tmp_path):
+    from diffcap.recover.cli import load_eval_preset
+    from diffcap.recover.photometric import run_photometric
+
+    cfg, _ = load_eval_preset("photometric_sphere", ["merge.size=64"])
+    return run_photometric(cap, tmp_path / "out", cfg)
+
+
+def test_missing_subframe(capture_dir, tmp_path):
+    cap = _copy(capture_dir, tmp_path)
+    f = cap / "frames" / "f0000" / "hs" / "hs00" / "k03_gx_lat.exr"
+    f.unlink()
+    with pytest.raises(InputError, match="k03_gx_lat.exr: missing subframe 3"):
+        _recover(cap, tmp_path)
+    assert not (tmp_path / "out" / "frames" / "f0000" / "maps.exr").exists()
+
+
+def test_mismatched_resolution(capture_dir, tmp_path):
+    cap = _copy(capture_dir, tmp_path)
+    f = cap / "frames" / "f0000" / "hs" / "hs00" / "k05_gx_lon.exr"
+    exr.write_exr(f, {"rgb": np.zeros((10, 12, 3), np.float32), "radiance": np.zeros((10, 12, 3), np.float32)})
+    with pytest.raises(InputError, match=r"k05_gx_lon.exr: layer radiance is 12x10, expected 64x36"):
+        _recover(cap, tmp_path)
+
+
+def test_nan_subframe(capture_dir, tmp_path):
+    cap = _copy(capture_dir, tmp_path)
+    f = cap / "frames" / "f0000" / "hs" / "hs00" / "k09_gz_lat.exr"
+    ch = exr.read_exr(f)
+    img = exr.layer(ch, "radiance", "RGB")
+    img[3, 4, 1] = np.nan
+    exr.write_exr(f, {"rgb": exr.layer(ch, "rgb", "RGB"), "radiance": img})
+    with pytest.raises(InputError, match=r"k09_gz_lat.exr: channel radiance.G holds 1 NaN/Inf"):
+        _recover(cap, tmp_path)
+
+
+def test_cli_error_is_one_line(capture_dir, tmp_path, capsys):
+    rc = main(["recover", "photometric", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "capture folder not found" in err[0]
