@@ -42,49 +42,54 @@ def _engine(method: str):
     raise ConfigError(f"flow.method: unknown method {method!r} (one of {', '.join(METHODS)})")
 
 
-def tracking_flows(images: np.ndarray, dome, method: str = "dis", ref_slot: int | None = None) -> dict[int, np.ndarray]:
-    """Flow float32 (H, W, 2) from the reference slot to every tracking slot (pixel offsets x, y)."""
+def flows_from_gray(gray: dict[int, np.ndarray], method: str = "dis", ref: int = 0) -> dict[int, np.ndarray]:
+    """Flow float32 (H, W, 2) from the reference slot's uint8 image to every other tracking slot's."""
+    calc = _engine(method)
+    g_ref = gray[ref]
+    H, W = g_ref.shape
+    return {s: (np.zeros((H, W, 2), np.float32) if s == ref else calc(g_ref, g, None).astype(np.float32))
+            for s, g in gray.items()}
+
+
+def reference_slot(dome, ref_slot: int | None = None) -> int:
+    """The alignment target: the machine-vision slot (when the geometry is captured) unless given."""
     slots = tracking_slots(dome)
     ref = dome.config.timing.machine_vision_slot if ref_slot is None else ref_slot
     if ref not in slots:
         raise ConfigError(f"flow reference slot {ref} is not a tracking slot ({slots})")
+    return ref
+
+
+def tracking_flows(images: np.ndarray, dome, method: str = "dis", ref_slot: int | None = None) -> dict[int, np.ndarray]:
+    """Flow float32 (H, W, 2) from the reference slot to every tracking slot (pixel offsets x, y)."""
+    ref = reference_slot(dome, ref_slot)
     scale = 1.0 / max(float(np.percentile(images[ref].mean(-1), 99.5)), 1e-12)
-    g_ref = to_gray8(images[ref], scale)
-    calc = _engine(method)
-    H, W = g_ref.shape
-    out = {}
-    for s in slots:
-        if s == ref:
-            out[s] = np.zeros((H, W, 2), np.float32)
-        else:
-            out[s] = calc(g_ref, to_gray8(images[s], scale), None).astype(np.float32)
-    return out
+    return flows_from_gray({s: to_gray8(images[s], scale) for s in tracking_slots(dome)}, method, ref)
+
+
+def slot_displacement(flows: dict[int, np.ndarray], dome, k: int) -> np.ndarray:
+    """Displacement float32 (H, W, 2) of slot k, linear in time between the tracking slots around it."""
+    from ..stage.schedule import subframes
+
+    if k in flows:
+        return flows[k]
+    times = {s.index: s.time_offset for s in subframes(dome)}
+    tslots = sorted(flows)
+    after = [t for t in tslots if t > k]
+    before = [t for t in tslots if t < k]
+    if before and after:
+        a, b = before[-1], after[0]
+    elif len(before) >= 2:  # past the last tracking slot: extrapolate
+        a, b = before[-2], before[-1]
+    else:
+        a, b = after[0], after[1]
+    f = (times[k] - times[a]) / (times[b] - times[a])
+    return ((1.0 - f) * flows[a] + f * flows[b]).astype(np.float32)
 
 
 def subframe_flows(flows: dict[int, np.ndarray], dome) -> list[np.ndarray]:
-    """Per-slot displacement float32 (H, W, 2), linear in time between the tracking slots."""
-    from ..stage.schedule import subframes
-
-    subs = subframes(dome)
-    tslots = sorted(flows)
-    times = {s.index: s.time_offset for s in subs}
-    out = []
-    for s in subs:
-        k = s.index
-        if k in flows:
-            out.append(flows[k])
-            continue
-        after = [t for t in tslots if t > k]
-        before = [t for t in tslots if t < k]
-        if before and after:
-            a, b = before[-1], after[0]
-        elif len(before) >= 2:  # past the last tracking slot: extrapolate
-            a, b = before[-2], before[-1]
-        else:
-            a, b = after[0], after[1]
-        f = (times[k] - times[a]) / (times[b] - times[a])
-        out.append(((1.0 - f) * flows[a] + f * flows[b]).astype(np.float32))
-    return out
+    """Per-slot displacement float32 (H, W, 2) for every slot of the schedule."""
+    return [slot_displacement(flows, dome, k) for k in range(dome.subframes_per_frame)]
 
 
 def warp(img: np.ndarray, disp: np.ndarray) -> np.ndarray:

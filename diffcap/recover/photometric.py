@@ -103,17 +103,18 @@ class CaptureFolder:
     def frame_dir(self, f: int) -> Path:
         return self.root / "frames" / f"f{int(f):04d}"
 
+    def subframe(self, f: int, camera, k: int, layer: str = "rgb") -> np.ndarray:
+        """Subframe k of one high-speed camera, float32 (H, W, 3); missing/bad files raise InputError."""
+        s = subframes(self.dome)[k]
+        p = self.frame_dir(f) / "hs" / camera.name / f"{s.name}.exr"
+        if not p.is_file():
+            raise InputError(f"{p}: missing subframe {s.index} ({s.spec.pattern}, {s.spec.group}) of camera {camera.name}")
+        return exr.read_layers(p, {layer: "RGB"}, shape=(camera.height, camera.width))[layer]
+
     def view(self, f: int, camera, layer: str = "rgb") -> ViewCapture:
-        """All K subframes of one high-speed camera (float32 (K, H, W, 3)); missing/bad files raise InputError."""
-        d = self.frame_dir(f) / "hs" / camera.name
-        imgs = []
-        for s in subframes(self.dome):
-            p = d / f"{s.name}.exr"
-            if not p.is_file():
-                raise InputError(f"{p}: missing subframe {s.index} ({s.spec.pattern}, {s.spec.group}) of camera {camera.name}")
-            a = exr.read_layers(p, {layer: "RGB"}, shape=(camera.height, camera.width))[layer]
-            imgs.append(a)
-        v = ViewCapture(camera, np.stack(imgs).astype(np.float32), source=str(d))
+        """All K subframes of one high-speed camera (float32 (K, H, W, 3))."""
+        imgs = [self.subframe(f, camera, k, layer) for k in range(self.dome.subframes_per_frame)]
+        v = ViewCapture(camera, np.stack(imgs).astype(np.float32), source=str(self.frame_dir(f) / "hs" / camera.name))
         check_view(v, self.dome)
         return v
 
@@ -193,6 +194,44 @@ def view_stacks(view: ViewCapture, dome, cfg: PhotometricConfig) -> tuple[np.nda
     return pattern_stacks(imgs, dome, cfg.recovery.cross_group, cfg.recovery.parallel_group, view.source)
 
 
+def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(cross, parallel) (7, H, W, 3) of one camera, reading one subframe at a time.
+
+    With flow alignment the tracking subframes are read first (kept as 8-bit grey for the flow),
+    then every pattern subframe is read, warped by its interpolated displacement and averaged
+    into its (pattern, group) slot: memory stays at the two stacks plus one subframe.
+    """
+    from .core import PATTERNS
+    from .views import slots_of, tracking_slots
+
+    dome, rc = capture.dome, cfg.recovery
+    disp = None
+    if cfg.flow.method != "none":
+        if cfg.flow.method not in flw.METHODS:
+            raise flw.ConfigError(f"flow.method: unknown method {cfg.flow.method!r} (one of {', '.join(flw.METHODS)})")
+        ref = flw.reference_slot(dome)
+        ref_img = capture.subframe(f, camera, ref, cfg.layer)
+        scale = 1.0 / max(float(np.percentile(ref_img.mean(-1), 99.5)), 1e-12)
+        gray = {k: flw.to_gray8(ref_img if k == ref else capture.subframe(f, camera, k, cfg.layer), scale)
+                for k in tracking_slots(dome)}
+        disp = flw.flows_from_gray(gray, cfg.flow.method, ref)
+    out = []
+    for g in (rc.cross_group, rc.parallel_group):
+        stack = np.zeros((7, camera.height, camera.width, 3), np.float32)
+        for i, p in enumerate(PATTERNS):
+            ks = slots_of(dome, p, g)
+            if not ks:
+                raise InputError(f"{capture.root}: the schedule has no subframe with pattern {p!r} in group {g!r}")
+            for k in ks:
+                img = capture.subframe(f, camera, k, cfg.layer)
+                if disp is not None:
+                    img = flw.warp(img, flw.slot_displacement(disp, dome, k))
+                stack[i] += img
+            stack[i] *= np.float32(1.0 / len(ks))
+        out.append(stack)
+    return out[0], out[1]
+
+
 def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.ndarray, mask: np.ndarray,
                   ctx: Context) -> dict[str, np.ndarray]:
     """Image-space estimates of one camera.
@@ -266,22 +305,28 @@ def preview_maps(maps: UVMaps) -> np.ndarray:
 
 def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: Context, layout=None, mesh=None,
                   progress=None) -> tuple[UVMaps, dict[str, dict[str, np.ndarray]]]:
-    """Recover one frame: (merged UV maps, {camera: image-space maps} if ``cfg.image_maps``)."""
-    views, images = [], {}
-    for cam in capture.hs:
-        v = capture.view(f, cam, cfg.layer)
-        cross, par = view_stacks(v, capture.dome, cfg)
-        views.append((cam, cross, par))
+    """Recover one frame: (merged UV maps, {camera: image-space maps} if ``cfg.image_maps``).
+
+    Views are streamed (:func:`stream_stacks`): one camera's subframes in memory at a time.
+    """
+    images = {}
     if mesh is None:
         mesh = load_geometry(capture, f, None)
     if layout is None:
         layout = texel_layout(mesh, cfg.merge.size, cfg.merge.parts)
-    dvs = [depth_view(cam, mesh, cfg.merge) for cam, _, _ in views]
+
+    def loader(cam):
+        def load():
+            cross, par = stream_stacks(capture, f, cam, cfg)
+            if cfg.image_maps:
+                pos, mask = surface_image(cam, mesh)
+                images[cam.name] = recover_image(cam, cross, par, pos, mask, ctx)
+            return cross, par
+        return load
+
+    views = [(cam, loader(cam)) for cam in capture.hs]
+    dvs = [depth_view(cam, mesh, cfg.merge) for cam in capture.hs]
     maps = merge_uv(views, mesh, layout, ctx, cfg.merge, depth_views=dvs, progress=progress)
-    if cfg.image_maps:
-        for (cam, cross, par) in views:
-            pos, mask = surface_image(cam, mesh)
-            images[cam.name] = recover_image(cam, cross, par, pos, mask, ctx)
     return maps, images
 
 
