@@ -48,7 +48,10 @@ class PoseMLP(nn.Module):
 
 class GeometryVAE(nn.Module):
     """E_g, D_g' and M_p. D_g' predicts an offset from the buffer ``template`` (the mean training
-    geometry map, set by the trainer), like the texture branch predicts wrinkles on the neutral.
+    geometry map, set by the trainer) in units of ``offset_scale`` (RMS of the training maps'
+    offsets), like the texture branch predicts wrinkles on the neutral; the encoder sees the
+    standardised offset. (Expression changes are ~1% of the head's extent: without this the
+    encoder drowned them in the common shape and decoded the mean.)
 
     Args:
         size: geometry map side G; z_geo, z_pose: latent sizes; net: layer widths; pose_hidden: M_p width.
@@ -58,15 +61,17 @@ class GeometryVAE(nn.Module):
         super().__init__()
         self.enc = Encoder(3, size, net.enc_channels)
         self.head = GaussianHead(self.enc.out_features, {"geo": z_geo, "pose": z_pose})
-        self.dec = Decoder(z_geo, 3, size, net.dec_channels)
+        self.dec = Decoder(z_geo, 3, size, net.dec_channels, zero_init=True)
         self.pose = PoseMLP(z_pose, pose_hidden)
         self.z_pose = z_pose
         self.register_buffer("canonical_pose", torch.zeros(z_pose))
         self.register_buffer("template", torch.zeros(1, 3, size, size))
+        self.register_buffer("offset_scale", torch.ones(()))
 
     def encode(self, g: torch.Tensor) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
-        """(B, 3, G, G) -> {"geo": (mu, logvar), "pose": (mu, logvar)}."""
-        return self.head(self.enc(g))
+        """(B, 3, G, G) -> {"geo": (mu, logvar), "pose": (mu, logvar)}. The encoder sees the
+        standardised offset (g - template) / offset_scale."""
+        return self.head(self.enc((g - self.template) / self.offset_scale))
 
     def decode(self, zg: torch.Tensor, zp: torch.Tensor | None = None) -> torch.Tensor:
         """(Z_g (B, Dg), Z_p (B, Dp)) -> geometry map (B, 3, G, G). ``zp=None`` uses the buffer
@@ -75,7 +80,7 @@ class GeometryVAE(nn.Module):
         if zp is None:
             zp = self.canonical_pose.expand(zg.shape[0], self.z_pose)
         R, t = self.pose(zp)
-        return apply_rigid(self.template + self.dec(zg), R, t)
+        return apply_rigid(self.template + self.offset_scale * self.dec(zg), R, t)
 
 
 def random_rigid(n: int, max_deg: float, max_trans: float, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:

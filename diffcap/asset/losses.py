@@ -1,8 +1,10 @@
 """Loss terms of Sec. 5 (Eqs. 6-10, 12-13, 15-16, 18), one function per network.
 
-Conventions: ``l1`` is the mean absolute difference; ``l2`` is the paper's ||.||_2 taken per
-sample as a root-mean-square (sqrt(mean of squares + 1e-8), averaged over the batch), which keeps
-terms on the scale of the data; masks select geometry-map texels on the mesh. Every function
+Conventions: ``l1`` is the mean absolute difference; for images and geometry maps ``l2`` is the
+paper's ||.||_2 taken per sample as a root-mean-square (sqrt(mean of squares + 1e-8), averaged
+over the batch), which keeps terms on the scale of the data; masks select geometry-map texels on
+the mesh. Distances between latents (L_cyc, L_exp, L_view, L_geo, L_pos, L_map) are mean squared
+errors: a root there has an unbounded gradient at zero that collapsed the encoders to constants. Every function
 returns a dict of *unweighted* terms; :func:`weighted_total` applies :class:`LossWeights`.
 
 Two departures from the printed equations, where they cannot mean what they say:
@@ -68,6 +70,12 @@ def l2(a, b, mask=None):
     return torch.sqrt(ms + 1e-8).mean()
 
 
+def mse(a, b):
+    """Mean squared difference (latent distances: a root would pull latents together with an
+    unbounded gradient near zero and collapse the encoders)."""
+    return ((a - b) ** 2).mean()
+
+
 def weighted_total(terms: dict[str, torch.Tensor], w: LossWeights) -> torch.Tensor:
     """Sum of terms, each scaled by the weight named by its prefix (``"tex.rec"`` -> ``w.rec``)."""
     total = 0.0
@@ -86,12 +94,12 @@ def expression_terms(vae, I_ti, I_tj, I_si, sample: bool = True) -> dict[str, to
     cyc = 0.0
     for k in range(3):
         e2 = vae.encode(rec[k])
-        cyc = cyc + l2(e2["exp"][0], enc[k]["exp"][0]) + l2(e2["view"][0], enc[k]["view"][0])
+        cyc = cyc + mse(e2["exp"][0], enc[k]["exp"][0]) + mse(e2["view"][0], enc[k]["view"][0])
     cro = (l1(vae.decode(ze[0], zv[2]), I_ti) + l1(vae.decode(ze[0], zv[1]), I_tj)
            + l1(vae.decode(ze[2], zv[0]), I_si))
     kl = sum(kl_divergence(*e["exp"]) + kl_divergence(*e["view"]) for e in enc) / 3
     return {"expr.rec": sum(l1(r, x) for r, x in zip(rec, imgs)) / 3, "expr.cyc": cyc / 3,
-            "expr.exp": l2(enc[0]["exp"][0], enc[1]["exp"][0]), "expr.view": l2(enc[0]["view"][0], enc[2]["view"][0]),
+            "expr.exp": mse(enc[0]["exp"][0], enc[1]["exp"][0]), "expr.view": mse(enc[0]["view"][0], enc[2]["view"][0]),
             "expr.cro": cro / 3, "expr.kl": kl}
 
 
@@ -106,12 +114,12 @@ def geometry_terms(vae, G_ta, G_tb, G_sa, M_t, M_s, sample: bool = True) -> dict
     cyc = 0.0
     for k in range(3):
         e2 = vae.encode(rec[k] * masks[k])
-        cyc = cyc + l2(e2["geo"][0], enc[k]["geo"][0]) + l2(e2["pose"][0], enc[k]["pose"][0])
+        cyc = cyc + mse(e2["geo"][0], enc[k]["geo"][0]) + mse(e2["pose"][0], enc[k]["pose"][0])
     cro = (l2(vae.decode(zg[0], zp[2]), G_ta, M_t) + l2(vae.decode(zg[0], zp[1]), G_tb, M_t)
            + l2(vae.decode(zg[2], zp[0]), G_sa, M_s))
     kl = sum(kl_divergence(*e["geo"]) + kl_divergence(*e["pose"]) for e in enc) / 3
     return {"geom.rec": sum(l2(r, x, m) for r, x, m in zip(rec, maps, masks)) / 3, "geom.cyc": cyc / 3,
-            "geom.geo": l2(enc[0]["geo"][0], enc[1]["geo"][0]), "geom.pos": l2(enc[0]["pose"][0], enc[2]["pose"][0]),
+            "geom.geo": mse(enc[0]["geo"][0], enc[1]["geo"][0]), "geom.pos": mse(enc[0]["pose"][0], enc[2]["pose"][0]),
             "geom.cro": cro / 3, "geom.kl": kl}
 
 
@@ -120,10 +128,10 @@ def texture_terms(vae, T, sample: bool = True) -> dict[str, torch.Tensor]:
     mu, lv = vae.encode(T)["tex"]
     rec = vae.decode(reparameterize(mu, lv, sample))
     mu2 = vae.encode(rec)["tex"][0]
-    return {"tex.rec": l1(rec, T), "tex.cyc": l2(mu2, mu), "tex.kl": kl_divergence(mu, lv)}
+    return {"tex.rec": l1(rec, T), "tex.cyc": mse(mu2, mu), "tex.kl": kl_divergence(mu, lv)}
 
 
 def mapping_terms(mapping, ze, zg, zt) -> dict[str, torch.Tensor]:
     """Eq. 18: mapped latents vs encoded ones (B, D)."""
     pg, pt = mapping(ze)
-    return {"map.map": l2(pg, zg) + l2(pt, zt)}
+    return {"map.map": mse(pg, zg) + mse(pt, zt)}

@@ -19,6 +19,7 @@ from torch import nn
 import torch.nn.functional as F
 
 SLOPE = 0.2
+LOGVAR_INIT = -6.0
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,12 @@ class GaussianHead(nn.Module):
         super().__init__()
         self.latents = dict(latents)
         self.fc = nn.Linear(in_features, 2 * sum(self.latents.values()))
+        with torch.no_grad():  # start near-deterministic (sigma ~ 0.05): avoids early posterior collapse
+            k = 0
+            for d in self.latents.values():
+                self.fc.bias[k + d:k + 2 * d].fill_(LOGVAR_INIT)
+                self.fc.weight[k + d:k + 2 * d].mul_(0.01)
+                k += 2 * d
 
     def forward(self, h):
         out, k = {}, 0
@@ -94,11 +101,13 @@ class Decoder(nn.Module):
     """Latent (B, D) -> image (B, C_out, S, S).
 
     Args:
+        zero_init: zero the output convolution (the decoder starts by predicting 0).
         indicator: concatenate a constant indicator channel to every convolution's input; the
             value is passed to :meth:`forward` (``ind``: (B,) float, default zeros).
     """
 
-    def __init__(self, latent: int, out_ch: int, size: int, channels: list[int], indicator: bool = False):
+    def __init__(self, latent: int, out_ch: int, size: int, channels: list[int], indicator: bool = False,
+                 zero_init: bool = False):
         super().__init__()
         n_up = len(channels)
         self.side = size // 2 ** n_up
@@ -115,6 +124,9 @@ class Decoder(nn.Module):
             self.res.append(ResBlock(co, self.extra))
             c = co
         self.out = nn.Conv2d(c + self.extra, out_ch, 3, padding=1)
+        if zero_init:  # residual decoders (wrinkles, geometry offsets) start at their baseline
+            nn.init.zeros_(self.out.weight)
+            nn.init.zeros_(self.out.bias)
 
     def forward(self, z, ind=None):
         if ind is None:

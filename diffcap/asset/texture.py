@@ -16,7 +16,9 @@ N_CHANNELS = 7
 
 
 class TextureVAE(nn.Module):
-    """E_tex and D_tex with the neutral stack as a buffer.
+    """E_tex and D_tex with the neutral stack as a buffer. The encoder sees the standardised
+    difference to the neutral, (T - N) / wrinkle_scale (RMS over the training frames, set by the
+    trainer), and the decoder's output is scaled back by it (the paper encodes T itself).
 
     Args:
         size: stack side T; z_tex: latent size; net: layer widths;
@@ -27,16 +29,17 @@ class TextureVAE(nn.Module):
         super().__init__()
         self.enc = Encoder(N_CHANNELS, size, net.enc_channels)
         self.head = GaussianHead(self.enc.out_features, {"tex": z_tex})
-        self.dec = Decoder(z_tex, N_CHANNELS, size, net.dec_channels)
+        self.dec = Decoder(z_tex, N_CHANNELS, size, net.dec_channels, zero_init=True)
         self.register_buffer("neutral", neutral if neutral is not None else torch.zeros(N_CHANNELS, size, size))
+        self.register_buffer("wrinkle_scale", torch.ones(()))
 
     def encode(self, tex: torch.Tensor) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
-        """(B, 7, T, T) -> {"tex": (mu, logvar)}."""
-        return self.head(self.enc(tex))
+        """(B, 7, T, T) -> {"tex": (mu, logvar)}; the encoder sees (T - N) / wrinkle_scale."""
+        return self.head(self.enc((tex - self.neutral) / self.wrinkle_scale))
 
     def wrinkles(self, z: torch.Tensor) -> torch.Tensor:
         """Z_tex (B, D) -> wrinkle maps W (B, 7, T, T)."""
-        return self.dec(z)
+        return self.wrinkle_scale * self.dec(z)
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """Z_tex -> reconstructed stack W + N (B, 7, T, T)."""

@@ -145,16 +145,18 @@ def stage_of(step: int, s: ScheduleConfig) -> int:
     return 1 if step < b1 else 2 if step < b2 else 3
 
 
-def _stage_params(model: FacialAsset, stage: int):
+def _stage_params(model: FacialAsset, stage: int) -> list[list[torch.nn.Parameter]]:
+    """Trainable parameters of a stage, one group per network (everything else frozen)."""
     nets = {1: (model.expr, model.geom, model.tex), 2: (model.map,), 3: (model.geom, model.tex, model.map)}[stage]
     for p in model.parameters():
         p.requires_grad_(False)
-    params = []
+    groups = []
     for n in nets:
-        for p in n.parameters():
+        ps = list(n.parameters())
+        for p in ps:
             p.requires_grad_(True)
-            params.append(p)
-    return params
+        groups.append(ps)
+    return groups
 
 
 @torch.no_grad()
@@ -191,7 +193,15 @@ class Trainer:
                               image_scale=ck["image_scale"] if ck else None)
         torch.manual_seed(cfg.seed)
         self.model = FacialAsset(m, self.data.neutral).to(self.dev)
-        self.model.geom.template.copy_(self.data.geometry[self.data.train_idx].mean(0, keepdim=True))
+        if ck is None:  # data statistics the residual decoders are built on (restored on resume)
+            tr = self.data.train_idx
+            tmpl = self.data.geometry[tr].mean(0, keepdim=True)
+            M = self.data.geometry_mask[tr]
+            dev_g = ((self.data.geometry[tr] - tmpl) ** 2 * M).sum() / (M.sum() * 3)
+            self.model.geom.template.copy_(tmpl)
+            self.model.geom.offset_scale.fill_(float(dev_g.sqrt().clamp_min(1e-4)))
+            dev_t = (self.data.textures[tr] - self.data.neutral).pow(2).mean().sqrt()
+            self.model.tex.wrinkle_scale.fill_(float(dev_t.clamp_min(1e-4)))
         self.gen = torch.Generator().manual_seed(cfg.seed + 1)
         self.step, self.best = 0, math.inf
         self.opt, self.opt_stage, self.tables = None, None, None
@@ -266,7 +276,7 @@ class Trainer:
     def _enter_stage(self, stage: int):
         params = _stage_params(self.model, stage)
         lr = self.cfg.optim.lr_finetune if stage == 3 else self.cfg.optim.lr
-        self.opt = torch.optim.Adam(params, lr=lr)
+        self.opt = torch.optim.Adam([{"params": g} for g in params], lr=lr)
         if self._opt_state is not None and self._opt_state[0] == stage:
             self.opt.load_state_dict(self._opt_state[1])
         self._opt_state = None
@@ -311,8 +321,9 @@ class Trainer:
                 raise TrainingDiverged(msg)
             self.opt.zero_grad(set_to_none=True)
             total.backward()
-            if self.cfg.optim.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(self.opt.param_groups[0]["params"], self.cfg.optim.grad_clip)
+            if self.cfg.optim.grad_clip > 0:  # per network, so one VAE's gradients never scale another's
+                for g in self.opt.param_groups:
+                    torch.nn.utils.clip_grad_norm_(g["params"], self.cfg.optim.grad_clip)
             self.opt.step()
             self.step += 1
             n0 += B

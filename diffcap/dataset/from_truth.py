@@ -34,7 +34,7 @@ class BuildConfig:
     """Stage cameras as (azimuth, elevation) degrees around the world +y axis, 0 = in front (+z)."""
     distance: float = 0.6
     """Camera distance from the head centre, metres."""
-    crop_extent: float = 0.28
+    crop_extent: float = 0.25
     """Crop side at the landmark centroid, metres."""
     spp: int = 32
     """Samples per pixel of the crop renders."""

@@ -1,0 +1,61 @@
+"""``diffcap dataset build`` on a real performer run (performer API, builtin head, tiny size)."""
+import json
+
+import numpy as np
+import pytest
+
+from diffcap.cli import main
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    perf = tmp_path_factory.mktemp("perf")
+    out = tmp_path_factory.mktemp("tset")
+    assert main(["synth", "performer", "performer_tiny", "--out", str(perf), "--frames", "6", "--model", "builtin"]) == 0
+    assert main(["dataset", "build", "--performer", str(perf), "--out", str(out), "--spp", "4"]) == 0
+    return perf, out
+
+
+def test_build_matches_performer_truth(built):
+    from diffcap.dataset.from_truth import default_landmarks
+    from diffcap.dataset.layout import TrainingSet
+    from diffcap.performer.run import PerformerRun
+
+    perf, out = built
+    run, ts = PerformerRun.open(perf), TrainingSet.open(out)
+    assert ts.source == "ground_truth" and len(ts.frames) == run.n_frames
+    tr, te = set(ts.split_ids("train")), set(ts.split_ids("test"))
+    assert tr and te and not tr & te
+    seg_split = {}
+    for f in ts.frames:  # the split is by segment
+        assert seg_split.setdefault(f.segment, f.split) == f.split
+    for f in ts.frames:
+        G, m = ts.geometry(f.id)
+        Gp, mp = run.geometry_map(f.id, with_mask=True)
+        assert np.array_equal(m > 0.5, mp)
+        np.testing.assert_array_equal(G[mp], Gp[mp])
+        R, t = ts.pose(f.id)
+        Rp, tp = run.pose(f.id)
+        np.testing.assert_allclose(R, Rp, atol=1e-7)
+        np.testing.assert_allclose(t, tp, atol=1e-7)
+        assert ts.textures(f.id).shape == (512, 512, 7)
+    # crops are aligned: the fixed landmarks' centroid projects to the crop centre and lies on the face
+    lm = default_landmarks(run.neutral_mesh())
+    for f in (ts.frames[0].id, ts.frames[-1].id):
+        P = run.mesh(f).positions[lm]
+        for v, cam in ts.cameras(f).items():
+            c = cam.project(P.mean(0, keepdims=True))[0]
+            assert np.abs(c - (cam.width - 1) / 2).max() < 1e-6
+            rgb, mask = ts.crop(f, v)
+            assert mask[int(round(c[1])), int(round(c[0]))] == 1.0
+            assert 0.2 < mask.mean() < 0.9 and rgb[mask > 0.99].mean() > 0.01
+    assert (out / "previews" / "crops.png").is_file()
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["status"] == "complete"
+
+
+def test_build_errors_are_one_line(tmp_path, capsys):
+    assert main(["dataset", "build", "--performer", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+    assert "performer.json" in capsys.readouterr().err
+    assert main(["dataset", "build", "--performer", "toy", "--out", str(tmp_path / "o"), "--capture", "x"]) == 2
+    assert not (tmp_path / "o" / "index.json").exists()
