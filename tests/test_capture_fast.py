@@ -262,3 +262,49 @@ def test_analyzer_sign_matches_reference_stokes(dome):
     assert np.sign(s2_fast.sum()) == np.sign(s2_ref)
     assert abs(s2_fast.sum() / s2_ref - 1) < 0.1
     assert abs(s1_fast.sum() / s1_ref - 1) < 0.1
+
+
+def _tilted_quad(normal_map):
+    from diffcap.capture.content import SceneContent, ShapeSpec
+
+    s = 0.12
+    P = np.array([[-s, -s, 0], [s, -s, 0], [s, s, 0], [-s, s, 0]], np.float32)
+    F = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    UV = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)      # u along +x, v along +y (OBJ, v up)
+    N = np.tile(np.array([[0, 0, 1]], np.float32), (4, 1))
+    mat = SurfaceMaterial(albedo=(0.5, 0.5, 0.5), specular=1.0, roughness=0.3, normal=normal_map)
+    return SceneContent((ShapeSpec("quad", mat, P, F, UV, N),))
+
+
+def test_normal_map_frame_matches_reference(dome):
+    """A constant tilted tangent-space normal (x along +u, y along +v) under one oblique LED:
+    the fast renderer's normal-map frame (and Mitsuba 3.7.1+'s terminator shadowing term)
+    against Mitsuba's ``normalmap`` BSDF (without its shadowing term the fast image was 60 % too bright)."""
+    nl = np.array([0.45, 0.3, 0.0], np.float32)
+    nl[2] = np.sqrt(1 - nl[0] ** 2 - nl[1] ** 2)
+    tilted = _tilted_quad(np.broadcast_to(nl, (4, 4, 3)).copy())
+    cam = dome.camera("hs00").scaled(48 / 4096)
+    w = dome.unit_dir
+    u = int(np.argmax(w @ np.array([0.7, 0.2, 0.68])))      # oblique (~45 deg), not grazing
+    sp = SubframeSpec(f"olat:{u}", "lon")
+    k = (sp.pattern, sp.group)
+    mitsuba_env.init("rgb")
+    from diffcap.capture.fast import FastRenderer
+
+    res = FastRenderer(dome, cam, tilted, spp=16).render([sp], gt=True)
+    flat = FastRenderer(dome, cam, _tilted_quad(None), spp=16).render([sp])
+    m = res["gt"]["alpha"] > 0.999
+    n_gt = res["gt"]["normal"][m]
+    assert np.abs(n_gt - nl).max() < 1e-4                       # world = tangent frame for this quad
+    fast = _img(res, *k)[..., 0]
+    assert abs(fast[m].mean() / _img(flat, *k)[..., 0][m].mean() - 1) > 0.1   # the map matters
+    mitsuba_env.init("mono_polarized")
+    from diffcap.capture.reference import render_reference
+
+    ref = render_reference(dome, cam, tilted, sp, spp=512, seed=3)["image"][..., 0]
+    mitsuba_env.init("rgb")
+    rel = np.abs(fast[m] - ref[m]) / ref[m]
+    assert rel.mean() < 0.02
+    # a single LED at ~55 deg leaves a 0.7-0.9 % offset (also on the flat quad without a normal map;
+    # source not found, see the capture report); under the full-on patterns the offset is 0.04-0.2 %
+    assert abs(fast[m].mean() / ref[m].mean() - 1) < 0.015

@@ -19,8 +19,10 @@ with the same model as Mitsuba's ``pplastic`` in a polarized variant (diffcap.ca
 - Analyzer: the Stokes frame of Mitsuba's ``stokes`` integrator (x = d x sensor-up,
   y = (-d) x x), axis a = cos(theta) x + sin(theta) y (docs/NOTATION.md); cameras without a
   polarizer record S0.
-- Normal maps: Mitsuba's ``normalmap`` frame (tangent s from dp/du, Gram-Schmidt), including
-  its check that the light is on the same side of the interpolated and the perturbed normal.
+- Normal maps: Mitsuba's (3.7.1+) ``normalmap``: frame from dp/du (Gram-Schmidt), its check
+  that the light is on the same side of the interpolated and the perturbed normal, its
+  ``flip_invalid_normals`` and its terminator shadowing term 2 / (1 + sqrt(1 + a^2 tan^2 theta_l)),
+  a^2 = min(tan^2(tilt) / 8, 1) (Conty Estevez et al. 2019), both on by default in Mitsuba.
 
 Direct light only (one bounce, no inter-reflection, no subsurface transport). Output images
 are linear radiance, W/(sr m^2), per RGB channel, for white LEDs.
@@ -261,6 +263,7 @@ class FastRenderer:
         alpha = mi.Float(0.3)
         eta = mi.Float(1.4)
         nmap = mi.Color3f(0.5, 0.5, 1.0)
+        has_nmap = mi.Bool(False)
         part = mi.UInt32(0)
         for i, m in enumerate(self._mats):
             on = valid & (si.shape == m.ptr)
@@ -271,14 +274,23 @@ class FastRenderer:
             part = dr.select(on, i + 1, part)
             if m.normal is not None:
                 nmap = dr.select(on, _eval(mi, m.normal, si, on, 3), nmap)
+                has_nmap |= on
         alpha = dr.maximum(alpha, 1e-4)
         n_s = si.sh_frame.n
         t_s = dr.normalize(si.dp_du - n_s * dr.dot(n_s, si.dp_du))
         b_s = dr.cross(n_s, t_s)
-        nl = dr.normalize(mi.Vector3f(nmap.x, nmap.y, nmap.z) * 2.0 - 1.0)
+        v = -d
+        nl = mi.Vector3f(nmap.x, nmap.y, nmap.z) * 2.0 - 1.0
+        # normalmap's flip_invalid_normals: mirror the tangent part if the perturbed normal
+        # faces away from the camera
+        v_loc = mi.Vector3f(dr.dot(v, t_s), dr.dot(v, b_s), dr.dot(v, n_s))
+        flip = v_loc.z * dr.dot(v_loc, nl) <= 0.0
+        nl = dr.normalize(dr.select(flip, mi.Vector3f(-nl.x, -nl.y, nl.z), nl))
         nrm = dr.normalize(t_s * nl.x + b_s * nl.y + n_s * nl.z)
         nrm = dr.select(valid, nrm, n_s)
-        v = -d
+        # normalmap's shadowing function (Conty Estevez et al. 2019): alpha^2 from the tilt
+        nz2 = dr.maximum(nl.z * nl.z, 1e-12)
+        sh_a2 = dr.select(has_nmap, dr.minimum(0.125 * dr.maximum(1.0 - nz2, 0.0) / nz2, 1.0), 0.0)
         cos_v = dr.dot(nrm, v)
         front = valid & (cos_v > 0.0)
 
@@ -312,7 +324,8 @@ class FastRenderer:
             cos_l = dr.dot(nrm, l)
             ok = front & (cos_l > 0.0) & (cos_led > 0.0) & (dr.dot(n_s, l) * cos_l > 0.0)
             ok &= ~self._scene.ray_test(si.spawn_ray_to(q), ok)
-            E = 0.5 * cos_led / dist2
+            cz2 = dr.maximum(dr.square(dr.dot(n_s, l)), 1e-12)
+            E = 0.5 * cos_led / dist2 * (2.0 / (1.0 + dr.sqrt(1.0 + sh_a2 * dr.maximum(1.0 - cz2, 0.0) / cz2)))
             ep = dr.normalize(e - l * dr.dot(e, l))   # field of the LED after its polarizer, perpendicular to the ray
             # diffuse: polarized transmission in
             rs_i, rp_i = _fresnel(dr, mi, cos_l, eta)
