@@ -167,7 +167,7 @@ def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: n
         S *= np.float32(1.0 / cfg.led_transmission)
     Dd = {name: D[i] for i, name in enumerate(PATTERNS)}
     pn = p if cfg.near_field else None
-    nd = nrm.diffuse_normals(Dd, ctx.response, pn, cfg.iterations)  # (M, 3, 3)
+    nd, T = nrm.diffuse_normals(Dd, ctx.response, pn, cfg.iterations, full=True)  # (M, 3, 3), (M, 3)
     if ctx.ratio is not None:
         # the parallel group's diffuse differs from the cross group's by the ratio at the diffuse normal
         r = nrm.lookup_table(ctx.ratio, nd[:, 1])  # (M, 7)
@@ -176,10 +176,7 @@ def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: n
             S *= np.float32(1.0 / cfg.led_transmission)
     Sg = {name: S[i].mean(-1) for i, name in enumerate(PATTERNS)}
     ns, w = nrm.specular_normals(Sg, v, p, ctx.radius, near_field=cfg.near_field)
-    # albedo per channel with its own normal
-    M = D.shape[1]
-    _, T = ctx.response.predict(nd.reshape(-1, 3), None if pn is None else np.repeat(pn, 3, axis=0))
-    T = T.reshape(M, 3)
+    # albedo per channel with its own normal (T: predicted radiance for rho = 1 at that normal)
     if cfg.diffuse_fresnel:  # Fresnel transmission out toward the camera, through the analyzer
         T = T * np.stack([exit_transmission(nd[:, c], v, cfg.ior, analyzer) for c in range(3)], -1)
     # where the dome barely lights the normal (or the exit Fresnel factor vanishes) the ratio is unstable

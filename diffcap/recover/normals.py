@@ -258,7 +258,7 @@ def dome_response(dome, group: str, grid: int = 96, led_model: str = "point", de
 
 
 def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray | None = None,
-                    iterations: int = 4) -> np.ndarray:
+                    iterations: int = 2, full: bool = False):
     """Per-channel diffuse normals from separated diffuse images of the six gradient patterns.
 
     Args:
@@ -270,16 +270,16 @@ def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray 
             table again); 0 = Ma et al.'s closed form (distant full-sphere lighting, no table).
 
     Returns:
-        float32 (M, C, 3) unit normals, world frame.
+        float32 (M, C, 3) unit normals, world frame; with ``full`` also the predicted full-pattern
+        radiance T(n, p) for rho/pi = 1, float32 (M, C) (from the last table lookup).
     """
     g_meas = np.stack([D[a] - D[b] for a, b in AXES_PAIRS], -1)  # (M, C, 3)
     M, C, _ = g_meas.shape
     target = normalize(g_meas.reshape(M * C, 3))
-    if iterations <= 0:
-        return target.reshape(M, C, 3).astype(np.float32)
-    n = resp.initial(target)
-    if p is not None:
-        pp = np.repeat(np.asarray(p, np.float32), C, axis=0)
+    pp = None if p is None else np.repeat(np.asarray(p, np.float32), C, axis=0)
+    n = resp.initial(target) if iterations > 0 else target
+    t = None
+    if pp is not None and iterations > 0:
         g_m = g_meas.reshape(M * C, 3)
         mag = np.sqrt(np.einsum("mi,mi->m", g_m, g_m))
         for _ in range(iterations):
@@ -290,7 +290,14 @@ def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray 
             gp = t[:, 0:3] + Jp
             k = mag / np.maximum(np.sqrt(np.einsum("mi,mi->m", gp, gp)), 1e-20)
             n = resp.initial(normalize(g_m - k[:, None] * Jp))
-    return n.reshape(M, C, 3).astype(np.float32)
+    n = n.reshape(M, C, 3).astype(np.float32)
+    if not full:
+        return n
+    if t is None:
+        _, T = resp.predict(n.reshape(-1, 3), pp)
+    else:  # the last lookup's normal differs from n by the last (sub-0.1 degree) correction
+        T = t[:, 3] if pp is None else t[:, 3] + t[:, 13] * pp[:, 0] + t[:, 14] * pp[:, 1] + t[:, 15] * pp[:, 2]
+    return n, T.reshape(M, C).astype(np.float32)
 
 
 def specular_directions(S: dict[str, np.ndarray]) -> np.ndarray:
