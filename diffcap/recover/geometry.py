@@ -133,9 +133,9 @@ def recover_sequence(frames, cameras, model, cfg: GeometryConfig = GeometryConfi
     """Recover geometry for a sequence.
 
     Args:
-        frames: sequence of (frame index, images float32 (V, H, W, 3), masks float32 (V, H, W)),
-            or a callable ``i -> (images, masks)`` together with a list of indices (see
-            :func:`recover_frames`). Each entry's images come from ``cameras`` (same order, sizes).
+        frames: sequence of (frame index, images float32 (V, H, W, 3), masks float32 (V, H, W)); the
+            images may instead be a zero-argument callable returning (images, masks), so that a
+            long sequence is read one frame at a time. Images come from ``cameras`` (same order, sizes).
         cameras: V stage cameras matching the images.
         model: the face model (:func:`~diffcap.performer.facemodel.load_face_model`).
         neutral: the frame index of the neutral frame (must be among ``frames``).
@@ -161,6 +161,8 @@ def recover_sequence(frames, cameras, model, cfg: GeometryConfig = GeometryConfi
     prev_pose, prev_w = None, None
     for k in progress(order, desc="recover geometry"):
         f, imgs, msks = frames[k]
+        if callable(imgs):
+            imgs, msks = imgs()
         cloud = mvs_mod.reconstruct(imgs, msks, cameras, cfg.mvs)
         if neutral_pos is None:
             fcfg = fit_mod.FitConfig(**{**cfg.fit.__dict__, "iterations": cfg.neutral_iterations})

@@ -158,10 +158,13 @@ def run_geometry(capture_dir, out, cfg: GeometryRunConfig = GeometryRunConfig(),
                     inputs={"calibration": cap.root / "calibration.yml"},
                     extra={"capture": str(Path(capture_dir).resolve()), "preset": preset, "frames": frames})
     outp = Path(out)
-    data = []
-    for f in frames:
-        imgs, masks = read_mv_frame(cap, f, [c for c in mv if c.name in {k.name for k in cams}], cfg.mask_level)
-        data.append((f, *_resample(imgs, masks, cams)))
+    by_name = {c.name: c for c in mv}
+    src = [by_name[c.name] for c in cams]
+
+    def loader(f):
+        return lambda: _resample(*read_mv_frame(cap, f, src, cfg.mask_level), cams)
+
+    data = [(f, loader(f), None) for f in frames]
     results = recover_sequence(data, cams, model, g, neutral=neutral, neutral_is_neutral=truly_neutral,
                                on_frame=lambda r: write_frame(outp, r))
     write_png(outp / "previews" / "geometry.png", geometry_preview(results))
