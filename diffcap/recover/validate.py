@@ -38,8 +38,8 @@ class ValidateConfig:
 
     min_cos: float = 0.1
     """pixels whose true normal is seen more obliquely than acos(min_cos) are excluded"""
-    min_albedo: float = 0.02
-    """pixels with a true albedo (green) below this are excluded from relative albedo errors"""
+    min_albedo: float = 0.05
+    """pixels with a true albedo below this (per channel) are excluded from relative albedo errors"""
     angle_bins_deg: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0, 60.0, 75.0, 90.0)
     """bin edges of the view-angle breakdown"""
     sweeps: SweepConfig = field(default_factory=SweepConfig)
@@ -66,6 +66,16 @@ def separation_metrics(cap: CaptureFolder, f: int, cam, est: dict, skin: np.ndar
     return {"specular_leakage_cross": float(s_cross[m].sum()) / e_par,
             "diffuse_contamination": float(np.abs(s_est - s_par[m]).sum()) / e_par,
             "specular_bias": float((s_est - s_par[m]).sum()) / e_par}
+
+
+def _channel_rel(rel: np.ndarray, mask: np.ndarray, truth: np.ndarray, min_albedo: float) -> dict:
+    """Per-channel |relative error| statistics and bias where that channel's true albedo exceeds ``min_albedo``."""
+    out = {}
+    for i, c in enumerate("RGB"):
+        mc = mask & (truth[..., i] > min_albedo)
+        x = rel[..., i][mc]
+        out[c] = {**_stats(np.abs(x)), "bias": float(x.mean()) if x.size else float("nan")}
+    return out
 
 
 def view_angle_rows(errs: list[tuple[np.ndarray, np.ndarray, np.ndarray]], bins) -> list[dict]:
@@ -103,8 +113,7 @@ def uv_metrics(maps: dict, truth, layout_mask: np.ndarray, cfg: ValidateConfig) 
     srel = maps["specular"] / np.maximum(t_spec, 1e-6) - 1.0
     out = {"coverage": float(m.sum() / max(layout_mask.sum(), 1)),
            "normal_tangent_deg": _stats(e_n[m]),
-           "albedo_rel": {c: {**_stats(np.abs(rel[..., i][ma])), "bias": float(rel[..., i][ma].mean()) if ma.any() else float("nan")}
-                          for i, c in enumerate("RGB")},
+           "albedo_rel": _channel_rel(rel, m, t_alb, cfg.min_albedo),
            "specular_rel": {**_stats(np.abs(srel[m])), "bias": float(srel[m].mean()) if m.any() else float("nan")}}
     return out, {"normal_deg": np.where(m, e_n, 0), "albedo_rel": np.where(ma, np.abs(rel[..., 1]), 0), "mask": m}
 
@@ -226,8 +235,7 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
             e = image_errors(est, gt["normal"], skin, albedo=None, specular=gt["specular"])
             ma = skin & (gt["albedo"][..., 1] > vcfg.min_albedo) & (est["mask"] > 0)
             rel = est["albedo"] / np.maximum(gt["albedo"], 1e-6) - 1.0
-            e["albedo_rel"] = {c: {**_stats(np.abs(rel[..., i][ma])), "bias": float(rel[..., i][ma].mean()) if ma.any() else float("nan")}
-                               for i, c in enumerate("RGB")}
+            e["albedo_rel"] = _channel_rel(rel, skin & (est["mask"] > 0), gt["albedo"], vcfg.min_albedo)
             e["separation"] = separation_metrics(cap, f, cam, est, skin, cfg)
             e["skin_pixels"] = int(skin.sum())
             fm["cameras"][cam.name] = e
