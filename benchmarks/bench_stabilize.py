@@ -1,8 +1,9 @@
 """Texture stabilization: injected-drift removal (texels) and training time.
 
 Ground-truth aligned albedo sequences come from a performer run (``--performer DIR``, its
-frames' albedo maps, the neutral maps as N) or, without one, the procedural sequence of the
-tests. Known smooth UV drifts (``--drift`` texels RMS, a new field per frame) are injected,
+frames' albedo maps, the neutral maps as N), from textures recovered from a rendered capture
+(``--recovered DIR``, ``recover photometric`` output with ground-truth geometry, frame 0 as N),
+or, without either, the procedural sequence of the tests. Known smooth UV drifts (``--drift`` texels RMS, a new field per frame) are injected,
 then the residual misalignment |F(x) + d(x + F(x))| is printed for: DIS optical flow alone (F0),
 Phi refining F0 (the default), and Phi without F0 (``init_flow="none"``). Usage:
 
@@ -20,7 +21,18 @@ import numpy as np
 def sequence(args):
     from diffcap.recover import stabilize as S
 
-    if args.performer:
+    if args.recovered:
+        from diffcap.recover.stabilize_run import _frames_of, read_maps
+        from pathlib import Path
+
+        root = Path(args.recovered)
+        fr = _frames_of(root)
+        maps = [read_maps(root, f) for f in fr]
+        rs = lambda a: cv2.resize(np.ascontiguousarray(a), (args.size, args.size), interpolation=cv2.INTER_AREA)  # noqa: E731
+        N = rs(maps[0]["albedo"])
+        G = np.stack([rs(m["albedo"]) for m in maps])
+        valid = rs((maps[0]["weight"] > 0).astype(np.float32)) > 0.99
+    elif args.performer:
         from diffcap.performer.run import PerformerRun
 
         run = PerformerRun.open(args.performer)
@@ -51,12 +63,15 @@ def sequence(args):
     b = max(2, args.size // 16)
     mask[b:-b, b:-b] = 1
     mask *= (N.mean(-1) > 0.02)
+    if args.recovered:
+        mask *= valid
     return A, N.astype(np.float32), D, mask
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--performer", default=None)
+    ap.add_argument("--recovered", default=None, help="'recover photometric' output: drift its recovered albedo")
     ap.add_argument("--size", type=int, default=64)
     ap.add_argument("--frames", type=int, default=8)
     ap.add_argument("--drift", type=float, default=2.0)
