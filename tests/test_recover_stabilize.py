@@ -170,3 +170,18 @@ def test_stabilize_cli(tmp_path):
                "--checkpoint", str(out / "phi.pt")])
     assert rc == 0
     assert main(["recover", "stabilize", str(tmp_path / "none"), "--out", str(tmp_path / "x")]) == 2
+
+
+@pytest.mark.parametrize("preset", ["stabilize_default", "stabilize_tiny", "geometry_default", "geometry_tiny"])
+def test_presets_load(preset):
+    from diffcap.recover.geometry_cli import load_run_preset
+    from diffcap.recover.geometry_run import GeometryRunConfig
+    from diffcap.recover.stabilize_run import StabilizeRunConfig
+
+    cls = StabilizeRunConfig if preset.startswith("stabilize") else GeometryRunConfig
+    cfg = load_run_preset(cls, preset)
+    if cls is StabilizeRunConfig:
+        assert cfg.net.init_flow == "dis" and cfg.train_size % 16 == 0
+    else:
+        assert cfg.geometry.fit.l1_start > cfg.geometry.fit.l1_expression
+        assert len(cfg.geometry.views) in (0, 8)
