@@ -238,3 +238,26 @@ def test_training_set_from_recovered_has_disjoint_split(cli_runs, scene):
     assert rotation_angle_deg(R, Rt) < ROT_DEG
     P, m = ts.geometry(1)
     assert P.shape == (256, 256, 3) and 0.3 < m.mean() < 1.0
+
+
+def test_nonrigid_refinement_follows_the_cloud():
+    """A cloud 1 mm outside the mesh: the refinement moves the fitting vertices out by ~1 mm."""
+    import trimesh
+
+    from diffcap.performer.facemodel import load_face_model
+    from diffcap.recover import fit
+    from diffcap.recover.mvs import PointCloud
+
+    fm = load_face_model(None)
+    m = fm.neutral_mesh()
+    tm = trimesh.Trimesh(m.positions, m.faces, process=False)
+    pts, fi = trimesh.sample.sample_surface(tm, 150000, seed=1)
+    nrm = tm.face_normals[fi]
+    cloud = PointCloud(pts + 0.001 * nrm, nrm, np.ones(len(pts), int))
+    S = fit.fitting_vertices(fm)
+    out = fit.refine(m.positions, m.faces, S, cloud, fit.FitConfig())
+    vn = m.vertex_normals()[S]
+    d = np.einsum("pi,pi->p", out[S] - m.positions[S], vn) * 1e3
+    assert np.median(d) == pytest.approx(1.0, abs=0.15)
+    untouched = np.setdiff1d(np.arange(fm.n_vertices), S)
+    assert np.array_equal(out[untouched], m.positions[untouched].astype(np.float64))
