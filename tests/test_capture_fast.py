@@ -16,7 +16,9 @@ import sys
 import numpy as np
 import pytest
 
-from diffcap.capture.content import performer_source, content_at, sphere_content
+from dataclasses import replace
+
+from diffcap.capture.content import SceneContent, content_at, performer_source, sphere_content
 from diffcap.capture.materials import SurfaceMaterial
 from diffcap.core import mitsuba_env
 from diffcap.stage.config import SubframeSpec
@@ -265,7 +267,7 @@ def test_analyzer_sign_matches_reference_stokes(dome):
 
 
 def _tilted_quad(normal_map):
-    from diffcap.capture.content import SceneContent, ShapeSpec
+    from diffcap.capture.content import ShapeSpec
 
     s = 0.12
     P = np.array([[-s, -s, 0], [s, -s, 0], [s, s, 0], [-s, s, 0]], np.float32)
@@ -277,34 +279,60 @@ def _tilted_quad(normal_map):
 
 
 def test_normal_map_frame_matches_reference(dome):
-    """A constant tilted tangent-space normal (x along +u, y along +v) under one oblique LED:
-    the fast renderer's normal-map frame (and Mitsuba 3.7.1+'s terminator shadowing term)
-    against Mitsuba's ``normalmap`` BSDF (without its shadowing term the fast image was 60 % too bright)."""
+    """A constant tilted tangent-space normal (x along +u, y along +v) under one oblique LED, both
+    polarization groups: the fast renderer's normal-map frame, flip and terminator shadowing term
+    against the reference (diffcap_normalmap: Mitsuba's normalmap with its Stokes frames fixed).
+    Mitsuba's own normalmap leaks specular into the cross-polarized image (its Mueller matrix keeps
+    the perturbed frame's Stokes bases); measured fast/reference: 0.06 with it, 1.000 with the fix."""
     nl = np.array([0.45, 0.3, 0.0], np.float32)
     nl[2] = np.sqrt(1 - nl[0] ** 2 - nl[1] ** 2)
     tilted = _tilted_quad(np.broadcast_to(nl, (4, 4, 3)).copy())
     cam = dome.camera("hs00").scaled(48 / 4096)
-    w = dome.unit_dir
-    u = int(np.argmax(w @ np.array([0.7, 0.2, 0.68])))      # oblique (~45 deg), not grazing
-    sp = SubframeSpec(f"olat:{u}", "lon")
+    u = int(np.argmax(dome.unit_dir @ np.array([0.7, 0.2, 0.68])))      # oblique (~45 deg), not grazing
+    specs = [SubframeSpec(f"olat:{u}", "lon"), SubframeSpec(f"olat:{u}", "lat")]
+    mitsuba_env.init("rgb")
+    from diffcap.capture.fast import FastRenderer
+
+    res = FastRenderer(dome, cam, tilted, spp=16).render(specs, gt=True)
+    flat = FastRenderer(dome, cam, _tilted_quad(None), spp=16).render(specs)
+    m = res["gt"]["alpha"] > 0.999
+    assert np.abs(res["gt"]["normal"][m] - nl).max() < 1e-4        # world = tangent frame for this quad
+    mitsuba_env.init("mono_polarized")
+    from diffcap.capture.reference import render_reference
+
+    for sp in specs:
+        k = (sp.pattern, sp.group)
+        fast = _img(res, *k)[..., 0]
+        assert abs(fast[m].mean() / _img(flat, *k)[..., 0][m].mean() - 1) > 0.1   # the map matters
+        ref = render_reference(dome, cam, tilted, sp, spp=512, seed=3)["image"][..., 0]
+        rel = np.abs(fast[m] - ref[m]) / ref[m]
+        assert rel.mean() < 0.02, sp.group
+        assert abs(np.median(fast[m] / ref[m]) - 1) < 0.005, sp.group
+    sp = specs[1]
+    spec_only = SceneContent((replace(tilted.shapes[0], material=replace(tilted.shapes[0].material,
+                                                                          albedo=(0.0, 0.0, 0.0))),))
+    ref_mi = render_reference(dome, cam, spec_only, sp, spp=256, seed=3, fixed_normalmap=False)["image"][..., 0]
+    mitsuba_env.init("rgb")
+    cross_fast = FastRenderer(dome, cam, spec_only, spp=16).render([sp])["specular"][(sp.pattern, sp.group)][..., 0]
+    assert cross_fast[m].sum() < 0.5 * ref_mi[m].sum()
+
+
+def test_component_buffers_match_separate_reference_renders(dome):
+    """The pure-diffuse / pure-specular layers against reference renders with rho_s = 0 / rho_d = 0."""
+    cam = dome.camera("hs00").scaled(48 / 4096)
+    content = sphere_content(SurfaceMaterial(albedo=(0.5, 0.5, 0.5), specular=1.0, roughness=0.2))
+    sp = SubframeSpec("full", "lon")
     k = (sp.pattern, sp.group)
     mitsuba_env.init("rgb")
     from diffcap.capture.fast import FastRenderer
 
-    res = FastRenderer(dome, cam, tilted, spp=16).render([sp], gt=True)
-    flat = FastRenderer(dome, cam, _tilted_quad(None), spp=16).render([sp])
+    res = FastRenderer(dome, cam, content, spp=16).render([sp], gt=True)
     m = res["gt"]["alpha"] > 0.999
-    n_gt = res["gt"]["normal"][m]
-    assert np.abs(n_gt - nl).max() < 1e-4                       # world = tangent frame for this quad
-    fast = _img(res, *k)[..., 0]
-    assert abs(fast[m].mean() / _img(flat, *k)[..., 0][m].mean() - 1) > 0.1   # the map matters
     mitsuba_env.init("mono_polarized")
-    from diffcap.capture.reference import render_reference
+    from diffcap.capture.reference import luminance, render_reference
 
-    ref = render_reference(dome, cam, tilted, sp, spp=512, seed=3)["image"][..., 0]
+    for comp in ("diffuse", "specular"):
+        ref = render_reference(dome, cam, content, sp, spp=2048, seed=11, components=comp)["image"][..., 0]
+        fast = luminance(res[comp][k])
+        assert abs(fast[m].sum() / ref[m].sum() - 1) < 0.015, comp
     mitsuba_env.init("rgb")
-    rel = np.abs(fast[m] - ref[m]) / ref[m]
-    assert rel.mean() < 0.02
-    # a single LED at ~55 deg leaves a 0.7-0.9 % offset (also on the flat quad without a normal map;
-    # source not found, see the capture report); under the full-on patterns the offset is 0.04-0.2 %
-    assert abs(fast[m].mean() / ref[m].mean() - 1) < 0.015

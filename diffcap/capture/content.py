@@ -181,17 +181,18 @@ def _mesh_object(spec: ShapeSpec, bsdf):
     return m
 
 
-def shape_entries(content: SceneContent, *, with_bsdf: bool = True) -> dict:
+def shape_entries(content: SceneContent, *, with_bsdf: bool = True, normalmap_plugin: str = "normalmap") -> dict:
     """Scene-dict entries ``{name: Mitsuba shape}`` for the active variant.
 
     ``with_bsdf=False`` gives every shape a plain ``diffuse`` BSDF (the fast renderer shades
-    from its own material tables and only needs geometry).
+    from its own material tables and only needs geometry); ``normalmap_plugin`` as in
+    :func:`~diffcap.capture.materials.bsdf_dict`.
     """
     import mitsuba as mi
 
     out = {}
     for s in content.shapes:
-        bdict = bsdf_dict(s.material) if with_bsdf else {"type": "diffuse"}
+        bdict = bsdf_dict(s.material, normalmap_plugin) if with_bsdf else {"type": "diffuse"}
         if s.sphere is not None:
             cx, cy, cz, r = s.sphere
             out[s.name] = {"type": "sphere", "center": [cx, cy, cz], "radius": r, "bsdf": bdict}

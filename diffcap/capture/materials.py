@@ -108,8 +108,12 @@ def texture_dict(value, *, raw: bool = True) -> dict | float:
     return _bitmap(v, raw)
 
 
-def bsdf_dict(mat: SurfaceMaterial) -> dict:
-    """The Mitsuba BSDF of a material: ``pplastic`` (GGX), inside ``normalmap`` when it has one."""
+def bsdf_dict(mat: SurfaceMaterial, normalmap_plugin: str = "normalmap") -> dict:
+    """The Mitsuba BSDF of a material: ``pplastic`` (GGX), inside a normal-map adapter when it has one.
+
+    ``normalmap_plugin="diffcap_normalmap"`` uses diffcap.capture.polarized_normalmap (correct
+    Stokes frames in polarized variants; register it first).
+    """
     alpha = texture_dict(mat.roughness)
     spec = texture_dict(mat.specular)
     pp = {"type": "pplastic", "distribution": "ggx", "int_ior": float(mat.ior), "ext_ior": 1.0,
@@ -118,4 +122,5 @@ def bsdf_dict(mat: SurfaceMaterial) -> dict:
     if mat.normal is None:
         return pp
     rgb = np.clip((np.asarray(mat.normal, np.float32) + 1.0) * 0.5, 0.0, 1.0)
-    return {"type": "normalmap", "normalmap": _bitmap(rgb, raw=True), "bsdf": pp}
+    key = "nested" if normalmap_plugin == "diffcap_normalmap" else "bsdf"
+    return {"type": normalmap_plugin, "normalmap": _bitmap(rgb, raw=True), key: pp}

@@ -52,7 +52,7 @@ def analyzer(S0: np.ndarray, S1: np.ndarray, S2: np.ndarray, theta_deg: float | 
 
 def render_reference(dome, camera, content: SceneContent, spec, *, spp: int = 256, seed: int = 0,
                      analyzer_deg: float | None | str = "camera", max_depth: int = 2,
-                     components: str = "both") -> dict:
+                     components: str = "both", fixed_normalmap: bool = True) -> dict:
     """Reference image of one lighting condition.
 
     Args:
@@ -64,6 +64,8 @@ def render_reference(dome, camera, content: SceneContent, spec, *, spp: int = 25
         max_depth: volpath depth (2 = direct light only).
         components: ``"both"``, ``"diffuse"`` (specular_reflectance 0) or ``"specular"``
             (diffuse_reflectance 0) - the reference for the pure-diffuse/specular buffers.
+        fixed_normalmap: normal maps through diffcap.capture.polarized_normalmap (True) or
+            Mitsuba's own ``normalmap``, whose Stokes frames are wrong in polarized variants.
 
     Returns:
         ``{"image": float32 (H, W, C), "S0", "S1", "S2": float32 (H, W, C)}`` with C = 3 (RGB,
@@ -73,7 +75,11 @@ def render_reference(dome, camera, content: SceneContent, spec, *, spp: int = 25
     theta = camera.polarizer_deg if analyzer_deg == "camera" else analyzer_deg
     if components != "both":
         content = _component_only(content, components)
-    shapes = shape_entries(content, with_bsdf=True)
+    from .polarized_normalmap import register
+
+    register()
+    plugin = "diffcap_normalmap" if fixed_normalmap else "normalmap"
+    shapes = shape_entries(content, with_bsdf=True, normalmap_plugin=plugin)
     integ = {"type": "stokes", "nested": {"type": "volpath", "max_depth": int(max_depth)}}
     d = build_scene(dome, camera, led_intensities(dome, spec), shapes, reference=True, integrator=integ,
                     spp=spp, seed=seed)
