@@ -12,7 +12,8 @@ Call ``diffcap.core.mitsuba_env.init("polarized")`` (RGB output, spectral transp
 ``init("mono_polarized")`` (luminance; exact for comparing against the luminance of an RGB
 render, see :func:`luminance`) first. Objects of one variant cannot be used in another.
 ``max_depth = 2`` (the default) is direct light only, as the fast renderer; larger values add
-inter-reflections.
+inter-reflections. Normal-mapped materials use ``diffcap_normalmap``
+(diffcap.capture.polarized_normalmap), which fixes the Stokes frames of Mitsuba's ``normalmap``.
 """
 from __future__ import annotations
 
