@@ -6,15 +6,23 @@ the identity and expression bases stacked in ``B`` (identity coefficients a, the
 weights w: c = [a, w]) and the rigid pose (R, t) about the head centre. The fit alternates, for
 the model's fitting vertices (ICT ``idx_to_fitting_verts``; the face part for other models):
 
+0. visibility: only fitting vertices that the start shape (posed, teeth and eyes included)
+   shows to at least two cameras take part (z-buffer test, :func:`visible_counts`);
 1. correspondences: each vertex's nearest cloud point (scipy cKDTree), kept if closer than a
    threshold that shrinks from ``max_dist`` to ``min_dist`` and if the normals agree;
 2. rigid step: linearised point-to-plane ICP (6 x 6 normal equations, Chen and Medioni);
 3. coefficient step: point-to-plane linear least squares in c with Tikhonov regularisation and
-   the expression weights bounded to [0, 1] (``scipy.optimize.lsq_linear``); identity can be
-   frozen (a sequence shares the neutral frame's identity).
+   the expression weights bounded to [0, 1] and an L1 penalty on them that decays from
+   ``l1_start`` to ``l1_expression`` (``scipy.optimize.lsq_linear``, BVLS); identity or
+   expression can be frozen (a sequence shares the neutral frame's identity; the neutral frame
+   has zero weights). Without the visibility test and the L1 schedule, an open mouth converged
+   to a wrong blend (lips pulled shut onto the teeth by mouthClose + mouthShrugLower: 3.4 mm
+   mean, 21 mm p95 on the face region instead of 0.5 / 1.0 mm).
 
 The rigid alignment starts from the given pose (identity: the performer's head sits at the
-dome centre) or from the previous frame. A final non-rigid refinement moves each fitting
+dome centre) or from the previous frame; no image landmarks are detected (no offline detector),
+so a head far from the dome centre or turned by more than ~15 degrees at the first frame needs
+an ``init_pose``. A final non-rigid refinement moves each fitting
 vertex along its normal by a displacement that follows the point-to-plane residuals under a
 graph-Laplacian smoothness prior (one sparse solve; a normal-constrained variant of non-rigid
 ICP), which captures detail the linear model lacks.

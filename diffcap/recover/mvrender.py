@@ -1,5 +1,6 @@
-"""Full-on machine-vision views of a mesh, rendered with Mitsuba (a stand-in until the capture
-package's renderer is used; also the test scenes of the geometry stage).
+"""Full-on machine-vision views of a mesh, rendered with Mitsuba: the geometry stage's fast test
+scenes (``diffcap recover geometry`` itself reads the capture's ``mv/*.exr``, rendered by
+diffcap.capture with every LED; this module is ~30x cheaper for 24 views).
 
 The full-on tracking subframe lights every LED of the dome, so a point of the face sees nearly
 uniform light from the front hemisphere. It is modelled here as a constant environment emitter
