@@ -66,7 +66,7 @@ class _MatTex:
     eta: float
 
 
-def _tex(mi, value, channels: int):
+def _tex(mi, value):
     v = np.asarray(value)
     if v.ndim == 0:
         return float(v)
@@ -87,7 +87,7 @@ def _eval(mi, tex, si, active, channels):
     return mi.Color3f(tex.eval(si, active))
 
 
-def _fresnel(dr, mi, cos_i, eta):
+def _fresnel(dr, cos_i, eta):
     """Fresnel amplitudes (r_s, r_p) for light in air hitting a dielectric of relative IOR eta."""
     c = dr.clip(cos_i, 0.0, 1.0)
     sin2_t = (1.0 - c * c) / (eta * eta)
@@ -146,9 +146,9 @@ class FastRenderer:
         mats = []
         for spec in content.shapes:
             m = spec.material
-            mats.append(_MatTex(mi.ShapePtr(by_id[spec.name]), _tex(mi, m.albedo, 3), _tex(mi, m.specular, 1),
-                                _tex(mi, m.roughness, 1),
-                                None if m.normal is None else _tex(mi, np.clip((m.normal + 1) * 0.5, 0, 1), 3),
+            mats.append(_MatTex(mi.ShapePtr(by_id[spec.name]), _tex(mi, m.albedo), _tex(mi, m.specular),
+                                _tex(mi, m.roughness),
+                                None if m.normal is None else _tex(mi, np.clip((m.normal + 1) * 0.5, 0, 1)),
                                 float(m.ior)))
         self._scene, self._mats, self._content = scene, mats, content
         self._params = mi.traverse(scene)
@@ -295,7 +295,7 @@ class FastRenderer:
         front = valid & (cos_v > 0.0)
 
         # ---- analyzer and the diffuse exit factor (LED-independent)
-        rs_o, rp_o = _fresnel(dr, mi, cos_v, eta)
+        rs_o, rp_o = _fresnel(dr, cos_v, eta)
         Ts_o, Tp_o = 1.0 - rs_o * rs_o, 1.0 - rp_o * rp_o
         if theta is None:
             a_hat = None
@@ -328,7 +328,7 @@ class FastRenderer:
             E = 0.5 * cos_led / dist2 * (2.0 / (1.0 + dr.sqrt(1.0 + sh_a2 * dr.maximum(1.0 - cz2, 0.0) / cz2)))
             ep = dr.normalize(e - l * dr.dot(e, l))   # field of the LED after its polarizer, perpendicular to the ray
             # diffuse: polarized transmission in
-            rs_i, rp_i = _fresnel(dr, mi, cos_l, eta)
+            rs_i, rp_i = _fresnel(dr, cos_l, eta)
             Ts_i, Tp_i = 1.0 - rs_i * rs_i, 1.0 - rp_i * rp_i
             sd = dr.cross(nrm, l)
             sd2 = dr.squared_norm(sd)
@@ -340,7 +340,7 @@ class FastRenderer:
             hl = dr.dot(h, l)
             G = _smith_g1(dr, cos_v, dr.dot(v, h), alpha) * _smith_g1(dr, cos_l, hl, alpha)
             val = _ggx_d(dr, cos_h, alpha) * G / (4.0 * cos_v)
-            r_s, r_p = _fresnel(dr, mi, hl, eta)
+            r_s, r_p = _fresnel(dr, hl, eta)
             s = dr.cross(l, v)
             s = dr.select(dr.squared_norm(s) > 1e-12, s, dr.cross(l, ep))
             s = dr.normalize(s)
