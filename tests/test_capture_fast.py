@@ -216,9 +216,8 @@ def test_fast_matches_reference_head(dome, performer_dir):
         assert abs(ratio - 1) < 0.005
 
 
-@pytest.mark.slow
 def test_fast_matches_reference_head_spectral_rgb(dome, performer_dir):
-    """RGB (spectral_polarized) reference, per channel mean, larger image: slow."""
+    """RGB (spectral_polarized) reference, per-channel means on the face (~30 s)."""
     from diffcap.performer.run import PerformerRun
 
     cam = dome.camera("hs00").scaled(96 / 4096)
