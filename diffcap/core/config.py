@@ -180,3 +180,11 @@ def dump_toml(path: str | os.PathLike, data: Mapping[str, Any] | Any) -> None:
     """Atomically write a dict or dataclass as TOML."""
     d = to_dict(data)
     write_text(path, tomli_w.dumps(d))
+
+
+def resolve_preset(name: str | os.PathLike, kind: str, overrides=()) -> dict[str, Any]:
+    """A preset with ``key.path=value`` overrides (``--set``) merged on, as a plain dict."""
+    data = load_preset(name, kind)
+    for o in overrides or ():
+        data = deep_merge(data, parse_override(o))
+    return data

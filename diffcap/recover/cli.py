@@ -8,8 +8,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from ..core.config import deep_merge, from_dict, load_preset, parse_override
-from ..core.errors import InputError
+from ..core.cliargs import add_frames, add_set, parse_frames
+from ..core.config import from_dict, resolve_preset
 
 DEFAULT_PRESET = "photometric_head"
 
@@ -19,29 +19,10 @@ def load_eval_preset(preset: str, overrides=()):
     from .photometric import PhotometricConfig
     from .validate import ValidateConfig
 
-    data = load_preset(preset, "eval")
-    for o in overrides or ():
-        data = deep_merge(data, parse_override(o))
+    data = resolve_preset(preset, "eval", overrides)
     vdata = data.pop("validate", {})
     where = f"eval/{Path(str(preset)).stem}"
     return from_dict(PhotometricConfig, data, where=where), from_dict(ValidateConfig, vdata, where=f"{where}.validate")
-
-
-def parse_frames(text: str | None):
-    """``"A:B"`` -> range(A, B); ``"A"`` -> [A]; None -> None (all frames of the capture)."""
-    if text is None:
-        return None
-    try:
-        if ":" in text:
-            a, b = text.split(":", 1)
-            r = range(int(a or 0), int(b))
-        else:
-            r = range(int(text), int(text) + 1)
-    except ValueError:
-        raise InputError(f"--frames {text!r}: expected A:B (B exclusive) or A") from None
-    if len(r) == 0:
-        raise InputError(f"--frames {text!r}: empty range")
-    return list(r)
 
 
 def _photometric(args) -> int:
@@ -89,9 +70,9 @@ def register(groups) -> None:
     p.add_argument("capture", help="capture folder (diffcap synth capture, or your own in the same layout)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--preset", default=DEFAULT_PRESET, help=f"eval/ preset or .toml (default {DEFAULT_PRESET})")
-    p.add_argument("--frames", default=None, help="A:B frame range (B exclusive); default all")
+    add_frames(p)
     p.add_argument("--geometry", default=None, help="folder of recovered meshes (fNNNN.ply); default ground truth")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value (repeatable)")
+    add_set(p)
     p.set_defaults(func=_photometric)
 
     v = groups["_top"].add_parser("validate", help="recovery error vs rendered truth: metrics JSON + report with figures")
@@ -99,10 +80,10 @@ def register(groups) -> None:
     v.add_argument("--recovered", default=None, help="output of 'recover photometric' (default: run it into OUT/recovered)")
     v.add_argument("--out", required=True, help="output folder")
     v.add_argument("--preset", default=DEFAULT_PRESET, help=f"eval/ preset or .toml (default {DEFAULT_PRESET})")
-    v.add_argument("--frames", default=None, help="A:B frame range (B exclusive); default all")
+    add_frames(v)
     v.add_argument("--geometry", default=None, help="recovered meshes for the recovery run (default ground truth)")
     v.add_argument("--no-sweeps", action="store_true", help="skip the synthetic sweeps")
-    v.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value (repeatable)")
+    add_set(v)
     v.set_defaults(func=_validate)
 
     import importlib

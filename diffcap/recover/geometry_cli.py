@@ -7,7 +7,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from ..core.config import deep_merge, from_dict, load_preset, parse_override
+from ..core.cliargs import add_frames, add_set, parse_frames
+from ..core.config import from_dict, resolve_preset
 
 GEOMETRY_PRESET = "geometry_default"
 STABILIZE_PRESET = "stabilize_default"
@@ -15,15 +16,12 @@ STABILIZE_PRESET = "stabilize_default"
 
 def load_run_preset(cls, preset: str, overrides=()):
     """A run config ``cls`` from an ``eval/`` preset plus ``key=value`` overrides."""
-    data = load_preset(preset, "eval")
+    data = resolve_preset(preset, "eval", overrides)
     data.pop("description", None)
-    for o in overrides or ():
-        data = deep_merge(data, parse_override(o))
     return from_dict(cls, data, where=f"eval/{Path(str(preset)).stem}")
 
 
 def _geometry(args) -> int:
-    from .cli import parse_frames
     from .geometry_run import GeometryRunConfig, run_geometry
 
     cfg = load_run_preset(GeometryRunConfig, args.preset, args.set)
@@ -38,7 +36,6 @@ def _geometry(args) -> int:
 
 
 def _stabilize(args) -> int:
-    from .cli import parse_frames
     from .stabilize_run import StabilizeRunConfig, run_stabilize
 
     cfg = load_run_preset(StabilizeRunConfig, args.preset, args.set)
@@ -57,8 +54,8 @@ def register(groups) -> None:
     p.add_argument("capture", help="capture folder (docs/CAPTURE_LAYOUT.md)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--preset", default=GEOMETRY_PRESET, help=f"eval/ preset or .toml (default {GEOMETRY_PRESET})")
-    p.add_argument("--frames", default=None, help="A:B frame range (B exclusive); default all")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value (repeatable)")
+    add_frames(p)
+    add_set(p)
     p.set_defaults(func=_geometry)
 
     s = rc.add_parser("stabilize", help="texture stabilization network Phi (Sec. 4.2): train or load, then warp every frame")
@@ -66,6 +63,6 @@ def register(groups) -> None:
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--preset", default=STABILIZE_PRESET, help=f"eval/ preset or .toml (default {STABILIZE_PRESET})")
     s.add_argument("--checkpoint", default=None, help="load Phi from this phi.pt instead of training")
-    s.add_argument("--frames", default=None, help="A:B frame range (B exclusive); default all")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value (repeatable)")
+    add_frames(s)
+    add_set(s)
     s.set_defaults(func=_stabilize)
