@@ -6,6 +6,8 @@ import os
 import pytest
 
 os.environ.setdefault("DIFFCAP_NO_PROGRESS", "1")
+# Small linear solves (template fits) run ~7x slower with multithreaded BLAS on a loaded 2-core box.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 @pytest.fixture(scope="session")
