@@ -92,6 +92,8 @@ def test_pose_latent_moves_face_only_rigidly():
     vae = GeometryVAE(32, 16, 8, NetConfig([16, 32, 64], [32, 16, 16]), pose_hidden=32)
     for p in vae.pose.parameters():  # make M_p far from its identity initialisation
         torch.nn.init.normal_(p, std=0.5)
+    torch.nn.init.normal_(vae.dec.out.weight, std=0.1)  # and D_g' away from its zero (template) start
+    vae.template.normal_()
     zg = torch.randn(1, 16)
     with torch.no_grad():
         outs = [vae.decode(zg, torch.randn(1, 8) * 3)[0].reshape(3, -1).T.double().numpy() for _ in range(4)]

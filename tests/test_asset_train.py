@@ -3,6 +3,8 @@
 Measured: losses fall, held-out geometry RMSE beats the mean-shape baseline, swapping Z_v
 changes the view and not the expression, resume is bit-for-bit, a mismatched architecture and
 a non-finite loss are refused, ``diffcap infer`` writes geometry + full-resolution textures.
+The default suite trains the tiny preset on a shortened schedule (``SHORT``, ~1 min); the full
+tiny preset (held-out *inference* geometry beating the mean shape) is the ``slow`` test.
 """
 import csv
 import math
@@ -14,6 +16,8 @@ import torch
 from diffcap.cli import main
 from diffcap.core.errors import ConfigError
 
+SHORT = ["schedule.stage1_steps=200", "schedule.stage2_steps=50", "schedule.stage3_steps=100",
+         "schedule.eval_interval=100"]
 MICRO = ["schedule.stage1_steps=6", "schedule.stage2_steps=4", "schedule.stage3_steps=4",
          "schedule.eval_interval=3", "schedule.log_interval=1", "optim.batch_size=2"]
 
@@ -26,7 +30,7 @@ def toy_set(tmp_path_factory):
 
     mitsuba_env.init("rgb")
     out = tmp_path_factory.mktemp("toyset")
-    build_from_truth(ToyPerformer(n_frames=28, segment_length=4, seed=3), out, BuildConfig(spp=8))
+    build_from_truth(ToyPerformer(n_frames=40, segment_length=4, seed=3), out, BuildConfig(spp=4))
     return out
 
 
@@ -35,7 +39,7 @@ def tiny_run(toy_set, tmp_path_factory):
     from diffcap.asset.train import load_config, train
 
     out = tmp_path_factory.mktemp("tiny_run")
-    metrics = train(load_config("tiny"), toy_set, out)
+    metrics = train(load_config("tiny", SHORT), toy_set, out)
     return out, metrics
 
 
@@ -54,59 +58,87 @@ def test_tiny_losses_fall(tiny_run):
     for col in ("expr.rec", "expr.cro", "geom.rec", "geom.cro", "tex.rec"):
         s = _series(rows, col, 1)
         assert np.mean(s[-3:]) < 0.6 * np.mean(s[:2]), (col, s[:2], s[-3:])
-    m = _series(rows, "map.map", 2)
-    assert np.mean(m[-3:]) < 0.6 * np.mean(m[:2]), m
+    m = _series(rows, "map.map", 2) + _series(rows, "map.map", 3)  # L_map over stages 2 and 3
+    assert np.mean(m[-3:]) < 0.5 * np.mean(m[:2]), m
     assert all(float(r["samples_per_s"]) > 0 for r in rows)
 
 
 def test_tiny_heldout_geometry_beats_mean_shape(tiny_run):
     out, m = tiny_run
-    assert m["geo_rmse_vae"] < 0.8 * m["geo_rmse_mean_shape"], m
-    assert m["geo_rmse_infer"] < 0.9 * m["geo_rmse_mean_shape"], m
+    assert m["geo_rmse_vae"] < 0.6 * m["geo_rmse_mean_shape"], m
     assert m["tex_l1_vae"] < m["tex_l1_neutral"], m
     for name in ("config.toml", "manifest.json", "metrics.csv", "eval.csv", "losses.png", "eval.png", "last.pt", "best.pt"):
         assert (out / name).is_file(), name
     assert list((out / "previews").glob("step_*.png"))
 
 
-def test_swapping_view_latent_changes_view_not_expression(tiny_run, toy_set):
-    """Frames t, s and views i, j of the set (ground truth known: same frame = same expression,
-    same view id = same camera). D_e(Z_e^{t,i}, Z_v^{t,j}) must be closer to I^{t,j} than to
-    I^{t,i} (the view follows Z_v), and D_e(Z_e^{s,i}, Z_v^{t,i}) closer to I^{s,i} than to I^{t,i}
-    (the expression follows Z_e). Distances: L1 over the crop."""
-    from diffcap.asset.data import AssetData
+@pytest.mark.slow
+def test_full_tiny_preset_inference_beats_mean_shape(toy_set, tmp_path):
+    """Eq. 19 from single crops of held-out segments: geometry and textures beat the baselines."""
+    from diffcap.asset.train import load_config, train
+
+    m = train(load_config("tiny"), toy_set, tmp_path)
+    assert m["geo_rmse_infer"] < 0.85 * m["geo_rmse_mean_shape"], m
+    assert m["tex_l1_infer"] < 0.85 * m["tex_l1_neutral"], m
+    view_ratio, cosines = _swap_measurements(tmp_path / "last.pt", toy_set)
+    assert np.median(view_ratio) < 0.7
+    assert np.median(cosines) > 0.1, cosines  # the swapped Z_e moves the image the way the expression does
+
+
+def _swap_measurements(ckpt, toy_set):
+    """Known ground truth from the toy performer (same frame = same expression and head pose,
+    same view id = same camera).
+
+    View: D_e(Z_e^{t,i}, Z_v^{t,j}) vs I^{t,j} and I^{t,i}: returns L1 ratios d(., I^{t,j}) / d(., I^{t,i}).
+    Expression: for held-out t and the frame s of most different expression weights, the change
+    the swap makes, D_e(Z_e^{s,i}, Z_v^{t,i}) - D_e(Z_e^{t,i}, Z_v^{t,i}), against the true change,
+    a crop rendered for this test with expression s under frame t's pose and camera minus I^{t,i}:
+    returns their cosine similarities (differences cancel the shared reconstruction error, which at
+    32x32 is as large as the expression change itself).
+    """
+    import torch.nn.functional as F
+
+    from diffcap.asset.data import AssetData, GeometryNorm
     from diffcap.asset.infer import load_checkpoint
+    from diffcap.dataset import crops
     from diffcap.dataset.layout import TrainingSet
+    from diffcap.dataset.toy import ToyPerformer, toy_maps, toy_positions
 
-    out, _ = tiny_run
-    model, ck = load_checkpoint(out / "last.pt")
-    from diffcap.asset.data import GeometryNorm
-
-    d = AssetData(TrainingSet.open(toy_set), model.cfg.image_size, model.cfg.geometry_size, model.cfg.texture_size,
-                  norm=GeometryNorm(**ck["norm"]), image_scale=ck["image_scale"])
-    I = d.images  # (F, V, 3, S, S)
-    F, V = I.shape[:2]
+    model, ck = load_checkpoint(ckpt)
+    ts = TrainingSet.open(toy_set)
+    S = model.cfg.image_size
+    d = AssetData(ts, S, model.cfg.geometry_size, model.cfg.texture_size, norm=GeometryNorm(**ck["norm"]),
+                  image_scale=ck["image_scale"])
+    I, V = d.images, d.images.shape[1]
+    l1 = lambda a, b: float((a - b).abs().mean())  # noqa: E731
     with torch.no_grad():
         enc = [model.expr.encode(I[:, v]) for v in range(V)]
         ze = torch.stack([e["exp"][0] for e in enc], 1)
         zv = torch.stack([e["view"][0] for e in enc], 1)
-        l1 = lambda a, b: float((a - b).abs().mean())  # noqa: E731
-        view_ratio, expr_ratio = [], []
-        for i in range(V):
-            for j in range(V):
-                if i != j:
-                    out_ = model.expr.decode(ze[:, i], zv[:, j])
-                    view_ratio += [l1(out_[f], I[f, j]) / l1(out_[f], I[f, i]) for f in range(F)]
-        w = np.array([TrainingSet.open(toy_set).frame(fid).id for fid in d.frame_ids])
-        # expression pairs: frames whose crops differ most in the same view
-        for i in range(V):
-            for t in range(F):
-                s = int(np.argmax([l1(I[t, i], I[k, i]) for k in range(F)]))
-                out_ = model.expr.decode(ze[s:s + 1, i], zv[t:t + 1, i])[0]
-                expr_ratio.append(l1(out_, I[s, i]) / l1(out_, I[t, i]))
-    assert len(w) == F
+        view_ratio = [l1(o, I[f, j]) / l1(o, I[f, i])
+                      for i in range(V) for j in range(V) if i != j
+                      for f, o in enumerate(model.expr.decode(ze[:, i], zv[:, j]))]
+    run = ToyPerformer(n_frames=40, segment_length=4, seed=3)
+    W = np.stack([run.weights(f) for f in d.frame_ids])
+    cosines, i, v = [], 1, ts.views[1]
+    for t in d.test_idx[:4]:
+        s = int(np.argmax(np.abs(W - W[t]).sum(1)))
+        R, tr = run.pose(d.frame_ids[t])
+        P = toy_positions(run.grid, W[s]).reshape(-1, 3) @ R.T + tr
+        mesh = run.neutral_mesh()
+        rgb, m = crops.render_crops(P.astype(np.float32), mesh.faces, mesh.uv, toy_maps(run.texture_size, W[s]).albedo,
+                                    {v: ts.cameras(d.frame_ids[t])[v]}, ts.lights(), spp=8)
+        ref = F.interpolate(torch.from_numpy(rgb[v] * m[v][..., None]).permute(2, 0, 1)[None], size=(S, S),
+                            mode="area")[0] * d.image_scale
+        with torch.no_grad():
+            change = model.expr.decode(ze[s:s + 1, i], zv[t:t + 1, i])[0] - model.expr.decode(ze[t:t + 1, i], zv[t:t + 1, i])[0]
+        cosines.append(float(F.cosine_similarity(change.flatten(), (ref - I[t, i]).flatten(), dim=0)))
+    return view_ratio, cosines
+
+
+def test_swapping_view_latent_changes_view(tiny_run, toy_set):
+    view_ratio, _ = _swap_measurements(tiny_run[0] / "last.pt", toy_set)
     assert np.median(view_ratio) < 0.7, np.median(view_ratio)
-    assert np.median(expr_ratio) < 0.9, np.median(expr_ratio)
 
 
 def _train(toy_set, out, extra=(), **kw):
@@ -179,13 +211,15 @@ def test_render_loss_sends_gradients_to_geometry_and_texture(toy_set, tmp_path):
     tr = Trainer(cfg, toy_set, tmp_path)
     tr.step = 10
     tr._enter_stage(3)
+    for dec in (tr.model.geom.dec, tr.model.tex.dec):  # as after some training: the residual
+        torch.nn.init.normal_(dec.out.weight, std=1e-2)  # decoders start at zero, blocking M_e's gradient
     g = torch.Generator().manual_seed(0)
     t = torch.tensor([tr.data.train_idx[0]])
     v = torch.tensor([0])
     ze = tr.tables["ze"][t, v]
     pg, pt = tr.model.map(ze)
     loss = tr._render_term(t, v, pg, pt)
-    assert torch.isfinite(loss) and float(loss) > 0
+    assert torch.isfinite(loss) and loss.item() > 0
     loss.backward()
     gm = tr.model.geom.dec.out.weight.grad
     gt = tr.model.tex.dec.out.weight.grad

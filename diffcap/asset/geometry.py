@@ -76,7 +76,8 @@ class GeometryVAE(nn.Module):
     def decode(self, zg: torch.Tensor, zp: torch.Tensor | None = None) -> torch.Tensor:
         """(Z_g (B, Dg), Z_p (B, Dp)) -> geometry map (B, 3, G, G). ``zp=None`` uses the buffer
         ``canonical_pose``: the mean pose latent of the un-augmented training maps (head frame),
-        set by the trainer at every evaluation; inference ignores the image's own pose (Eq. 19)."""
+        set by the trainer at evaluations of stages 1-2 and fixed from the start of stage 3, whose
+        end-to-end term trains this inference path; inference ignores the image's pose (Eq. 19)."""
         if zp is None:
             zp = self.canonical_pose.expand(zg.shape[0], self.z_pose)
         R, t = self.pose(zp)

@@ -132,6 +132,6 @@ def texture_terms(vae, T, sample: bool = True) -> dict[str, torch.Tensor]:
 
 
 def mapping_terms(mapping, ze, zg, zt) -> dict[str, torch.Tensor]:
-    """Eq. 18: mapped latents vs encoded ones (B, D)."""
+    """Eq. 18: mapped latents vs encoded ones (B, D), in the units of ``mapping.z_scale``."""
     pg, pt = mapping(ze)
-    return {"map.map": mse(pg, zg) + mse(pt, zt)}
+    return {"map.map": mse(mapping.standardised(pg, pt), mapping.standardised(zg, zt))}

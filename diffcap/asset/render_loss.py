@@ -79,6 +79,8 @@ class RenderLoss:
         X = d.norm.inverse(sample_vertices(G, self.grid))  # (M, 3) head frame metres
         R, t = d.poses[k]
         Xw = X @ torch.as_tensor(R, dtype=X.dtype).T + torch.as_tensor(t, dtype=X.dtype)
+        if Xw.requires_grad:  # a rare projective sample returns NaN: drop it rather than the step
+            Xw.register_hook(lambda g: torch.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0))
         albedo = T[:3].clamp(0, 1).permute(1, 2, 0)
         cams = self.ts.cameras(fid)
         loss = 0.0

@@ -254,7 +254,7 @@ class Trainer:
         ze = self.tables["ze"][t, v]
         terms |= L.mapping_terms(mdl.map, ze, eg["geo"][0], zt)
         pg, pt = mdl.map(ze)
-        G_hat = mdl.geom.decode(pg, eg["pose"][0].detach())
+        G_hat = mdl.geom.decode(pg)  # the inference path of Eq. 19: canonical pose (fixed in stage 3)
         T_hat = mdl.tex.decode(pt)
         terms["e2e.e2e"] = L.l2(G_hat, Gt, Mt) + L.l1(T_hat, Tt)
         if self.cfg.loss.render > 0 and (self.step % self.cfg.render.every == 0):
@@ -277,11 +277,19 @@ class Trainer:
         params = _stage_params(self.model, stage)
         lr = self.cfg.optim.lr_finetune if stage == 3 else self.cfg.optim.lr
         self.opt = torch.optim.Adam([{"params": g} for g in params], lr=lr)
+        self._fresh_stage = True
         if self._opt_state is not None and self._opt_state[0] == stage:
             self.opt.load_state_dict(self._opt_state[1])
+            self._fresh_stage = False
         self._opt_state = None
         self.opt_stage = stage
         self.tables = _latent_tables(self.model, self.data, self.dev) if stage >= 2 else None
+        if stage == 3 and self._fresh_stage:
+            self.model.geom.canonical_pose.copy_(self.tables["zp"][self.data.train_idx].mean(0))
+        if stage == 2 and self._fresh_stage:
+            tr, tb = self.data.train_idx, self.tables
+            self.model.map.set_statistics(tb["ze"][tr].flatten(0, 1), tb["zg"][tr].repeat_interleave(tb["ze"].shape[1], 0),
+                                          tb["zt"][tr].repeat_interleave(tb["ze"].shape[1], 0))
         self.model.train()
 
     def run(self, stage: str = "all", stop_at: int | None = None) -> dict:
@@ -330,11 +338,11 @@ class Trainer:
             bar.update(1)
             if self.step % sch.log_interval == 0 or self.step == target:
                 dt = time.perf_counter() - t0
-                row = {"step": self.step, "stage": st, "loss": float(total), "samples_per_s": n0 / max(dt, 1e-9)}
-                row |= {k: float(v) for k, v in terms.items()}
+                row = {"step": self.step, "stage": st, "loss": total.item(), "samples_per_s": n0 / max(dt, 1e-9)}
+                row |= {k: v.item() for k, v in terms.items()}
                 logf.write(row)
                 t0, n0 = time.perf_counter(), 0
-                bar.set_postfix(stage=st, loss=f"{float(total):.4f}")
+                bar.set_postfix(stage=st, loss=f"{total.item():.4f}")
             stage_end = self.step in b
             if self.step % sch.eval_interval == 0 or stage_end or self.step == target:
                 metrics = self.evaluate()
@@ -364,8 +372,9 @@ class Trainer:
         from .report import evaluate, save_previews
 
         self.model.eval()
-        tables = _latent_tables(self.model, self.data, self.dev)
-        self.model.geom.canonical_pose.copy_(tables["zp"][self.data.train_idx].mean(0))
+        if stage_of(self.step - 1, self.cfg.schedule) < 3:  # fixed during stage 3 (its e2e term uses it)
+            tables = _latent_tables(self.model, self.data, self.dev)
+            self.model.geom.canonical_pose.copy_(tables["zp"][self.data.train_idx].mean(0))
         m = evaluate(self.model, self.data, self.dev)
         save_previews(self.model, self.data, self.dev, self.out / "previews" / f"step_{self.step:06d}.png")
         return m
