@@ -6,9 +6,10 @@ Runs, each into its own run folder under ``--out``:
 2. ``synth performer performer_tiny``          a synthetic performer (ICT if found, else the built-in head)
 3. ``synth capture capture_demo``              the rendered capture (fast renderer, polarized)
 4. ``validate``                                photometric recovery + its errors against the rendered truth
-5. ``recover geometry`` (geometry_tiny)        multi-view stereo + template fit, errors vs truth
-6. ``dataset build``                           the neural asset's training set (ground-truth switch)
-7. ``train tiny`` + ``infer``                  the neural facial asset, trained and run
+5. ``recover geometry`` (geometry_demo)        multi-view stereo + template fit, errors vs truth
+6. ``recover stabilize`` (stabilize_tiny)      temporal texture stabilization of the recovered maps
+7. ``dataset build --recovered``               the neural asset's training set from the recovered data
+8. ``train tiny`` + ``infer``                  the neural facial asset, trained and run on it
 
 Every step is an ordinary CLI command (printed before it runs), so a user can rerun any of them.
 A rerun of the demo resumes: steps whose run folder is complete are skipped.
@@ -43,8 +44,11 @@ def _steps(out: Path, model: str) -> list[tuple[str, list[str], Path]]:
                       "--set", "merge.size=256"], o("validate")),
         ("geometry", ["recover", "geometry", str(o("capture")), "--out", str(o("geometry")),
                       "--preset", "geometry_demo"], o("geometry")),
-        ("dataset", ["dataset", "build", "--performer", str(o("performer")), "--out", str(o("dataset")),
-                     "--spp", "8"], o("dataset")),
+        ("stabilize", ["recover", "stabilize", str(o("validate") / "recovered"), "--out", str(o("stabilize")),
+                       "--preset", "stabilize_tiny"], o("stabilize")),
+        ("dataset", ["dataset", "build", "--recovered", str(o("geometry")), str(o("stabilize")),
+                     "--capture", str(o("capture")), "--out", str(o("dataset")), "--set", "segment_length=2"],
+         o("dataset")),
         ("train", ["train", "tiny", "--data", str(o("dataset")), "--out", str(o("train"))], o("train")),
         ("infer", ["infer", str(o("train") / "best.pt"), str(o("dataset")), "--out", str(o("infer"))], o("infer")),
     ]

@@ -59,3 +59,15 @@ def test_build_errors_are_one_line(tmp_path, capsys):
     assert "performer.json" in capsys.readouterr().err
     assert main(["dataset", "build", "--performer", "toy", "--out", str(tmp_path / "o"), "--capture", "x"]) == 2
     assert not (tmp_path / "o" / "index.json").exists()
+
+
+def test_build_cli_rejects_incomplete_arguments(tmp_path, capsys):
+    from diffcap.cli import main
+
+    assert main(["dataset", "build", "--out", str(tmp_path / "a")]) == 2
+    assert main(["dataset", "build", "--recovered", "g", "s", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["diffcap: error: dataset build: give --performer RUN (ground truth) or --recovered GEOMETRY "
+                   "STABILIZED --capture CAPTURE",
+                   "diffcap: error: --recovered needs --capture CAPTURE (the machine-vision images for the crops)"]
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

@@ -126,12 +126,9 @@ class TrainConfig:
 
 def load_config(preset: str, overrides: list[str] = ()) -> TrainConfig:
     """Preset name/path (+ ``key=value`` overrides) -> TrainConfig."""
-    from ..core.config import deep_merge, load_preset, parse_override
+    from ..core.config import resolve_preset
 
-    d = load_preset(preset, "train")
-    for o in overrides:
-        d = deep_merge(d, parse_override(o))
-    return from_dict(TrainConfig, d, "train")
+    return from_dict(TrainConfig, resolve_preset(preset, "train", overrides), "train")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,7 +1,10 @@
-"""``diffcap dataset build --performer RUN --out DIR [--capture CAPTURE]`` (the ground-truth switch)."""
+"""``diffcap dataset build``: from a performer's ground truth (``--performer RUN``) or from recovered
+data (``--recovered GEOMETRY STABILIZED --capture CAPTURE``; ``--set`` sets RecoveredBuildConfig fields)."""
 from __future__ import annotations
 
 import numpy as np
+
+from ..core.cliargs import add_set
 
 
 def _cmd_build(args) -> int:
@@ -11,15 +14,43 @@ def _cmd_build(args) -> int:
     from ..core.runfolder import RunFolder
     from .from_truth import BuildConfig, build_from_truth, open_performer
 
+    if args.recovered:
+        return _build_recovered(args)
+    if args.performer is None:
+        raise InputError("dataset build: give --performer RUN (ground truth) or --recovered GEOMETRY STABILIZED --capture CAPTURE")
     if args.capture:
-        raise InputError("--capture: building crops from a capture dataset is not implemented yet; "
-                         "omit it to render the crops from the performer's ground truth")
+        raise InputError("--capture with --performer: the ground-truth switch renders its own crops; "
+                         "use --recovered GEOMETRY STABILIZED --capture CAPTURE for a capture's images")
     cfg = from_dict(BuildConfig, {"max_frames": args.frames or 0, "spp": args.spp}, "dataset.build")
     mitsuba_env.init("rgb")
     run = open_performer(args.performer, frames=args.frames or 0, seed=args.seed)
     rf = RunFolder(args.out, "dataset.build", to_dict(cfg), seed=args.seed,
                    extra={"performer": str(args.performer)})
     index = build_from_truth(run, args.out, cfg, seed=args.seed)
+    _previews(args.out)
+    rf.finish()
+    print(index)
+    return 0
+
+
+def _build_recovered(args) -> int:
+    """The recovered path: geometry + stabilized textures + the capture's machine-vision crops."""
+    from ..core.config import deep_merge, from_dict, parse_override, to_dict
+    from ..core.errors import InputError
+    from ..core.runfolder import RunFolder
+    from .from_recovered import RecoveredBuildConfig, build_from_recovered
+
+    if not args.capture:
+        raise InputError("--recovered needs --capture CAPTURE (the machine-vision images for the crops)")
+    geometry, stabilized = args.recovered
+    data = {}
+    for o in args.set or ():
+        data = deep_merge(data, parse_override(o))
+    cfg = from_dict(RecoveredBuildConfig, data, "dataset.build --recovered")
+    rf = RunFolder(args.out, "dataset.build", to_dict(cfg), seed=args.seed,
+                   extra={"source": "recovered", "geometry": geometry, "stabilized": stabilized, "capture": args.capture})
+    frames = list(range(args.frames)) if args.frames else None
+    index = build_from_recovered(geometry, stabilized, args.capture, args.out, cfg, frames=frames)
     _previews(args.out)
     rf.finish()
     print(index)
@@ -42,11 +73,14 @@ def _previews(out) -> None:
 
 
 def register(groups) -> None:
-    p = groups["dataset"].add_parser("build", help="training set from a performer run's ground truth (crops rendered)")
-    p.add_argument("--performer", required=True, help="performer run folder (diffcap synth performer), or 'toy'")
+    p = groups["dataset"].add_parser("build", help="the neural asset's training set, from ground truth or recovered data")
+    p.add_argument("--performer", default=None, help="ground-truth switch: performer run folder (diffcap synth performer), or 'toy'")
+    p.add_argument("--recovered", nargs=2, metavar=("GEOMETRY", "STABILIZED"), default=None,
+                   help="recovered path: outputs of 'recover geometry' and 'recover stabilize' (needs --capture)")
     p.add_argument("--out", required=True, help="training set folder to write")
-    p.add_argument("--capture", default=None, help="capture dataset for the crops (not implemented yet)")
+    p.add_argument("--capture", default=None, help="capture dataset whose machine-vision images give the crops (with --recovered)")
     p.add_argument("--frames", type=int, default=0, help="use only the first N frames (toy: how many to make)")
     p.add_argument("--spp", type=int, default=32, help="samples per pixel of the crop renders")
     p.add_argument("--seed", type=int, default=0, help="seed of the renders (and the toy performer)")
+    add_set(p)
     p.set_defaults(func=_cmd_build)

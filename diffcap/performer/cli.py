@@ -3,13 +3,11 @@ from __future__ import annotations
 
 
 def _cmd_performer(args) -> int:
-    from ..core.config import from_dict, load_preset, parse_override, deep_merge, preset_path
+    from ..core.config import from_dict, preset_path, resolve_preset
     from .config import PerformerConfig
     from .synth import synth_performer
 
-    data = load_preset(args.preset, "synth")
-    for ov in args.set or ():
-        data = deep_merge(data, parse_override(ov))
+    data = resolve_preset(args.preset, "synth", args.set)
     data.pop("description", None)
     cfg = from_dict(PerformerConfig, data, where=str(preset_path(args.preset, "synth").name))
     out = synth_performer(cfg, args.out, args.seed, n_frames=args.frames, csv=args.csv, model_path=args.model,
