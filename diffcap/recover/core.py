@@ -76,6 +76,7 @@ class Context:
     def build(dome, cfg: RecoveryConfig = RecoveryConfig()) -> "Context":
         resp = nrm.dome_response(dome, cfg.cross_group, cfg.table_grid, cfg.led_model,
                                  fresnel_ior=cfg.ior if cfg.diffuse_fresnel else None)
+        alb.directional_albedo_table(float(cfg.alpha_ref), float(cfg.ior))  # cached: tabulated once here
         ratio = None
         if cfg.diffuse_fresnel:
             ratio = nrm.group_ratio(dome, cfg.cross_group, cfg.parallel_group, cfg.table_grid, cfg.led_model, cfg.ior)

@@ -117,16 +117,31 @@ def _remap_points(table: np.ndarray, xy: np.ndarray) -> np.ndarray:
     M = xy.shape[0]
     cols = 1024
     rows = max(1, (M + cols - 1) // cols)
-    pad = rows * cols - M
-    mx = np.pad(xy[:, 0], (0, pad)).reshape(rows, cols).astype(np.float32)
-    my = np.pad(xy[:, 1], (0, pad)).reshape(rows, cols).astype(np.float32)
-    out = []
+    mxy = np.zeros((rows * cols, 2), np.float32)  # one 2-channel map; padding samples (0, 0) are dropped
+    mxy[:M] = xy
+    mxy = mxy.reshape(rows, cols, 2)
     C = table.shape[2]
-    for c0 in range(0, C, 4):
-        sub = np.ascontiguousarray(table[..., c0:c0 + 4])
-        r = cv2.remap(sub, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        out.append(r.reshape(rows * cols, -1)[:M])
-    return np.concatenate(out, 1)
+    out = np.empty((M, C), np.float32)
+    for c0, sub in _table_chunks(table):
+        r = cv2.remap(sub, mxy, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        out[:, c0:c0 + sub.shape[2]] = r.reshape(rows * cols, -1)[:M]
+    return out
+
+
+_CHUNKS: dict = {}
+
+
+def _table_chunks(table: np.ndarray):
+    """The table split into contiguous float32 chunks of <= 4 channels (cached per table object)."""
+    key = id(table)
+    hit = _CHUNKS.get(key)
+    if hit is None or hit[0] is not table:
+        C = table.shape[2]
+        hit = (table, [(c0, np.ascontiguousarray(table[..., c0:c0 + 4], dtype=np.float32)) for c0 in range(0, C, 4)])
+        if len(_CHUNKS) > 32:
+            _CHUNKS.clear()
+        _CHUNKS[key] = hit
+    return hit[1]
 
 
 def _group_leds(dome, group: str, pattern: str) -> tuple[np.ndarray, np.ndarray]:

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..core.structures import Mesh
 from ..performer.geomap import uv_raster
-from ..performer.raster import dilate, rasterize
+from ..performer.raster import rasterize
 from . import tangent as tan
 from .core import Context, analyzer_axes, recover_samples
 from .normals import normalize
@@ -52,8 +52,8 @@ class MergeConfig:
     """visibility tolerance, in pixel footprints (divided by the view-angle cosine)"""
     zbuffer_scale: float = 1.0
     """z-buffer resolution relative to the camera (e.g. 0.25 at 4K)"""
-    tile_texels: int = 1 << 19
-    """texels per tile"""
+    tile_texels: int = 1 << 14
+    """texels per tile (small enough that a tile's temporaries stay in the CPU cache)"""
     threads: int = 2
     """tiles processed in parallel (numpy and OpenCV release the GIL)"""
     dilate_px: int = 2
@@ -165,7 +165,7 @@ def depth_view(camera, mesh: Mesh, cfg: MergeConfig, parts=None) -> DepthView:
 
 def visibility_weights(camera, dv: DepthView, surf: TexelSurface, sel: np.ndarray, cfg: MergeConfig
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(weight (m,), pixel xy (m, 2), view dirs (m, 3)) for texels ``sel`` of one tile."""
+    """(weight (m,), pixel xy (m, 2), view dirs (m, 3)) for texels ``sel`` (indices or a slice) of one tile."""
     P = surf.position[sel]
     xy, z = project(camera, P)
     v = normalize(camera.center.astype(np.float32)[None, :] - P)
@@ -197,6 +197,49 @@ def sample_stack(stack: np.ndarray, xy: np.ndarray) -> np.ndarray:
         r = cv2.remap(stack[k], mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         out[k] = r.reshape(-1, 3)[:m]
     return out
+
+
+def dilate_rings(maps: dict, mask: np.ndarray, iterations: int, renormalize=()) -> np.ndarray:
+    """Grow S x S maps past ``mask`` in place, ``iterations`` one-texel rings (mean of the valid 3x3 neighbours).
+
+    The same result as :func:`diffcap.performer.raster.dilate` (zero border) per map, but only
+    the ring texels are touched, so the cost is the charts' perimeter, not S x S x channels.
+    ``maps``: name -> float32 (S, S, ...) C-contiguous arrays; ``mask``: bool (S, S). Maps named in
+    ``renormalize`` get their grown texels normalized (vectors). Returns the grown mask.
+    """
+    S0, S1 = mask.shape
+    m = mask.copy()
+    flat = {k: a.reshape(S0 * S1, -1) for k, a in maps.items()}
+    k3 = np.ones((3, 3), np.uint8)
+    grown = []
+    for _ in range(iterations):
+        ring = (cv2.dilate(m.view(np.uint8), k3, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0) & ~m
+        idx = np.flatnonzero(ring)
+        if idx.size == 0:
+            break
+        y, x = np.divmod(idx, S1)
+        mflat = m.ravel()
+        cnt = np.zeros(idx.size, np.float32)
+        sums = {k: np.zeros((idx.size, f.shape[1]), np.float32) for k, f in flat.items()}
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if dy == 0 and dx == 0:
+                    continue  # the ring texel itself is not valid
+                yy, xx = y + dy, x + dx
+                nb = np.clip(yy, 0, S0 - 1) * S1 + np.clip(xx, 0, S1 - 1)
+                ok = (yy >= 0) & (yy < S0) & (xx >= 0) & (xx < S1) & mflat[nb]
+                cnt += ok
+                for k, f in flat.items():
+                    sums[k] += np.where(ok[:, None], f[nb], np.float32(0))
+        for k, f in flat.items():
+            f[idx] = sums[k] / cnt[:, None]
+        mflat[idx] = True
+        grown.append(idx)
+    if grown and renormalize:  # after all rings, as the grown means of means are vectors too
+        idx = np.concatenate(grown)
+        for k in renormalize:
+            flat[k][idx] = normalize(flat[k][idx])
+    return m
 
 
 @dataclass(frozen=True)
@@ -243,9 +286,12 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
     if depth_views is None:
         depth_views = [depth_view(v[0], mesh, cfg) for v in views]
     M = len(layout.index)
-    acc = {"w": np.zeros(M, np.float32), "alb": np.zeros((M, 3), np.float32), "spec": np.zeros(M, np.float32),
-           "n": np.zeros((M, 3), np.float32), "ns": np.zeros((M, 3), np.float32), "nd": np.zeros((M, 3, 3), np.float32),
-           "cnt": np.zeros(M, np.uint32), "sw": np.zeros(M, np.float32)}
+    # one (M, 22) accumulator, so each tile adds its rows with a single scatter; columns:
+    # 0 weight, 1-3 albedo, 4 specular, 5-7 normal, 8-10 specular normal (x confidence), 11-19 diffuse
+    # normals, 20 weight x confidence, 21 number of views (exact in float32)
+    A = np.zeros((M, 22), np.float32)
+    acc = {"w": A[:, 0], "alb": A[:, 1:4], "spec": A[:, 4], "n": A[:, 5:8], "ns": A[:, 8:11],
+           "nd": A[:, 11:20].reshape(M, 3, 3), "sw": A[:, 20], "cnt": A[:, 21]}
 
     bounds = [(a, min(M, a + cfg.tile_texels)) for a in range(0, M, cfg.tile_texels)]
     for (cam, *stacks), dv in zip(views, depth_views):
@@ -255,22 +301,24 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
         ana = ctx.cfg.diffuse_fresnel
 
         def tile(ab, cam=cam, dv=dv, cross=cross, par=par):
-            sel = np.arange(*ab)
-            wgt, xy, v = visibility_weights(cam, dv, surf, sel, cfg)
+            wgt, xy, v = visibility_weights(cam, dv, surf, slice(*ab), cfg)
             on = wgt > 0
             if on.any():
-                s = sel[on]
+                s = ab[0] + np.flatnonzero(on)
                 w = wgt[on]
                 rec = recover_samples(sample_stack(cross, xy[on]), sample_stack(par, xy[on]), v[on], surf.position[s],
                                       ctx, analyzer_axes(cam, v[on]) if ana else None)
-                acc["w"][s] += w
-                acc["alb"][s] += w[:, None] * rec.albedo
-                acc["spec"][s] += w * rec.specular
-                acc["n"][s] += w[:, None] * rec.normal
-                acc["ns"][s] += (w * rec.spec_conf)[:, None] * rec.normal_specular
-                acc["nd"][s] += w[:, None, None] * rec.normal_diffuse
-                acc["cnt"][s] += 1
-                acc["sw"][s] += w * rec.spec_conf
+                blk = np.empty((len(s), 22), np.float32)
+                wc = w * rec.spec_conf
+                blk[:, 0] = w
+                np.multiply(w[:, None], rec.albedo, out=blk[:, 1:4])
+                np.multiply(w, rec.specular, out=blk[:, 4])
+                np.multiply(w[:, None], rec.normal, out=blk[:, 5:8])
+                np.multiply(wc[:, None], rec.normal_specular, out=blk[:, 8:11])
+                np.multiply(w[:, None], rec.normal_diffuse.reshape(-1, 9), out=blk[:, 11:20])
+                blk[:, 20] = wc
+                blk[:, 21] = 1
+                A[s] += blk
             if progress is not None:
                 progress(ab[1] - ab[0])
 
@@ -301,14 +349,8 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
             "normal": to_map(n), "normal_tangent": to_map(nt), "normal_specular": to_map(normalize(acc["ns"])),
             "normal_diffuse": to_map(normalize(acc["nd"]).reshape(M, 9)).reshape(S, S, 3, 3)}
     if cfg.dilate_px > 0:
-        for k in list(maps):
-            a = maps[k]
-            flat = a.reshape(S, S, -1)
-            grown, _ = dilate(flat, mask, cfg.dilate_px)
-            maps[k] = grown.reshape(a.shape)
-        for k in ("normal", "normal_tangent", "normal_specular"):
-            maps[k] = normalize(maps[k])
+        dilate_rings(maps, mask, cfg.dilate_px, renormalize=("normal", "normal_tangent", "normal_specular"))
     weight = to_map(w)
     views_map = np.zeros(S * S, np.uint32)
-    views_map[layout.index] = acc["cnt"]
+    views_map[layout.index] = acc["cnt"].astype(np.uint32)
     return UVMaps(weight=weight, views=views_map.reshape(S, S), spec_weight=to_map(acc["sw"]), **maps)
