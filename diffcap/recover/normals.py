@@ -39,20 +39,37 @@ AXES_PAIRS = (("gx", "gxc"), ("gy", "gyc"), ("gz", "gzc"))
 
 def normalize(v: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     """Unit vectors along the last axis (zero vectors stay zero)."""
-    n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
-    return v / np.maximum(n, eps)
+    v = np.asarray(v)
+    if v.ndim < 2 or v.shape[-1] != 3:
+        n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
+        return v / np.maximum(n, eps)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]  # the same sum, x^2 + y^2 + z^2 in order, without einsum's overhead
+    s = x * x
+    s += y * y
+    s += z * z
+    np.sqrt(s, out=s)
+    np.maximum(s, eps, out=s)
+    return v / s[..., None]
 
 
-def oct_encode(n: np.ndarray) -> np.ndarray:
-    """Unit vectors (..., 3) -> octahedral coordinates (..., 2) in [-1, 1]^2 (+z at the centre)."""
+def oct_encode(n: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Unit vectors (..., 3) -> octahedral coordinates (..., 2) in [-1, 1]^2 (+z at the centre).
+
+    ``out``: optional float32 (..., 2) array written in place (and returned).
+    """
     n = np.asarray(n, np.float32)
+    if out is None:
+        out = np.empty(n.shape[:-1] + (2,), np.float32)
     a = np.abs(n)
     inv = 1.0 / np.maximum(a[..., 0] + a[..., 1] + a[..., 2], 1e-12)
-    x, y = n[..., 0] * inv, n[..., 1] * inv
+    np.multiply(n[..., 0], inv, out=out[..., 0])
+    np.multiply(n[..., 1], inv, out=out[..., 1])
     back = n[..., 2] < 0
-    fx = np.copysign(1.0 - np.abs(y), x)
-    fy = np.copysign(1.0 - np.abs(x), y)
-    return np.stack([np.where(back, fx, x), np.where(back, fy, y)], -1).astype(np.float32)
+    if back.any():  # fold the lower hemisphere
+        x, y = out[..., 0][back], out[..., 1][back]
+        out[..., 0][back] = np.copysign(1.0 - np.abs(y), x)
+        out[..., 1][back] = np.copysign(1.0 - np.abs(x), y)
+    return out
 
 
 def oct_decode(p: np.ndarray) -> np.ndarray:
@@ -86,13 +103,11 @@ class DomeResponse:
 
     def initial(self, g_dir: np.ndarray) -> np.ndarray:
         """Normals (M, 3) whose distant-light response points along unit directions g_dir (M, 3)."""
-        uv = (oct_encode(g_dir) * 0.5 + 0.5) * self.grid - 0.5
-        return normalize(_remap_points(self.inverse, uv))
+        return normalize(_remap_map(self.inverse, *_oct_map(g_dir, self.grid)))
 
     def lookup(self, n: np.ndarray) -> np.ndarray:
         """Bilinear table values at unit normals float32 (M, 3) -> float32 (M, 16)."""
-        uv = (oct_encode(n) * 0.5 + 0.5) * self.grid - 0.5
-        return _remap_points(self.table, uv)
+        return _remap_map(self.table, *_oct_map(n, self.grid))
 
     def predict(self, n: np.ndarray, p: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """(g, T): predicted difference vector (M, 3) and full-pattern radiance (M,) for rho/pi = 1."""
@@ -112,20 +127,46 @@ def near_field_terms(t: np.ndarray, p: np.ndarray) -> np.ndarray:
                      t[:, 10] * x + t[:, 11] * y + t[:, 12] * z], -1)
 
 
+_MAP_COLS = 1024
+"""cv2.remap maps are (rows, 1024): its maps must stay under 32767 pixels a side"""
+
+
+def _padded_map(M: int) -> np.ndarray:
+    rows = max(1, (M + _MAP_COLS - 1) // _MAP_COLS)
+    return np.zeros((rows * _MAP_COLS, 2), np.float32)  # padding samples (0, 0) are dropped
+
+
+def _oct_map(n: np.ndarray, grid: int) -> tuple[np.ndarray, int]:
+    """(cv2 map float32 (rows, cols, 2), M): octahedral pixel coordinates of unit vectors n (M, 3) in a G x G table."""
+    M = n.shape[0]
+    buf = _padded_map(M)
+    o = oct_encode(n, out=buf[:M])
+    o *= 0.5
+    o += 0.5
+    o *= grid
+    o -= 0.5
+    return buf.reshape(-1, _MAP_COLS, 2), M
+
+
+def _remap_map(table: np.ndarray, mxy: np.ndarray, M: int) -> np.ndarray:
+    """Bilinear samples float32 (M, C) of a (G, G, C) table at the first M points of a padded map."""
+    chunks = _table_chunks(table)
+    if len(chunks) == 1:
+        r = cv2.remap(chunks[0][1], mxy, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return r.reshape(mxy.shape[0] * _MAP_COLS, -1)[:M]
+    out = np.empty((M, table.shape[2]), np.float32)
+    for c0, sub in chunks:
+        r = cv2.remap(sub, mxy, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        out[:, c0:c0 + sub.shape[2]] = r.reshape(mxy.shape[0] * _MAP_COLS, -1)[:M]
+    return out
+
+
 def _remap_points(table: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Bilinear samples of a (G, G, C) table at pixel coordinates xy (M, 2) (x = column)."""
     M = xy.shape[0]
-    cols = 1024
-    rows = max(1, (M + cols - 1) // cols)
-    mxy = np.zeros((rows * cols, 2), np.float32)  # one 2-channel map; padding samples (0, 0) are dropped
-    mxy[:M] = xy
-    mxy = mxy.reshape(rows, cols, 2)
-    C = table.shape[2]
-    out = np.empty((M, C), np.float32)
-    for c0, sub in _table_chunks(table):
-        r = cv2.remap(sub, mxy, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        out[:, c0:c0 + sub.shape[2]] = r.reshape(rows * cols, -1)[:M]
-    return out
+    buf = _padded_map(M)
+    buf[:M] = xy
+    return _remap_map(table, buf.reshape(-1, _MAP_COLS, 2), M)
 
 
 _CHUNKS: dict = {}

@@ -13,7 +13,7 @@ and dp/du come from the frame's geometry (ground truth or recovered). Each view 
 
 The views' estimates are blended with those weights (normals: weighted vector sum, then
 normalized; specular normals additionally by their confidence). Texels are processed in tiles
-(``tile_texels``), so memory is bounded by the accumulators (~14 floats per texel) plus one tile.
+(``tile_texels``), so memory is bounded by the accumulators (22 floats per texel) plus one tile.
 """
 from __future__ import annotations
 
@@ -290,8 +290,6 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
     # 0 weight, 1-3 albedo, 4 specular, 5-7 normal, 8-10 specular normal (x confidence), 11-19 diffuse
     # normals, 20 weight x confidence, 21 number of views (exact in float32)
     A = np.zeros((M, 22), np.float32)
-    acc = {"w": A[:, 0], "alb": A[:, 1:4], "spec": A[:, 4], "n": A[:, 5:8], "ns": A[:, 8:11],
-           "nd": A[:, 11:20].reshape(M, 3, 3), "sw": A[:, 20], "cnt": A[:, 21]}
 
     bounds = [(a, min(M, a + cfg.tile_texels)) for a in range(0, M, cfg.tile_texels)]
     for (cam, *stacks), dv in zip(views, depth_views):
@@ -330,27 +328,28 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
                 tile(ab)
         del cross, par
 
-    w = acc["w"]
-    ok = w > 0
-    inv = np.where(ok, 1.0 / np.maximum(w, 1e-30), 0.0).astype(np.float32)
-    n = normalize(acc["n"])
-    nt = np.zeros_like(n)
-    nt[ok] = tan.bake(n[ok], surf.normal[ok], surf.dpdu[ok])
+    # everything below on the recovered texels only (elsewhere every map is 0)
+    keep = np.flatnonzero(A[:, 0] > 0)
+    pix = layout.index[keep]
+    Ak = A[keep]
+    w = Ak[:, 0]
+    inv = (1.0 / np.maximum(w, 1e-30)).astype(np.float32)
+    n = normalize(Ak[:, 5:8])
+    nt = tan.bake(n, surf.normal[keep], surf.dpdu[keep])
 
-    def to_map(vals, fill=0.0):
-        shp = (S * S,) + vals.shape[1:]
-        out = np.full(shp, fill, np.float32)
-        out[layout.index[ok]] = vals[ok]
-        out = out.reshape((S, S) + vals.shape[1:])
-        return out
+    def to_map(vals):
+        out = np.zeros((S * S,) + vals.shape[1:], np.float32)
+        out[pix] = vals
+        return out.reshape((S, S) + vals.shape[1:])
 
-    mask = to_map(ok.astype(np.float32)) > 0
-    maps = {"albedo": to_map(acc["alb"] * inv[:, None]), "specular": to_map(acc["spec"] * inv),
-            "normal": to_map(n), "normal_tangent": to_map(nt), "normal_specular": to_map(normalize(acc["ns"])),
-            "normal_diffuse": to_map(normalize(acc["nd"]).reshape(M, 9)).reshape(S, S, 3, 3)}
+    mask = np.zeros(S * S, bool)
+    mask[pix] = True
+    mask = mask.reshape(S, S)
+    maps = {"albedo": to_map(Ak[:, 1:4] * inv[:, None]), "specular": to_map(Ak[:, 4] * inv),
+            "normal": to_map(n), "normal_tangent": to_map(nt), "normal_specular": to_map(normalize(Ak[:, 8:11])),
+            "normal_diffuse": to_map(normalize(Ak[:, 11:20].reshape(-1, 3, 3)).reshape(-1, 9)).reshape(S, S, 3, 3)}
     if cfg.dilate_px > 0:
         dilate_rings(maps, mask, cfg.dilate_px, renormalize=("normal", "normal_tangent", "normal_specular"))
-    weight = to_map(w)
     views_map = np.zeros(S * S, np.uint32)
-    views_map[layout.index] = acc["cnt"].astype(np.uint32)
-    return UVMaps(weight=weight, views=views_map.reshape(S, S), spec_weight=to_map(acc["sw"]), **maps)
+    views_map[pix] = Ak[:, 21].astype(np.uint32)
+    return UVMaps(weight=to_map(w), views=views_map.reshape(S, S), spec_weight=to_map(Ak[:, 20]), **maps)
