@@ -109,6 +109,11 @@ class Recovered:
     specular_full: np.ndarray
 
 
+def _channel_mean(x: np.ndarray) -> np.ndarray:
+    """Mean over the last axis of (..., 3) float32 (``x.mean(-1)``'s sum order, without its reduction overhead)."""
+    return (x[..., 0] + x[..., 1] + x[..., 2]) / np.float32(3)
+
+
 def _smoothstep(x, a, b):
     t = np.clip((x - a) / max(b - a, 1e-9), 0.0, 1.0)
     return t * t * (3 - 2 * t)
@@ -175,7 +180,8 @@ def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: n
         S = separate(cross * r.T[:, :, None], parallel, cfg.separation)[1]
         if cfg.led_transmission != 1.0:
             S *= np.float32(1.0 / cfg.led_transmission)
-    Sg = {name: S[i].mean(-1) for i, name in enumerate(PATTERNS)}
+    Sm = _channel_mean(S)
+    Sg = {name: Sm[i] for i, name in enumerate(PATTERNS)}
     ns, w = nrm.specular_normals(Sg, v, p, ctx.radius, near_field=cfg.near_field)
     # albedo per channel with its own normal (T: predicted radiance for rho = 1 at that normal)
     if cfg.diffuse_fresnel:  # Fresnel transmission out toward the camera, through the analyzer
@@ -183,7 +189,7 @@ def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: n
     # where the dome barely lights the normal (or the exit Fresnel factor vanishes) the ratio is unstable
     T_min = np.float32(cfg.min_irradiance * float(ctx.response.table[..., 3].max()))
     rho = np.where(T > T_min, alb.albedo_from_full(D[0], T), 0.0).astype(np.float32)
-    dg = D[0].mean(-1)
+    dg = _channel_mean(D[0])
     conf = (_smoothstep(w[:, 2], cfg.spec_min_wz, cfg.spec_min_wz + 0.15)
             * _smoothstep(Sg["full"] / np.maximum(dg, 1e-12), cfg.spec_min_ratio, 2 * cfg.spec_min_ratio))
     nref = ns if cfg.normal_source == "specular" else nd[:, 1]

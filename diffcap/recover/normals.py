@@ -148,6 +148,12 @@ def _oct_map(n: np.ndarray, grid: int) -> tuple[np.ndarray, int]:
     return buf.reshape(-1, _MAP_COLS, 2), M
 
 
+def _remap_chunks(table: np.ndarray, mxy: np.ndarray, M: int) -> list[np.ndarray]:
+    """Bilinear samples of a (G, G, C) table as float32 (M, <=4) arrays of its 4-channel chunks (no copies)."""
+    return [cv2.remap(sub, mxy, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+                      ).reshape(mxy.shape[0] * _MAP_COLS, -1)[:M] for _, sub in _table_chunks(table)]
+
+
 def _remap_map(table: np.ndarray, mxy: np.ndarray, M: int) -> np.ndarray:
     """Bilinear samples float32 (M, C) of a (G, G, C) table at the first M points of a padded map."""
     chunks = _table_chunks(table)
@@ -338,12 +344,18 @@ def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray 
     if pp is not None and iterations > 0:
         g_m = g_meas.reshape(M * C, 3)
         mag = np.sqrt(np.einsum("mi,mi->m", g_m, g_m))
+        x, y, z = pp[:, 0], pp[:, 1], pp[:, 2]
+        Jp = np.empty((M * C, 3), np.float32)
         for _ in range(iterations):
             # remove the near-field term predicted at the current normal (scaled to the measurement),
-            # then invert the distant-light response exactly with the inverse table
-            t = resp.lookup(n)
-            Jp = near_field_terms(t, pp)
-            gp = t[:, 0:3] + Jp
+            # then invert the distant-light response exactly with the inverse table.
+            # t: the table's 16 channels as four (MC, 4) chunks (0-2 g, 3 T, 4-12 dg/dp, 13-15 dT/dp)
+            t = _remap_chunks(resp.table, *_oct_map(n, resp.grid))
+            c0, c1, c2, c3 = t
+            np.add(c1[:, 0] * x + c1[:, 1] * y, c1[:, 2] * z, out=Jp[:, 0])  # = near_field_terms
+            np.add(c1[:, 3] * x + c2[:, 0] * y, c2[:, 1] * z, out=Jp[:, 1])
+            np.add(c2[:, 2] * x + c2[:, 3] * y, c3[:, 0] * z, out=Jp[:, 2])
+            gp = c0[:, 0:3] + Jp
             k = mag / np.maximum(np.sqrt(np.einsum("mi,mi->m", gp, gp)), 1e-20)
             n = resp.initial(normalize(g_m - k[:, None] * Jp))
     n = n.reshape(M, C, 3).astype(np.float32)
@@ -352,7 +364,8 @@ def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray 
     if t is None:
         _, T = resp.predict(n.reshape(-1, 3), pp)
     else:  # the last lookup's normal differs from n by the last (sub-0.1 degree) correction
-        T = t[:, 3] if pp is None else t[:, 3] + t[:, 13] * pp[:, 0] + t[:, 14] * pp[:, 1] + t[:, 15] * pp[:, 2]
+        c0, c3 = t[0], t[3]
+        T = c0[:, 3] + c3[:, 1] * pp[:, 0] + c3[:, 2] * pp[:, 1] + c3[:, 3] * pp[:, 2]
     return n, T.reshape(M, C).astype(np.float32)
 
 
