@@ -36,7 +36,7 @@ def _steps(out: Path, model: str) -> list[tuple[str, list[str], Path]]:
     o = lambda name: out / name  # noqa: E731
     return [
         ("stage", ["stage", "show", "fastage", "--out", str(o("stage"))], o("stage")),
-        ("performer", ["synth", "performer", "performer_tiny", "--out", str(o("performer")), "--frames", "5",
+        ("performer", ["synth", "performer", "performer_tiny", "--out", str(o("performer")), "--frames", "7",
                        "--model", model], o("performer")),
         ("capture", ["synth", "capture", "capture_demo", "--performer", str(o("performer")),
                      "--out", str(o("capture"))], o("capture")),
@@ -102,6 +102,16 @@ def _print_metrics(out: Path) -> None:
         err = [e["mean_mm"] for e in json.loads(g.read_text()).get("vertex_error", [])]
         if err:
             print(f"geometry: face-region vertex error {np.mean(err):.2f} mm mean over frames   [{g}]")
+    e = out / "train" / "eval.csv"
+    if e.is_file():
+        import csv
+
+        rows = list(csv.DictReader(e.open()))
+        if rows and "geo_rmse_infer" in rows[-1]:
+            r = rows[-1]
+            print(f"neural asset (held-out, from single images): geometry-map RMSE {float(r['geo_rmse_infer']):.4f} "
+                  f"vs mean shape {float(r['geo_rmse_mean_shape']):.4f}; texture L1 {float(r['tex_l1_infer']):.4f} "
+                  f"vs neutral {float(r['tex_l1_neutral']):.4f}   [{e}]")
 
 
 def register(groups) -> None:
