@@ -189,14 +189,17 @@ def sample_stack(stack: np.ndarray, xy: np.ndarray) -> np.ndarray:
     m = xy.shape[0]
     cols = 1024
     rows = max(1, (m + cols - 1) // cols)
-    pad = rows * cols - m
-    mx = np.pad(xy[:, 0], (0, pad)).reshape(rows, cols).astype(np.float32)
-    my = np.pad(xy[:, 1], (0, pad)).reshape(rows, cols).astype(np.float32)
-    out = np.empty((stack.shape[0], m, 3), np.float32)
+    mxy = np.zeros((rows * cols, 2), np.float32)  # one 2-channel map; the padding samples are dropped
+    mxy[:m] = xy
+    mxy = mxy.reshape(rows, cols, 2)
+    C = stack.shape[-1]
+    out = np.empty((stack.shape[0], rows * cols, C), np.float32)
     for k in range(stack.shape[0]):
-        r = cv2.remap(stack[k], mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        out[k] = r.reshape(-1, 3)[:m]
-    return out
+        dst = out[k].reshape(rows, cols, C)
+        r = cv2.remap(stack[k], mxy, None, cv2.INTER_LINEAR, dst=dst, borderMode=cv2.BORDER_REPLICATE)
+        if r is not dst and not np.shares_memory(r, dst):  # OpenCV allocated its own output
+            dst[...] = r
+    return out[:, :m]
 
 
 def dilate_rings(maps: dict, mask: np.ndarray, iterations: int, renormalize=()) -> np.ndarray:
