@@ -52,7 +52,7 @@ class MergeConfig:
     """visibility tolerance, in pixel footprints (divided by the view-angle cosine)"""
     zbuffer_scale: float = 1.0
     """z-buffer resolution relative to the camera (e.g. 0.25 at 4K)"""
-    tile_texels: int = 1 << 14
+    tile_texels: int = 1 << 15
     """texels per tile (small enough that a tile's temporaries stay in the CPU cache)"""
     threads: int = 2
     """tiles processed in parallel (numpy and OpenCV release the GIL)"""
