@@ -40,7 +40,7 @@ AXES_PAIRS = (("gx", "gxc"), ("gy", "gyc"), ("gz", "gzc"))
 def normalize(v: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     """Unit vectors along the last axis (zero vectors stay zero)."""
     v = np.asarray(v)
-    if v.ndim < 2 or v.shape[-1] != 3:
+    if v.ndim < 2 or v.shape[-1] != 3 or v.dtype.kind != "f":
         n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
         return v / np.maximum(n, eps)
     x, y, z = v[..., 0], v[..., 1], v[..., 2]  # the same sum, x^2 + y^2 + z^2 in order, without einsum's overhead
