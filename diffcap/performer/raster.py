@@ -42,7 +42,7 @@ class Raster:
         return out.reshape(H, W, C)
 
 
-def _candidates(xy: np.ndarray, H: int, W: int, tri_ids: np.ndarray):
+def _candidates(xy: np.ndarray, H: int, W: int):
     x0 = np.clip(np.ceil(xy[:, :, 0].min(1) - 1e-9), 0, W - 1).astype(np.int64)
     x1 = np.clip(np.floor(xy[:, :, 0].max(1) + 1e-9), 0, W - 1).astype(np.int64)
     y0 = np.clip(np.ceil(xy[:, :, 1].min(1) - 1e-9), 0, H - 1).astype(np.int64)
@@ -54,34 +54,19 @@ def _candidates(xy: np.ndarray, H: int, W: int, tri_ids: np.ndarray):
     return x0, y0, bw, n
 
 
-def rasterize(xy: np.ndarray, H: int, W: int, depth: np.ndarray | None = None) -> Raster:
-    """Rasterize triangles given in pixel coordinates.
-
-    Args:
-        xy: float (F, 3, 2) corner positions (x = column, y = row; pixel centres at integers).
-        H, W: image size.
-        depth: optional float (F, 3) per-corner depth; the *largest* interpolated value wins
-            (a camera looking down -z sees the largest z first).
-
-    Returns:
-        Raster with triangle ids and barycentrics.
-    """
-    xy = np.asarray(xy, np.float64)
-    F = xy.shape[0]
-    tri = np.full(H * W, -1, np.int64)
-    bary = np.zeros((H * W, 3), np.float32)
-    zbuf = np.full(H * W, -np.inf) if depth is not None else None
-    x0, y0, bw, n = _candidates(xy, H, W, np.arange(F))
-    start = 0
+def _pixel_chunks(xy: np.ndarray, H: int, W: int):
+    """Yield, chunk by chunk (~_CHUNK candidates), every (triangle, pixel centre) pair of the
+    triangles' bounding boxes: (t, px, py, lam, ok) with barycentrics lam float64 (P, 3) and
+    ok False for degenerate triangles."""
+    x0, y0, bw, n = _candidates(xy, H, W)
     csum = np.cumsum(n)
-    while start < F:
+    start = 0
+    while start < len(xy):
         base = csum[start - 1] if start else 0
-        stop = int(np.searchsorted(csum, base + _CHUNK, side="right"))
-        stop = max(stop, start + 1)
+        stop = max(int(np.searchsorted(csum, base + _CHUNK, side="right")), start + 1)
         ids = np.arange(start, stop)
         cnt = n[ids]
-        ids = ids[cnt > 0]
-        cnt = cnt[cnt > 0]
+        ids, cnt = ids[cnt > 0], cnt[cnt > 0]
         start = stop
         if ids.size == 0:
             continue
@@ -98,11 +83,30 @@ def rasterize(xy: np.ndarray, H: int, W: int, depth: np.ndarray | None = None) -
         qx, qy = px - a[:, 0], py - a[:, 1]
         l1 = (qx * v1y - v1x * qy) / den
         l2 = (v0x * qy - qx * v0y) / den
-        l0 = 1.0 - l1 - l2
-        inside = ok & (l0 >= -1e-7) & (l1 >= -1e-7) & (l2 >= -1e-7)
+        yield t, px, py, np.stack([1.0 - l1 - l2, l1, l2], 1), ok
+
+
+def rasterize(xy: np.ndarray, H: int, W: int, depth: np.ndarray | None = None) -> Raster:
+    """Rasterize triangles given in pixel coordinates.
+
+    Args:
+        xy: float (F, 3, 2) corner positions (x = column, y = row; pixel centres at integers).
+        H, W: image size.
+        depth: optional float (F, 3) per-corner depth; the *largest* interpolated value wins
+            (a camera looking down -z sees the largest z first).
+
+    Returns:
+        Raster with triangle ids and barycentrics.
+    """
+    xy = np.asarray(xy, np.float64)
+    tri = np.full(H * W, -1, np.int64)
+    bary = np.zeros((H * W, 3), np.float32)
+    zbuf = np.full(H * W, -np.inf) if depth is not None else None
+    for t, px, py, lam, ok in _pixel_chunks(xy, H, W):
+        inside = ok & (lam >= -1e-7).all(1)
         pix = (py * W + px)[inside]
         t = t[inside]
-        lam = np.stack([l0, l1, l2], 1)[inside]
+        lam = lam[inside]
         if depth is None:
             # first (lowest triangle index) wins: keep first occurrence, and only empty pixels
             uniq, first = np.unique(pix, return_index=True)
@@ -166,29 +170,7 @@ def coverage_count(xy: np.ndarray, H: int, W: int, eps: float = 1e-6) -> np.ndar
     strictly inside (barycentric > eps). More than 1 anywhere means overlapping triangles."""
     xy = np.asarray(xy, np.float64)
     count = np.zeros(H * W, np.int64)
-    x0, y0, bw, n = _candidates(xy, H, W, np.arange(len(xy)))
-    csum = np.cumsum(n)
-    start = 0
-    while start < len(xy):
-        base = csum[start - 1] if start else 0
-        stop = max(int(np.searchsorted(csum, base + _CHUNK, side="right")), start + 1)
-        ids = np.arange(start, stop)
-        cnt = n[ids]
-        ids, cnt = ids[cnt > 0], cnt[cnt > 0]
-        start = stop
-        if ids.size == 0:
-            continue
-        t = np.repeat(ids, cnt)
-        offs = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        px = x0[t] + offs % bw[t]
-        py = y0[t] + offs // bw[t]
-        a, b, c = xy[t, 0], xy[t, 1], xy[t, 2]
-        den = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
-        ok = np.abs(den) > 1e-14
-        den = np.where(ok, den, 1.0)
-        qx, qy = px - a[:, 0], py - a[:, 1]
-        l1 = (qx * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * qy) / den
-        l2 = ((b[:, 0] - a[:, 0]) * qy - qx * (b[:, 1] - a[:, 1])) / den
-        inside = ok & (l1 > eps) & (l2 > eps) & (1 - l1 - l2 > eps)
+    for _, px, py, lam, ok in _pixel_chunks(xy, H, W):
+        inside = ok & (lam > eps).all(1)
         count += np.bincount((py * W + px)[inside], minlength=H * W)
     return count.reshape(H, W).astype(np.int32)
