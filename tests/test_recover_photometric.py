@@ -13,14 +13,9 @@ from diffcap.recover import core, normals as nrm, synthetic as sy, uvmerge as um
 from diffcap.recover.photometric import recover_image
 from diffcap.recover.sweeps import SYNTH_RECOVERY, image_errors
 
+from conftest import SPHERE_ALBEDO
+
 ALBEDO = (0.6, 0.45, 0.35)
-
-
-@pytest.fixture(scope="module")
-def dome():
-    from diffcap.stage import load_dome
-
-    return load_dome("fastage")
 
 
 @pytest.fixture(scope="module")
@@ -84,13 +79,9 @@ def test_closed_form_on_ideal_sphere():
     np.testing.assert_allclose(g, (2.0 / 3.0) * n, atol=2e-4)
 
 
-def test_uv_merge_three_views(mi_rgb, dome):
-    mesh = sy.uv_sphere(0.1, 48, 96)
-    views = []
-    for c in dome.cameras_of("high_speed"):
-        c = c.scaled(1 / 16)
-        r = sy.render_view(dome, c, mesh, sy.Material(albedo=ALBEDO, roughness=0.1))
-        views.append((c, r["cross"], r["parallel"]))
+def test_uv_merge_three_views(sphere_views, dome):
+    mesh, views = sphere_views
+    assert ALBEDO == SPHERE_ALBEDO
     lay = um.texel_layout(mesh, 128)
     maps = um.merge_uv(views, mesh, lay, core.Context.build(dome, SYNTH_RECOVERY), um.MergeConfig(size=128, threads=2, tile_texels=4096))
     surf = um.texel_surface(mesh, lay)

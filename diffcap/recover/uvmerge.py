@@ -58,6 +58,13 @@ class MergeConfig:
     """tiles processed in parallel (numpy and OpenCV release the GIL)"""
     dilate_px: int = 2
     """texels the merged maps are grown past the charts' borders"""
+    backend: str = "auto"
+    """'drjit' (compiled Dr.Jit LLVM kernels, :mod:`diffcap.recover.fused`), 'numpy' (the tiled reference
+    path), or 'auto' (drjit where its LLVM backend runs)"""
+
+    def __post_init__(self):
+        if self.backend not in ("auto", "drjit", "numpy"):
+            raise ValueError(f"merge backend must be auto, drjit or numpy, got {self.backend!r}")
 
 
 @dataclass(frozen=True)
@@ -121,6 +128,15 @@ class DepthView:
     scale: float
 
 
+def _use_fused(cfg: MergeConfig) -> bool:
+    """Whether the compiled Dr.Jit path (:mod:`diffcap.recover.fused`) runs for ``cfg.backend``."""
+    if cfg.backend == "numpy":
+        return False
+    from . import fused
+
+    return cfg.backend == "drjit" or fused.available()
+
+
 def project(camera, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World points (M, 3) -> (pixel xy float32 (M, 2), camera z float32 (M,))."""
     Xc = X.astype(np.float32) @ camera.R.T.astype(np.float32) + camera.t.astype(np.float32)
@@ -144,11 +160,17 @@ def depth_view(camera, mesh: Mesh, cfg: MergeConfig, parts=None) -> DepthView:
     F = m.faces
     front = (z[F] > 1e-3).all(1)
     F = F[front]
-    r = rasterize(xy_s[F], h, w, depth=-z[F])
-    zb = np.full((h, w), np.inf, np.float32)
-    cov = r.tri >= 0
-    zf = np.einsum("hwk,hwk->hw", r.bary, z[F][np.maximum(r.tri, 0)]).astype(np.float32)
-    zb[cov] = zf[cov]
+    if _use_fused(cfg):
+        from . import fused
+
+        zb = fused.zbuffer(xy_s, z, F, h, w)
+        cov = np.isfinite(zb)
+    else:
+        r = rasterize(xy_s[F], h, w, depth=-z[F])
+        zb = np.full((h, w), np.inf, np.float32)
+        cov = r.tri >= 0
+        zf = np.einsum("hwk,hwk->hw", r.bary, z[F][np.maximum(r.tri, 0)]).astype(np.float32)
+        zb[cov] = zf[cov]
     # occlusion edges: background, or a depth jump to a neighbour
     zz = np.where(cov, zb, 1e6).astype(np.float32)
     jump = np.zeros_like(cov)
@@ -284,6 +306,10 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
         depth_views: optional precomputed :class:`DepthView` per view.
         progress: optional callable(n_texels_done) for a progress bar.
     """
+    if _use_fused(cfg):
+        from . import fused
+
+        return fused.merge(views, mesh, layout, ctx, cfg, depth_views, progress)
     S = layout.size
     surf = texel_surface(mesh, layout)
     if depth_views is None:

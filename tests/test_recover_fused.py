@@ -1,0 +1,105 @@
+"""The compiled Dr.Jit UV merge (diffcap.recover.fused) against the numpy reference path.
+
+Both paths implement the same math; the fused one uses exact bilinear weights where cv2.remap
+quantizes them to 1/32 pixel, so the maps agree to a few hundredths of a degree, not bitwise.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from diffcap.recover import core, fused, normals as nrm, uvmerge as um
+from diffcap.recover.sweeps import SYNTH_RECOVERY
+
+pytestmark = pytest.mark.skipif(not fused.available(), reason="Dr.Jit's LLVM backend is not available")
+
+def _both(views, mesh, ctx, size=128, **kw):
+    lay = um.texel_layout(mesh, size)
+    out = {b: um.merge_uv(views, mesh, lay, ctx, um.MergeConfig(size=size, backend=b, **kw)) for b in ("numpy", "drjit")}
+    return out["numpy"], out["drjit"]
+
+
+def _assert_close(a: um.UVMaps, b: um.UVMaps, max_deg: float, rel: float):
+    np.testing.assert_array_equal(a.views, b.views)
+    ok = a.weight > 0
+    np.testing.assert_array_equal(ok, b.weight > 0)
+    assert ok.sum() > 1000
+    np.testing.assert_allclose(b.weight, a.weight, rtol=1e-4, atol=1e-6)
+    for f in ("normal", "normal_specular"):
+        x, y = getattr(a, f)[ok], getattr(b, f)[ok]
+        m = np.linalg.norm(x, axis=-1) > 0.5
+        assert nrm.angle_deg(x[m], y[m]).max() < max_deg, f
+    for c in range(3):
+        assert nrm.angle_deg(a.normal_diffuse[ok][:, c], b.normal_diffuse[ok][:, c]).max() < max_deg
+    # the tangent-space normals: over the texels the maps were grown into too (dilation)
+    g = np.linalg.norm(a.normal_tangent, axis=-1) > 0.5
+    np.testing.assert_array_equal(g, np.linalg.norm(b.normal_tangent, axis=-1) > 0.5)
+    assert nrm.angle_deg(a.normal_tangent[g], b.normal_tangent[g]).max() < max_deg
+    np.testing.assert_allclose(b.albedo[ok], a.albedo[ok], rtol=rel, atol=1e-6)
+    np.testing.assert_allclose(b.specular[ok], a.specular[ok], rtol=rel, atol=1e-4 * float(a.specular.max()))
+    for f in ("albedo", "specular", "normal", "normal_diffuse"):  # zero outside the recovered (and grown) texels
+        assert not np.any(getattr(b, f)[np.linalg.norm(a.normal_tangent, axis=-1) < 0.5])
+
+
+@pytest.mark.parametrize("recovery", ["synthetic", "default"])
+def test_fused_matches_numpy_on_sphere(sphere_views, dome, recovery):
+    """Three high-speed views of a rendered sphere; 'default' adds the group ratio and the analyzer's exit Fresnel."""
+    mesh, views = sphere_views
+    rc = SYNTH_RECOVERY if recovery == "synthetic" else core.RecoveryConfig()
+    a, b = _both(views, mesh, core.Context.build(dome, rc))
+    _assert_close(a, b, max_deg=0.2, rel=2e-3)
+    if recovery == "synthetic":  # and the fused maps meet the recovery target themselves
+        lay = um.texel_layout(mesh, 128)
+        surf = um.texel_surface(mesh, lay)
+        ok = b.weight.reshape(-1)[lay.index] > 0
+        e = nrm.angle_deg(b.normal_diffuse.reshape(-1, 3, 3)[lay.index][ok][:, 1], nrm.normalize(surf.position[ok]))
+        assert e.mean() < 0.5
+
+
+def test_fused_matches_numpy_with_distortion_and_options(sphere_views, dome):
+    """Lens distortion (the kernel's OpenCV model vs cv2.projectPoints), blend normals, no near field, 3 iterations."""
+    mesh, views = sphere_views
+    dist = np.array([-0.08, 0.03, 4e-4, -3e-4, 0.01])
+    views = [(replace(c, dist=dist), x, y) for c, x, y in views]
+    rc = replace(core.RecoveryConfig(), normal_source="blend", iterations=3)
+    a, b = _both(views, mesh, core.Context.build(dome, rc), view_power=1.5, zbuffer_scale=0.5)
+    _assert_close(a, b, max_deg=0.2, rel=2e-3)
+    a, b = _both(views, mesh, core.Context.build(dome, replace(rc, near_field=False, normal_source="specular")))
+    _assert_close(a, b, max_deg=0.2, rel=2e-3)
+
+
+def test_zbuffer_matches_rasterizer(dome):
+    """Same coverage pixel for pixel and the same depth as performer.raster.rasterize on the head."""
+    from diffcap.performer.facemodel import load_face_model
+    from diffcap.performer.raster import rasterize
+
+    mesh = load_face_model("builtin").neutral_mesh()
+    for cam in dome.cameras_of("high_speed")[:2]:
+        cam = cam.scaled(1 / 8)
+        xy, z = um.project(cam, mesh.positions)
+        F = mesh.faces[(z[mesh.faces] > 1e-3).all(1)]
+        r = rasterize(xy[F], cam.height, cam.width, depth=-z[F])
+        cov = r.tri >= 0
+        zr = np.einsum("hwk,hwk->hw", r.bary, z[F][np.maximum(r.tri, 0)])
+        zb = fused.zbuffer(xy, z, F, cam.height, cam.width)
+        np.testing.assert_array_equal(np.isfinite(zb), cov)
+        assert cov.sum() > 500
+        np.testing.assert_allclose(zb[cov], zr[cov], atol=1e-5)
+
+
+def test_backend_setting():
+    with pytest.raises(ValueError, match="backend"):
+        um.MergeConfig(backend="cuda")
+    assert um._use_fused(um.MergeConfig(backend="drjit"))
+    assert not um._use_fused(um.MergeConfig(backend="numpy"))
+
+
+def test_fused_rejects_mismatched_stacks(sphere_views, dome):
+    mesh, views = sphere_views
+    cam, cross, par = views[0]
+    lay = um.texel_layout(mesh, 64)
+    with pytest.raises(ValueError, match=cam.name):
+        um.merge_uv([(cam, cross[:, :-1], par[:, :-1])], mesh, lay, core.Context.build(dome, SYNTH_RECOVERY),
+                    um.MergeConfig(size=64, backend="drjit"))
