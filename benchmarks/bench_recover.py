@@ -176,8 +176,11 @@ def main():
 
             dn = angle_deg(ref.normal[ok], maps.normal[ok])
             da = np.abs(ref.albedo[ok] - maps.albedo[ok]).max()
-            print(f"numpy path: {sec_np:.2f} s, peak RSS {peak_np:.0f} MB; speed-up {sec_np / best:.1f}x; "
-                  f"largest normal difference {dn.max():.3f} deg (mean {dn.mean():.4f}), albedo {da:.2e}; "
+            rel = np.abs(maps.albedo[ok] / np.maximum(ref.albedo[ok], 1e-6) - 1).max(-1)
+            print(f"numpy path: {sec_np:.2f} s, peak RSS {peak_np:.0f} MB; speed-up {sec_np / best:.1f}x")
+            print(f"   fused vs numpy, normal difference (deg): mean {dn.mean():.4f}, p99 {np.percentile(dn, 99):.3f}, "
+                  f"p99.9 {np.percentile(dn, 99.9):.3f}, max {dn.max():.3f}; albedo relative difference: "
+                  f"p99 {np.percentile(rel, 99):.1e}, max {rel.max():.1e} (abs. max {da:.1e}); "
                   f"same recovered texels: {bool(np.array_equal(ok, maps.weight > 0))}")
 
 

@@ -536,5 +536,5 @@ def _accumulate(dr, llvm, c: _Camera, rec: _Recovery, cross, par, idx, wgt, P, a
     cols += [wc, llvm.Float(1.0)]
     base = idx * 22
     for k, val in enumerate(cols):
-        dr.scatter_add(acc, val, base + k)
+        dr.scatter_add(acc, val, base + k, mode=dr.ReduceMode.NoConflicts)  # a view adds to each texel once
     dr.eval(acc)

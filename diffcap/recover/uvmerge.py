@@ -14,6 +14,10 @@ and dp/du come from the frame's geometry (ground truth or recovered). Each view 
 The views' estimates are blended with those weights (normals: weighted vector sum, then
 normalized; specular normals additionally by their confidence). Texels are processed in tiles
 (``tile_texels``), so memory is bounded by the accumulators (22 floats per texel) plus one tile.
+
+That is the numpy reference path (``backend = "numpy"``). By default (``"auto"``) the same math
+runs as compiled Dr.Jit kernels, :mod:`diffcap.recover.fused`, about 4x faster at 4096^2
+(benchmarks/bench_recover.py); the z-buffers of :func:`depth_view` follow the same switch.
 """
 from __future__ import annotations
 
