@@ -71,3 +71,23 @@ def test_build_cli_rejects_incomplete_arguments(tmp_path, capsys):
                    "STABILIZED --capture CAPTURE",
                    "diffcap: error: --recovered needs --capture CAPTURE (the machine-vision images for the crops)"]
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_crop_renders_are_the_same_bytes_every_run(mi_rgb):
+    """With the mesh's own normals the crops do not depend on thread timing (Mitsuba's
+    recompute_vertex_normals sums with atomics, so its last bits vary on more than one thread)."""
+    import hashlib
+
+    from diffcap.dataset import crops
+    from diffcap.recover.synthetic import uv_sphere
+
+    P, F, UV, N, _ = uv_sphere(0.1, 96, 192).render_arrays()
+    albedo = np.random.default_rng(0).random((32, 32, 3)).astype(np.float32)
+    cams = {f"v{i}": crops.look_at_camera(np.array([0.3 * np.sin(i), 0.05 * i, 0.5]), np.zeros(3), 30.0, 64)
+            for i in range(2)}
+    digests = set()
+    for _ in range(6):
+        imgs, masks = crops.render_crops(P, F, UV, albedo, cams, spp=4, seed=3, normals=N)
+        digests.add(hashlib.sha256(b"".join(imgs[k].tobytes() + masks[k].tobytes() for k in sorted(imgs))).hexdigest())
+        assert all(float(masks[k].max()) == 1.0 and float(imgs[k].max()) > 0 for k in imgs)
+    assert len(digests) == 1

@@ -67,7 +67,8 @@ def sensor_dict(cam: Camera, spp: int = 16, rgba: bool = False) -> dict:
                      "pixel_format": "rgba" if rgba else "rgb", "rfilter": {"type": "box"}}}
 
 
-def face_mesh(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: np.ndarray, name: str = "face"):
+def face_mesh(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: np.ndarray, name: str = "face",
+              normals: np.ndarray | None = None):
     """A Mitsuba mesh with smooth vertex normals and a diffuse albedo bitmap.
 
     Args:
@@ -75,6 +76,10 @@ def face_mesh(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: 
             ``Mesh.render_arrays``; weld for vertex gradients, see MITSUBA_NOTES section 5).
         faces: int (F, 3); uv: float32 (N, 2) OBJ convention (v up); albedo: float32 (H, W, 3)
             linear RGB, row 0 at v = 1.
+        normals: float32 (N, 3) unit vertex normals (e.g. ``Mesh.render_arrays``' normals of the
+            unsplit mesh: no shading seams). Without them Mitsuba recomputes the normals, with an
+            atomic scatter-add over faces whose summation order, and so the last bits of the
+            normals and of every render, changes from run to run on more than one thread.
     """
     import drjit as dr
     import mitsuba as mi
@@ -86,8 +91,11 @@ def face_mesh(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: 
     p["faces"] = dr.ravel(mi.Vector3u(np.ascontiguousarray(faces, np.uint32).T))
     uvm = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1).astype(np.float32)
     p["vertex_texcoords"] = dr.ravel(mi.Point2f(np.ascontiguousarray(uvm.T)))
+    if normals is not None:
+        p["vertex_normals"] = dr.ravel(mi.Normal3f(np.ascontiguousarray(normals, np.float32).T))
     p.update()
-    m.recompute_vertex_normals()
+    if normals is None:
+        m.recompute_vertex_normals()
     bmp = mi.Bitmap(np.ascontiguousarray(albedo, np.float32))
     m.set_bsdf(mi.load_dict({"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": bmp, "raw": True,
                                                                 "filter_type": "bilinear"}}))
@@ -107,15 +115,16 @@ def scene_dict(mesh, cam: Camera, lights: Sequence[PointLight], spp: int = 16, r
 
 def render_crops(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: np.ndarray,
                  cameras: dict[str, Camera], lights: Sequence[PointLight] = DEFAULT_LIGHTS, spp: int = 16,
-                 seed: int = 0) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Render one frame from every camera.
+                 seed: int = 0, normals: np.ndarray | None = None) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Render one frame from every camera (``normals``: see :func:`face_mesh`; pass them for
+    renders that are the same bytes on every run).
 
     Returns:
         (crops, masks): view id -> float32 (S, S, 3) linear RGB, and -> float32 (S, S) coverage in [0, 1].
     """
     import mitsuba as mi
 
-    mesh = face_mesh(positions, faces, uv, albedo)
+    mesh = face_mesh(positions, faces, uv, albedo, normals=normals)
     crops, masks = {}, {}
     for k, (vid, cam) in enumerate(cameras.items()):
         scene = mi.load_dict(scene_dict(mesh, cam, lights, spp, rgba=True), optimize=False)

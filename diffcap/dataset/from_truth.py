@@ -144,8 +144,9 @@ def build_from_truth(run, out: str | Path, cfg: BuildConfig = BuildConfig(), see
             maps = run.maps(f)
             cams = {v: crops_mod.aligned_crop_camera(centres[v], mesh.positions[lm], cfg.crop_extent, CROP_SIZE)
                     for v in views}
-            P, F, UV, _, _ = mesh.render_arrays()
-            crops, masks = crops_mod.render_crops(P, F, UV, maps.albedo, cams, lights, spp=cfg.spp, seed=seed + f)
+            P, F, UV, N, _ = mesh.render_arrays()
+            crops, masks = crops_mod.render_crops(P, F, UV, maps.albedo, cams, lights, spp=cfg.spp, seed=seed + f,
+                                                  normals=N)
             G, Gm = _gmap(run, f)
             R, t = run.pose(f)
             w.add_frame(f, f / fps, name, crops=crops, masks=masks, geometry=G, geometry_mask=Gm, R=R, t=t,
