@@ -93,7 +93,20 @@ def test_backend_setting():
     with pytest.raises(ValueError, match="backend"):
         um.MergeConfig(backend="cuda")
     assert um._use_fused(um.MergeConfig(backend="drjit"))
+    assert um._use_fused(um.MergeConfig())  # the default runs the compiled path where it can
     assert not um._use_fused(um.MergeConfig(backend="numpy"))
+
+
+def test_without_llvm_16_auto_falls_back_and_drjit_names_the_fix(monkeypatch):
+    """Only LLVM 14/15 on the machine: 'auto' takes the numpy path, 'drjit' is refused with the fix."""
+    from diffcap.core import mitsuba_env
+    from diffcap.core.errors import EnvironmentProblem
+
+    monkeypatch.setattr(mitsuba_env, "find_libllvm", lambda: [mitsuba_env.LLVMInfo("/usr/lib/libLLVM-15.so", 15)])
+    assert not fused.available()
+    assert not um._use_fused(um.MergeConfig())
+    with pytest.raises(EnvironmentProblem, match="libllvm19"):
+        um._use_fused(um.MergeConfig(backend="drjit"))
 
 
 def test_fused_rejects_mismatched_stacks(sphere_views, dome):

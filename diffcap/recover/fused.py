@@ -24,6 +24,7 @@ The pattern images are read in place (numpy -> Dr.Jit is zero-copy for contiguou
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -36,13 +37,31 @@ _MAX_INDEX = (1 << 32) - 1
 
 
 def available() -> bool:
-    """True when Dr.Jit's LLVM backend can run here (libLLVM >= 16 found)."""
+    """True when Dr.Jit's LLVM backend can run here: a libLLVM >= 16 is found (LLVM 14/15 abort
+    the process in the first kernel, so they count as absent) and Dr.Jit loads it."""
+    from ..core import mitsuba_env
+
+    try:
+        info = mitsuba_env.check_llvm()
+    except mitsuba_env.EnvironmentProblem:
+        return False
+    os.environ.setdefault("DRJIT_LIBLLVM_PATH", os.path.realpath(info.path))  # before Dr.Jit's first LLVM use
     try:
         import drjit as dr
 
         return bool(dr.has_backend(dr.JitBackend.LLVM))
-    except Exception:  # noqa: BLE001 - no drjit / no LLVM: the numpy path
+    except Exception:  # noqa: BLE001 - no drjit / LLVM failed to load: the numpy path
         return False
+
+
+def require() -> None:
+    """Raise :class:`~diffcap.core.errors.EnvironmentProblem` (with the fix) unless :func:`available`."""
+    from ..core import mitsuba_env
+
+    mitsuba_env.check_llvm()  # names the fix when no libLLVM >= 16 is found
+    if not available():
+        raise mitsuba_env.EnvironmentProblem("merge backend 'drjit': Dr.Jit's LLVM backend did not load; "
+                                             f"{mitsuba_env.FIX}, or set merge.backend = \"numpy\"")
 
 
 def _jit():

@@ -138,7 +138,10 @@ def _use_fused(cfg: MergeConfig) -> bool:
         return False
     from . import fused
 
-    return cfg.backend == "drjit" or fused.available()
+    if cfg.backend == "drjit":
+        fused.require()
+        return True
+    return fused.available()
 
 
 def project(camera, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
