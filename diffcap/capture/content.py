@@ -161,24 +161,9 @@ def performer_source(run, maps: PBRMaps | None = None, frame: int = 0) -> Callab
 
 
 def _mesh_object(spec: ShapeSpec, bsdf):
-    import drjit as dr
-    import mitsuba as mi
+    from ..stage.scene import mesh_object
 
-    P = np.ascontiguousarray(spec.positions, np.float32)
-    F = np.ascontiguousarray(spec.faces, np.uint32)
-    UV = np.ascontiguousarray(spec.uv, np.float32).copy()
-    UV[:, 1] = 1.0 - UV[:, 1]
-    N = np.ascontiguousarray(spec.normals, np.float32)
-    m = mi.Mesh(spec.name, vertex_count=len(P), face_count=len(F), has_vertex_normals=True,
-                has_vertex_texcoords=True)
-    p = mi.traverse(m)
-    p["vertex_positions"] = dr.ravel(mi.Point3f(P.T))
-    p["faces"] = dr.ravel(mi.Vector3u(F.T))
-    p["vertex_texcoords"] = dr.ravel(mi.Point2f(UV.T))
-    p["vertex_normals"] = dr.ravel(mi.Normal3f(N.T))
-    p.update()
-    m.set_bsdf(bsdf)
-    return m
+    return mesh_object(spec.name, spec.positions, spec.faces, spec.uv, spec.normals, bsdf)
 
 
 def shape_entries(content: SceneContent, *, with_bsdf: bool = True, normalmap_plugin: str = "normalmap") -> dict:

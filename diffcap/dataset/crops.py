@@ -81,25 +81,9 @@ def face_mesh(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: 
             atomic scatter-add over faces whose summation order, and so the last bits of the
             normals and of every render, changes from run to run on more than one thread.
     """
-    import drjit as dr
-    import mitsuba as mi
+    from ..stage.scene import diffuse_texture_bsdf, mesh_object
 
-    m = mi.Mesh(name, vertex_count=len(positions), face_count=len(faces), has_vertex_normals=True,
-                has_vertex_texcoords=True)
-    p = mi.traverse(m)
-    p["vertex_positions"] = dr.ravel(mi.Point3f(np.ascontiguousarray(positions, np.float32).T))
-    p["faces"] = dr.ravel(mi.Vector3u(np.ascontiguousarray(faces, np.uint32).T))
-    uvm = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1).astype(np.float32)
-    p["vertex_texcoords"] = dr.ravel(mi.Point2f(np.ascontiguousarray(uvm.T)))
-    if normals is not None:
-        p["vertex_normals"] = dr.ravel(mi.Normal3f(np.ascontiguousarray(normals, np.float32).T))
-    p.update()
-    if normals is None:
-        m.recompute_vertex_normals()
-    bmp = mi.Bitmap(np.ascontiguousarray(albedo, np.float32))
-    m.set_bsdf(mi.load_dict({"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": bmp, "raw": True,
-                                                                "filter_type": "bilinear"}}))
-    return m
+    return mesh_object(name, positions, faces, uv, normals, diffuse_texture_bsdf(albedo))
 
 
 def scene_dict(mesh, cam: Camera, lights: Sequence[PointLight], spp: int = 16, rgba: bool = False,

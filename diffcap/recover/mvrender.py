@@ -46,22 +46,11 @@ def mitsuba_mesh(mesh: Mesh, albedo: np.ndarray, parts: Sequence[str] | None = (
         mesh: the mesh (world metres); parts: render parts to keep (None: every face).
         albedo: float32 (H, W, 3) linear RGB UV image, row 0 at v = 1.
     """
-    import drjit as dr
-    import mitsuba as mi
+    from ..stage.scene import diffuse_texture_bsdf, mesh_object
 
     keep = [p for p in (parts or ()) if p in mesh.parts] or None
     P, F, UV, N, _ = mesh.render_arrays(keep)
-    m = mi.Mesh(name, vertex_count=len(P), face_count=len(F), has_vertex_normals=True, has_vertex_texcoords=True)
-    p = mi.traverse(m)
-    p["vertex_positions"] = dr.ravel(mi.Point3f(np.ascontiguousarray(P.T)))
-    p["faces"] = dr.ravel(mi.Vector3u(np.ascontiguousarray(F.astype(np.uint32).T)))
-    p["vertex_normals"] = dr.ravel(mi.Normal3f(np.ascontiguousarray(N.T)))
-    uvm = np.stack([UV[:, 0], 1.0 - UV[:, 1]], axis=1).astype(np.float32)  # Mitsuba uv=(0,0) at row 0
-    p["vertex_texcoords"] = dr.ravel(mi.Point2f(np.ascontiguousarray(uvm.T)))
-    p.update()
-    m.set_bsdf(mi.load_dict({"type": "diffuse", "reflectance": {
-        "type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(albedo, np.float32)), "raw": True}}))
-    return m
+    return mesh_object(name, P, F, UV, N, diffuse_texture_bsdf(albedo))
 
 
 def render_views(mesh: Mesh, albedo: np.ndarray, cameras, *, spp: int = 16, radiance: float = 1.0,

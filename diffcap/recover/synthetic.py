@@ -135,22 +135,11 @@ def bsdf_dicts(mat: Material) -> tuple[dict, dict]:
 
 
 def mitsuba_mesh(mesh: Mesh, name: str = "face", bsdf: dict | None = None, part_names=None):
-    """A ``mi.Mesh`` of a :class:`Mesh`, split at UV seams, smooth normals, uv given as (u, 1 - v)."""
-    import drjit as dr
-    import mitsuba as mi
+    """A ``mi.Mesh`` of a :class:`Mesh`, split at UV seams, smooth normals of the unsplit mesh."""
+    from ..stage.scene import mesh_object
 
     P, F, UV, N, _ = mesh.render_arrays(part_names)
-    m = mi.Mesh(name, vertex_count=len(P), face_count=len(F), has_vertex_normals=True, has_vertex_texcoords=True)
-    p = mi.traverse(m)
-    p["vertex_positions"] = dr.ravel(mi.Point3f(P.T.astype(np.float32)))
-    p["faces"] = dr.ravel(mi.Vector3u(F.T.astype(np.uint32)))
-    p["vertex_normals"] = dr.ravel(mi.Normal3f(N.T.astype(np.float32)))
-    uvm = np.stack([UV[:, 0], 1.0 - UV[:, 1]], 1).astype(np.float32)
-    p["vertex_texcoords"] = dr.ravel(mi.Point2f(uvm.T))
-    p.update()
-    if bsdf is not None:
-        m.set_bsdf(mi.load_dict(bsdf))
-    return m
+    return mesh_object(name, P, F, UV, N, bsdf)
 
 
 def uv_sphere(radius: float = 0.1, n_lat: int = 48, n_lon: int = 96, center=(0.0, 0.0, 0.0)) -> Mesh:

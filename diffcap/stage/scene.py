@@ -29,6 +29,47 @@ def _mi():
     return mi
 
 
+def mesh_object(name: str, positions: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+                normals: np.ndarray | None = None, bsdf=None):
+    """A ``mi.Mesh`` from arrays with one UV per vertex (split seams first: ``Mesh.render_arrays``).
+
+    Args:
+        positions: float (N, 3) world metres; faces: int (F, 3); uv: float (N, 2), OBJ convention
+            (v up; Mitsuba receives (u, 1 - v), so texture row 0 is v = 1).
+        normals: float (N, 3) unit vertex normals, or None: Mitsuba recomputes them, with an atomic
+            scatter-add whose last bits vary from run to run on more than one thread
+            (docs/MITSUBA_FINDINGS.md); pass normals for renders that must repeat bit for bit.
+        bsdf: a BSDF dict or loaded BSDF object, or None (Mitsuba's default).
+    """
+    import drjit as dr
+
+    mi = _mi()
+    P = np.ascontiguousarray(positions, np.float32)
+    F = np.ascontiguousarray(faces, np.uint32)
+    UV = np.array(uv, np.float32)
+    UV[:, 1] = 1.0 - UV[:, 1]
+    m = mi.Mesh(name, vertex_count=len(P), face_count=len(F), has_vertex_normals=True, has_vertex_texcoords=True)
+    p = mi.traverse(m)
+    p["vertex_positions"] = dr.ravel(mi.Point3f(P.T))
+    p["faces"] = dr.ravel(mi.Vector3u(F.T))
+    p["vertex_texcoords"] = dr.ravel(mi.Point2f(np.ascontiguousarray(UV.T)))
+    if normals is not None:
+        p["vertex_normals"] = dr.ravel(mi.Normal3f(np.ascontiguousarray(np.asarray(normals, np.float32).T)))
+    p.update()
+    if normals is None:
+        m.recompute_vertex_normals()
+    if bsdf is not None:
+        m.set_bsdf(mi.load_dict(bsdf) if isinstance(bsdf, dict) else bsdf)
+    return m
+
+
+def diffuse_texture_bsdf(albedo: np.ndarray) -> dict:
+    """A ``diffuse`` BSDF dict reading a linear-RGB float32 (H, W, 3) UV image (row 0 at v = 1), bilinear."""
+    mi = _mi()
+    return {"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(albedo, np.float32)),
+                                               "raw": True, "filter_type": "bilinear"}}
+
+
 def sensor_dict(camera, *, spp: int = 16, film: dict | None = None, sampler: str = "independent",
                 seed: int = 0, near_clip: float = 0.05, far_clip: float = 100.0) -> dict:
     """A Mitsuba ``perspective`` sensor for a calibrated :class:`~diffcap.stage.cameras.Camera`.
