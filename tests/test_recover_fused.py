@@ -92,9 +92,9 @@ def test_zbuffer_matches_rasterizer(dome):
 def test_backend_setting():
     with pytest.raises(ValueError, match="backend"):
         um.MergeConfig(backend="cuda")
-    assert um._use_fused(um.MergeConfig(backend="drjit"))
-    assert um._use_fused(um.MergeConfig())  # the default runs the compiled path where it can
-    assert not um._use_fused(um.MergeConfig(backend="numpy"))
+    assert um.use_fused(um.MergeConfig(backend="drjit"))
+    assert um.use_fused(um.MergeConfig())  # the default runs the compiled path where it can
+    assert not um.use_fused(um.MergeConfig(backend="numpy"))
 
 
 def test_without_llvm_16_auto_falls_back_and_drjit_names_the_fix(monkeypatch):
@@ -104,9 +104,9 @@ def test_without_llvm_16_auto_falls_back_and_drjit_names_the_fix(monkeypatch):
 
     monkeypatch.setattr(mitsuba_env, "find_libllvm", lambda: [mitsuba_env.LLVMInfo("/usr/lib/libLLVM-15.so", 15)])
     assert not fused.available()
-    assert not um._use_fused(um.MergeConfig())
+    assert not um.use_fused(um.MergeConfig())
     with pytest.raises(EnvironmentProblem, match="libllvm19"):
-        um._use_fused(um.MergeConfig(backend="drjit"))
+        um.use_fused(um.MergeConfig(backend="drjit"))
 
 
 def test_fused_rejects_mismatched_stacks(sphere_views, dome):
@@ -116,3 +116,43 @@ def test_fused_rejects_mismatched_stacks(sphere_views, dome):
     with pytest.raises(ValueError, match=cam.name):
         um.merge_uv([(cam, cross[:, :-1], par[:, :-1])], mesh, lay, core.Context.build(dome, SYNTH_RECOVERY),
                     um.MergeConfig(size=64, backend="drjit"))
+
+
+@pytest.mark.parametrize("recovery", ["synthetic", "default"])
+def test_fused_image_recovery_matches_numpy(sphere_views, dome, recovery):
+    """Per-camera (image-space) recovery: same pixels, maps within the tables' interpolation difference."""
+    from diffcap.recover.photometric import recover_image, surface_image
+
+    mesh, views = sphere_views
+    rc = SYNTH_RECOVERY if recovery == "synthetic" else core.RecoveryConfig()
+    ctx = core.Context.build(dome, rc)
+    cam, cross, par = views[1]
+    pos, mask = surface_image(cam, mesh)
+    a = recover_image(cam, cross, par, pos, mask, ctx, backend="numpy")
+    b = recover_image(cam, cross, par, pos, mask, ctx, backend="drjit")
+    assert set(a) == set(b) and mask.sum() > 1000
+    for k in a:
+        assert a[k].shape == b[k].shape and b[k].dtype == np.float32, k
+        assert not np.any(b[k][~mask]), k  # zero outside the mask
+    m = mask & (np.linalg.norm(a["normal"], axis=-1) > 0.5)
+    for k in ("normal", "normal_specular", "normal_diffuse_r", "normal_diffuse_g", "normal_diffuse_b"):
+        assert nrm.angle_deg(a[k][m], b[k][m]).max() < 0.2, k
+    for k in ("diffuse_full", "specular_full", "spec_conf"):
+        np.testing.assert_allclose(b[k][m], a[k][m], rtol=1e-4, atol=1e-6 * float(np.abs(a[k]).max()))
+    for k in ("albedo", "specular"):
+        np.testing.assert_allclose(b[k][m], a[k][m], rtol=2e-3, atol=1e-4 * float(np.abs(a[k]).max()))
+
+
+def test_surface_image_matches_rasterizer(dome):
+    """The position image of the built-in head: same covered pixels, same points (ties on shared edges aside)."""
+    from diffcap.performer.facemodel import load_face_model
+    from diffcap.recover.photometric import surface_image
+
+    mesh = load_face_model("builtin").neutral_mesh()
+    cam = dome.cameras_of("high_speed")[1].scaled(1 / 8)
+    pa, ma = surface_image(cam, mesh, backend="numpy")
+    pb, mb = surface_image(cam, mesh, backend="drjit")
+    np.testing.assert_array_equal(ma, mb)
+    assert ma.sum() > 1000
+    np.testing.assert_allclose(pb[ma], pa[ma], atol=1e-6)
+    assert not np.any(pb[~mb])

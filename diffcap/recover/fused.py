@@ -307,7 +307,76 @@ class _Recovery:
         A = dr.lerp(dr.gather(llvm.Float, self.albedo_tab, llvm.UInt32(i0)),
                     dr.gather(llvm.Float, self.albedo_tab, llvm.UInt32(i0) + 1), fr)
         rho_s = dr.select(mu > 0.05, dr.maximum(Sm[0], 0.0) / dr.maximum(self.L_eq * A, 1e-12), 0.0)
-        return rho, rho_s, nd, ns, nref, conf
+        return rho, rho_s, nd, ns, nref, conf, D[0], S[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# image space (per camera)
+
+
+def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.ndarray, mask: np.ndarray,
+                  ctx: Context) -> dict[str, np.ndarray]:
+    """:func:`diffcap.recover.photometric.recover_image` as Dr.Jit kernels (same arguments and result).
+
+    One kernel recovers the masked pixels (compacted) into per-component arrays; one more per map
+    width writes the (H, W[, C]) maps densely, zero outside the mask.
+    """
+    dr, llvm = _jit()
+    Float, UInt32, Array3f = llvm.Float, llvm.UInt32, llvm.Array3f
+    H, W = mask.shape
+    if cross.shape != (7, H, W, 3) or parallel.shape != cross.shape or position.shape != (H, W, 3):
+        raise ValueError(f"{camera.name}: stacks {cross.shape} / {parallel.shape}, position {position.shape}, "
+                         f"expected (7, {H}, {W}, 3) and ({H}, {W}, 3)")
+    cross = np.ascontiguousarray(cross, np.float32)
+    parallel = np.ascontiguousarray(parallel, np.float32)
+    flat = np.flatnonzero(np.asarray(mask).ravel())
+    rows = np.full(H * W, _NO_ROW, np.uint32)
+    rows[flat] = np.arange(len(flat), dtype=np.uint32)
+    out_shapes = {"albedo": 3, "specular": 1, "normal": 3, "normal_specular": 3, "spec_conf": 1, "diffuse_full": 3,
+                  "specular_full": 3, "normal_diffuse_r": 3, "normal_diffuse_g": 3, "normal_diffuse_b": 3}
+    if len(flat) == 0:
+        out = {k: np.zeros((H, W, c) if c > 1 else (H, W), np.float32) for k, c in out_shapes.items()}
+        out["mask"] = np.asarray(mask, np.float32)
+        return out
+    idx = UInt32(flat.astype(np.uint32))
+    yy, xx = np.divmod(flat, W)
+    c = _Camera(dr, llvm, camera)
+    rec = _Recovery(dr, llvm, ctx)
+    p = dr.gather(Array3f, Float(_f32(position)), idx)
+    # the pixel centre's ray, as Camera.pixel_rays (pinhole), toward the camera: v = -R^T K^-1 (x, y, 1)
+    a = (Float(xx.astype(np.float32)) - c.cx) / c.fx
+    b = (Float(yy.astype(np.float32)) - c.cy) / c.fy
+    R = c.R
+    d = Array3f(R[0][0] * a + R[1][0] * b + R[2][0], R[0][1] * a + R[1][1] * b + R[2][1],
+                R[0][2] * a + R[1][2] * b + R[2][2])
+    v = -_nz(dr, d)
+    cf, pf = Float(cross.ravel()), Float(parallel.ravel())
+    cr = [dr.gather(Array3f, cf, idx + k * H * W) for k in range(7)]
+    pa = [dr.gather(Array3f, pf, idx + k * H * W) for k in range(7)]
+    ana = c.analyzer(dr, llvm, v) if (rec.cfg.diffuse_fresnel and c.polarized) else None
+    rho, rho_s, nd, ns, nref, conf, D0, S0 = rec.recover(dr, llvm, cr, pa, v, p, ana)
+    vals = {"albedo": rho, "specular": rho_s, "normal": nref, "normal_specular": ns, "spec_conf": conf,
+            "diffuse_full": D0, "specular_full": S0, "normal_diffuse_r": nd[0], "normal_diffuse_g": nd[1],
+            "normal_diffuse_b": nd[2]}
+    comps = {k: ([x.x, x.y, x.z] if isinstance(x, Array3f) else [Float(x)]) for k, x in vals.items()}
+    dr.eval(*[q for lst in comps.values() for q in lst])  # per-pixel results, one array per component
+    rows_dr = UInt32(rows)
+    out = {}
+    for k, lst in comps.items():
+        C = len(lst)
+        L = dr.arange(UInt32, H * W * C)
+        j = L // C
+        r = dr.gather(UInt32, rows_dr, j)
+        ok = r != _NO_ROW
+        kk = L - j * C
+        val = dr.gather(Float, lst[0], r, ok)
+        for q in range(1, C):
+            val = dr.select(kk == q, dr.gather(Float, lst[q], r, ok), val)
+        out[k] = val
+    dr.eval(*out.values())
+    res = {k: v_.numpy().reshape((H, W, out_shapes[k]) if out_shapes[k] > 1 else (H, W)) for k, v_ in out.items()}
+    res["mask"] = np.asarray(mask, np.float32)
+    return res
 
 
 # ---------------------------------------------------------------------------------------------
@@ -323,15 +392,29 @@ def zbuffer(xy: np.ndarray, z: np.ndarray, faces: np.ndarray, h: int, w: int) ->
     float64, so shared edges leave no holes; depth interpolated linearly in the image); every
     (triangle, pixel of its bounding box) pair is one lane, and the nearest wins by an atomic min.
     """
+    return _depth_and_triangle(xy, z, faces, h, w, triangles=False)[0]
+
+
+def nearest_triangles(xy: np.ndarray, z: np.ndarray, faces: np.ndarray, h: int, w: int) -> np.ndarray:
+    """int64 (h, w): index into ``faces`` of the nearest triangle at each pixel centre, -1 where none.
+
+    As :func:`zbuffer`, then a second pass keeps, per pixel, the lowest triangle index among the
+    lanes at the nearest depth (so ties on shared edges resolve the same way on every run).
+    """
+    return _depth_and_triangle(xy, z, faces, h, w, triangles=True)[1]
+
+
+def _depth_and_triangle(xy, z, faces, h: int, w: int, triangles: bool):
     from ..performer.raster import _candidates
 
     dr, llvm = _jit()
     tri_xy = np.asarray(xy, np.float64)[faces]
     x0, y0, bw, n = _candidates(tri_xy, h, w)
-    out = dr.full(llvm.Float, float("inf"), h * w)
+    zbuf = dr.full(llvm.Float, float("inf"), h * w)
+    tri = np.full((h, w), -1, np.int64)
     total = int(n.sum())
     if total == 0:
-        return out.numpy().reshape(h, w)
+        return zbuf.numpy().reshape(h, w).copy(), tri
     if total > _MAX_INDEX:
         raise ValueError(f"z-buffer {w}x{h}: {total} candidate pixels exceed the 32-bit range")
     F64, U32 = llvm.Float64, llvm.UInt32
@@ -358,8 +441,18 @@ def zbuffer(xy: np.ndarray, z: np.ndarray, faces: np.ndarray, h: int, w: int) ->
     cs = dr.maximum(c0 + c1 + c2, 1e-12)
     zt = [llvm.Float64(dr.gather(llvm.Float, zc, t * 3 + j)) for j in range(3)]
     depth = llvm.Float((c0 * zt[0] + c1 * zt[1] + c2 * zt[2]) / cs)
-    dr.scatter_reduce(dr.ReduceOp.Min, out, depth, py * w + px, inside)
-    return out.numpy().reshape(h, w).copy()
+    pix = py * w + px
+    if triangles:
+        dr.eval(depth, inside)  # stored, so both passes compare the very same floats
+    dr.scatter_reduce(dr.ReduceOp.Min, zbuf, depth, pix, inside)
+    dr.eval(zbuf)
+    if triangles:
+        win = inside & (depth == dr.gather(llvm.Float, zbuf, pix))
+        best = dr.full(U32, _NO_ROW, h * w)
+        dr.scatter_reduce(dr.ReduceOp.Min, best, t, pix, win)
+        b = best.numpy().reshape(h, w)
+        tri = np.where(b == _NO_ROW, -1, b.astype(np.int64))
+    return zbuf.numpy().reshape(h, w).copy(), tri
 
 
 # ---------------------------------------------------------------------------------------------
@@ -547,7 +640,7 @@ def _accumulate(dr, llvm, c: _Camera, rec: _Recovery, cross, par, idx, wgt, P, a
     cr = _sample_stack(dr, llvm, llvm.Float(cross.ravel()), H, W, x, y)
     pa = _sample_stack(dr, llvm, llvm.Float(par.ravel()), H, W, x, y)
     ana = c.analyzer(dr, llvm, v) if (rec.cfg.diffuse_fresnel and c.polarized) else None
-    rho, rho_s, nd, ns, nref, conf = rec.recover(dr, llvm, cr, pa, v, p, ana)
+    rho, rho_s, nd, ns, nref, conf, _, _ = rec.recover(dr, llvm, cr, pa, v, p, ana)
     wc = w * conf
     cols = [w, *(w * rho), w * rho_s, *(w * nref), *(wc * ns)]
     for n in nd:

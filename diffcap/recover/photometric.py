@@ -34,7 +34,7 @@ from ..stage.cameras import read_calibration
 from ..stage.schedule import subframes
 from . import flow as flw
 from .core import Context, RecoveryConfig, analyzer_axes, recover_samples
-from .uvmerge import MergeConfig, UVMaps, depth_view, merge_uv, texel_layout
+from .uvmerge import MergeConfig, UVMaps, depth_view, merge_uv, texel_layout, use_fused
 from .views import ViewCapture, check_view, pattern_stacks
 
 
@@ -233,17 +233,22 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
 
 
 def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.ndarray, mask: np.ndarray,
-                  ctx: Context) -> dict[str, np.ndarray]:
+                  ctx: Context, backend: str = "auto") -> dict[str, np.ndarray]:
     """Image-space estimates of one camera.
 
     Args:
         cross, parallel: float32 (7, H, W, 3); position: float32 (H, W, 3) surface points
             (metres); mask: bool (H, W) pixels to recover.
+        backend: as ``MergeConfig.backend`` ('auto': Dr.Jit kernels where they run, else numpy).
 
     Returns:
         name -> float32 (H, W[, C]) maps (zero outside the mask): albedo, specular, normal,
         normal_specular, normal_diffuse_r/g/b, spec_conf, diffuse_full, specular_full, mask.
     """
+    if use_fused(MergeConfig(backend=backend)):
+        from . import fused
+
+        return fused.recover_image(camera, cross, parallel, position, mask, ctx)
     H, W = mask.shape
     m = mask.ravel()
     v = -camera.pixel_rays().reshape(-1, 3)[m].astype(np.float32)
@@ -319,8 +324,8 @@ def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: C
         def load():
             cross, par = stream_stacks(capture, f, cam, cfg)
             if cfg.image_maps:
-                pos, mask = surface_image(cam, mesh)
-                images[cam.name] = recover_image(cam, cross, par, pos, mask, ctx)
+                pos, mask = surface_image(cam, mesh, cfg.merge.backend)
+                images[cam.name] = recover_image(cam, cross, par, pos, mask, ctx, cfg.merge.backend)
             return cross, par
         return load
 
@@ -330,30 +335,42 @@ def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: C
     return maps, images
 
 
-def surface_image(camera, mesh) -> tuple[np.ndarray, np.ndarray]:
+def surface_image(camera, mesh, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """(position float32 (H, W, 3), mask bool (H, W)) of the mesh seen through each pixel centre.
 
-    Ray-plane intersection with the z-buffered triangle (performer.raster, depth test), exact for
-    the geometry given (ground truth or recovered).
+    Ray-plane intersection with the z-buffered triangle (depth test; Dr.Jit kernels
+    (``recover.fused.nearest_triangles``) or ``performer.raster`` by ``backend``), exact for the
+    geometry given (ground truth or recovered).
     """
-    from ..performer.raster import rasterize
     from .uvmerge import project
 
     xy, z = project(camera, mesh.positions)
     F = mesh.faces[(z[mesh.faces] > 1e-3).all(1)]
-    r = rasterize(xy[F], camera.height, camera.width, depth=-z[F])
-    mask = r.tri >= 0
+    H, W = camera.height, camera.width
+    if use_fused(MergeConfig(backend=backend)):
+        from . import fused
+
+        tri_img = fused.nearest_triangles(xy, z, F, H, W)
+    else:
+        from ..performer.raster import rasterize
+
+        tri_img = rasterize(xy[F], H, W, depth=-z[F]).tri
+    mask = tri_img >= 0
+    flat = np.flatnonzero(mask)
     P = mesh.positions.astype(np.float64)
-    tri = F[np.maximum(r.tri, 0)]
-    a, b, c = P[tri[..., 0]], P[tri[..., 1]], P[tri[..., 2]]
+    tri = F[tri_img.ravel()[flat]]
+    a, b, c = P[tri[:, 0]], P[tri[:, 1]], P[tri[:, 2]]
     n = np.cross(b - a, c - a)
-    d = camera.pixel_rays()
+    i, j = np.divmod(flat, W)
+    K = camera.K
+    d = np.stack([(j - K[0, 2]) / K[0, 0], (i - K[1, 2]) / K[1, 1], np.ones(len(flat))], -1) @ camera.R
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)  # Camera.pixel_rays at the covered pixels
     C = camera.center
-    den = np.einsum("hwi,hwi->hw", n, d)
-    t = np.einsum("hwi,hwi->hw", n, a - C) / np.where(np.abs(den) < 1e-12, 1e-12, den)
-    pos = (C + t[..., None] * d).astype(np.float32)
-    pos[~mask] = 0
-    return pos, mask
+    den = np.einsum("mi,mi->m", n, d)
+    t = np.einsum("mi,mi->m", n, a - C) / np.where(np.abs(den) < 1e-12, 1e-12, den)
+    pos = np.zeros((H * W, 3), np.float32)
+    pos[flat] = C + t[:, None] * d
+    return pos.reshape(H, W, 3), mask
 
 
 def write_frame(out: Path, f: int, maps: UVMaps, images: dict) -> None:

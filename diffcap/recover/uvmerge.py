@@ -132,7 +132,7 @@ class DepthView:
     scale: float
 
 
-def _use_fused(cfg: MergeConfig) -> bool:
+def use_fused(cfg: MergeConfig) -> bool:
     """Whether the compiled Dr.Jit path (:mod:`diffcap.recover.fused`) runs for ``cfg.backend``."""
     if cfg.backend == "numpy":
         return False
@@ -167,7 +167,7 @@ def depth_view(camera, mesh: Mesh, cfg: MergeConfig, parts=None) -> DepthView:
     F = m.faces
     front = (z[F] > 1e-3).all(1)
     F = F[front]
-    if _use_fused(cfg):
+    if use_fused(cfg):
         from . import fused
 
         zb = fused.zbuffer(xy_s, z, F, h, w)
@@ -313,7 +313,7 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
         depth_views: optional precomputed :class:`DepthView` per view.
         progress: optional callable(n_texels_done) for a progress bar.
     """
-    if _use_fused(cfg):
+    if use_fused(cfg):
         from . import fused
 
         return fused.merge(views, mesh, layout, ctx, cfg, depth_views, progress)
