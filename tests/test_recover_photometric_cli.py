@@ -103,3 +103,23 @@ def test_cli_error_is_one_line(capture_dir, tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "capture folder not found" in err[0]
+
+
+def test_recover_resumes_and_refuses_another_config(capture_dir, tmp_path, capsys):
+    """A rerun skips finished frames (files untouched), redoes an unfinished one, refuses a different config."""
+    out = tmp_path / "rec"
+    args = ["recover", "photometric", str(capture_dir), "--out", str(out), "--preset", "photometric_sphere",
+            "--set", "merge.size=64"]
+    assert main(args) == 0
+    d = out / "frames" / "f0000"
+    view = next((d / "views").glob("*.exr"))
+    stamp = (d / "maps.exr").stat().st_mtime_ns, view.stat().st_mtime_ns
+    assert main(args) == 0
+    assert ((d / "maps.exr").stat().st_mtime_ns, view.stat().st_mtime_ns) == stamp  # skipped
+    (d / "maps.exr").unlink()  # as if killed before the frame's last file
+    assert main(args) == 0
+    assert (d / "maps.exr").is_file() and view.stat().st_mtime_ns != stamp[1]
+    capsys.readouterr()
+    assert main(args[:-1] + ["merge.size=32"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "different config" in err[0]

@@ -19,7 +19,7 @@ from ..core.atomic import clean_temporaries, write_text
 from ..core.config import dump_toml, to_dict
 from ..core.errors import ConfigError, InputError
 from ..core.preview import colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
-from ..core.runfolder import RunFolder, progress, sha256_file
+from ..core.runfolder import RunFolder, config_matches, progress, sha256_file
 from ..stage.cameras import read_calibration, write_calibration
 from ..stage.schedule import subframes as schedule_subframes
 from . import camera_model
@@ -297,15 +297,6 @@ class CaptureJob:
         return hs_img, mv_img
 
 
-def _config_matches(root: Path, cfg_dict: dict) -> bool:
-    p = root / "config.toml"
-    if not p.is_file():
-        return True
-    import tomli_w
-
-    return p.read_text() == tomli_w.dumps(cfg_dict)
-
-
 def _previous_frames(root: Path) -> list[int]:
     try:
         return [int(f) for f in json.loads((root / "manifest.json").read_text()).get("frames", [])]
@@ -317,7 +308,7 @@ def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None) 
     """Render (or resume) a capture: frames ``frames`` (iterable of ints; default ``range(cfg.frames)``)."""
     root = Path(out)
     cfg_dict = to_dict(cfg)
-    if root.exists() and not _config_matches(root, cfg_dict):
+    if root.exists() and not config_matches(root, cfg_dict):
         raise ConfigError(f"{root}: holds a capture with a different config.toml; use a new --out to render this one")
     job = CaptureJob(cfg, performer_dir, root)
     frames = list(frames if frames is not None else range(cfg.frames))

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from .atomic import write_text
-from .config import PROJECT_ROOT, dump_toml
+from .config import PROJECT_ROOT, dump_toml, to_dict
 
 PACKAGES = ("diffcap", "mitsuba", "drjit", "torch", "numpy", "OpenEXR", "trimesh", "xatlas",
             "colour-science", "opencv-contrib-python-headless", "scipy")
@@ -122,6 +122,15 @@ class RunFolder:
                 outputs[rel] = sha256_file(p)
         self._write_manifest(outputs, "complete")
         return outputs
+
+
+def config_matches(root: str | os.PathLike, config: Any) -> bool:
+    """True if ``root`` holds no ``config.toml`` yet, or one equal to ``config`` (dict or dataclass),
+    as :class:`RunFolder` writes it (a resumable job's check)."""
+    import tomli_w
+
+    p = Path(root) / "config.toml"
+    return not p.is_file() or p.read_text() == tomli_w.dumps(to_dict(config))
 
 
 def progress(iterable=None, total=None, desc: str = "", **kw):

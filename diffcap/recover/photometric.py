@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import exr
-from ..core.errors import InputError
+from ..core.errors import ConfigError, InputError
 from ..core.preview import auto_exposure, colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
 from ..stage.cameras import read_calibration
 from ..stage.schedule import subframes
@@ -309,10 +309,12 @@ def preview_maps(maps: UVMaps) -> np.ndarray:
 
 
 def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: Context, layout=None, mesh=None,
-                  progress=None) -> tuple[UVMaps, dict[str, dict[str, np.ndarray]]]:
+                  progress=None, on_image=None) -> tuple[UVMaps, dict[str, dict[str, np.ndarray]]]:
     """Recover one frame: (merged UV maps, {camera: image-space maps} if ``cfg.image_maps``).
 
     Views are streamed (:func:`stream_stacks`): one camera's subframes in memory at a time.
+    ``on_image(camera_name, maps)``: if given, receives each camera's image-space maps as soon as
+    they exist (e.g. to write them), and they are not kept (the returned dict is then empty).
     """
     images = {}
     if mesh is None:
@@ -325,7 +327,11 @@ def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: C
             cross, par = stream_stacks(capture, f, cam, cfg)
             if cfg.image_maps:
                 pos, mask = surface_image(cam, mesh, cfg.merge.backend)
-                images[cam.name] = recover_image(cam, cross, par, pos, mask, ctx, cfg.merge.backend)
+                im = recover_image(cam, cross, par, pos, mask, ctx, cfg.merge.backend)
+                if on_image is None:
+                    images[cam.name] = im
+                else:
+                    on_image(cam.name, im)
             return cross, par
         return load
 
@@ -373,20 +379,35 @@ def surface_image(camera, mesh, backend: str = "auto") -> tuple[np.ndarray, np.n
     return pos.reshape(H, W, 3), mask
 
 
+def write_view(out: Path, f: int, cam: str, im: dict) -> None:
+    """Write one camera's image-space maps, ``frames/fNNNN/views/<cam>.exr``."""
+    exr.write_exr(out / "frames" / f"f{f:04d}" / "views" / f"{cam}.exr", im, components=image_components(),
+                  metadata={"frame": f, "camera": cam})
+
+
 def write_frame(out: Path, f: int, maps: UVMaps, images: dict) -> None:
-    """Write a frame's maps.exr, views/<cam>.exr and preview."""
-    d = out / "frames" / f"f{f:04d}"
-    comps = image_components()
-    exr.write_exr(d / "maps.exr", uv_layers(maps), components=comps, metadata={"frame": f})
+    """Write a frame's views/<cam>.exr, preview and, last (it marks the frame complete), maps.exr."""
     for cam, im in images.items():
-        exr.write_exr(d / "views" / f"{cam}.exr", im, components=comps, metadata={"frame": f, "camera": cam})
+        write_view(out, f, cam, im)
     write_png(out / "previews" / f"f{f:04d}.png", preview_maps(maps))
+    exr.write_exr(out / "frames" / f"f{f:04d}" / "maps.exr", uv_layers(maps), components=image_components(),
+                  metadata={"frame": f})
+
+
+def frame_done(out: Path, f: int, cameras, image_maps: bool) -> bool:
+    """True when a previous run wrote frame ``f`` completely (maps.exr is written last, atomically)."""
+    d = out / "frames" / f"f{f:04d}"
+    return (d / "maps.exr").is_file() and (not image_maps or all((d / "views" / f"{c}.exr").is_file() for c in cameras))
 
 
 def run_photometric(capture_dir, out, cfg: PhotometricConfig, frames=None, geometry=None, preset: str = ""):
-    """``diffcap recover photometric``: every requested frame, with a progress bar; returns the RunFolder."""
+    """``diffcap recover photometric``: every requested frame, with a progress bar; returns the RunFolder.
+
+    Resumable: rerun into the same ``out`` with the same config and it skips the frames already
+    complete (``maps.exr`` is each frame's last file); a different config is refused.
+    """
     from ..core.config import to_dict
-    from ..core.runfolder import RunFolder, progress
+    from ..core.runfolder import RunFolder, config_matches, progress
 
     cap = CaptureFolder(capture_dir)
     frames = list(frames) if frames is not None else cap.frames
@@ -394,19 +415,24 @@ def run_photometric(capture_dir, out, cfg: PhotometricConfig, frames=None, geome
     if bad:
         raise InputError(f"{cap.root}: frame(s) {bad} not in the capture (has {cap.frames})")
     out = Path(out)
+    if out.exists() and not config_matches(out, cfg):
+        raise ConfigError(f"{out}: holds a recovery with a different config.toml; use a new --out for this one")
+    cams = [c.name for c in cap.hs]
+    todo = [f for f in frames if not frame_done(out, f, cams, cfg.image_maps)]  # resume: finished frames stay
     run = RunFolder(out, "recover.photometric", to_dict(cfg), inputs={"calibration": cap.root / "calibration.yml"},
                     extra={"capture": str(cap.root.resolve()), "frames": frames, "preset": preset,
                            "geometry": str(geometry) if geometry else "ground truth (performer)"})
     ctx = Context.build(cap.dome, cfg.recovery)
     perf = cap.performer()
     layout = None
-    with progress(total=len(frames), desc=f"recover {cap.root.name}", unit="frame") as bar:
-        for f in frames:
+    with progress(total=len(todo), desc=f"recover {cap.root.name}", unit="frame") as bar:
+        for f in todo:
             mesh = load_geometry(cap, f, geometry, perf)
             if layout is None:
                 layout = texel_layout(mesh, cfg.merge.size, cfg.merge.parts)
-            maps, images = recover_frame(cap, f, cfg, ctx, layout=layout, mesh=mesh)
-            write_frame(out, f, maps, images)
+            maps, _ = recover_frame(cap, f, cfg, ctx, layout=layout, mesh=mesh,
+                                    on_image=lambda cam, im, f=f: write_view(out, f, cam, im))
+            write_frame(out, f, maps, {})
             bar.update(1)
     run.finish()
     return run
