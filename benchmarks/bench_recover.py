@@ -89,6 +89,9 @@ def main():
     ap.add_argument("--threads", type=int, default=2, help="numpy path: tiles in parallel")
     ap.add_argument("--backend", default="drjit", choices=("drjit", "numpy"))
     ap.add_argument("--frames", type=int, default=2, help="frames merged in a row (the first compiles the kernels)")
+    ap.add_argument("--image-maps", action="store_true",
+                    help="also time what `recover photometric` adds per view with image_maps on: the position "
+                         "image and the image-space recovery (printed apart)")
     ap.add_argument("--compare-numpy", action="store_true",
                     help="also run the numpy reference path once: speed ratio and largest difference")
     args = ap.parse_args()
@@ -125,19 +128,25 @@ def main():
             np.save(files[-1][1], par)
             del cross, par
         t_inp = time.perf_counter() - t
-        load_s = [0.0]
+        load_s, image_s = [0.0], [0.0]
+        from diffcap.recover.photometric import recover_image, surface_image
 
-        def loader(fc, fp):
+        def loader(cam, fc, fp, backend):
             def load():
                 t0 = time.perf_counter()
                 out = np.load(fc), np.load(fp)
                 load_s[0] += time.perf_counter() - t0
+                if args.image_maps:  # as recover_frame does with image_maps on (the maps are written, then dropped)
+                    t0 = time.perf_counter()
+                    pos, mask = surface_image(cam, mesh, backend)
+                    recover_image(cam, *out, pos, mask, ctx, backend)
+                    image_s[0] += time.perf_counter() - t0
                 return out
             return load
 
         def run(merge_cfg, timings=None):
-            views = [(c, loader(*f)) for c, f in zip(cams, files)]
-            load_s[0] = 0.0
+            views = [(c, loader(c, *f, merge_cfg.backend)) for c, f in zip(cams, files)]
+            load_s[0] = image_s[0] = 0.0
             with RssPeak() as mem:
                 t0 = time.perf_counter()
                 if merge_cfg.backend == "drjit" and timings is not None:
@@ -145,7 +154,7 @@ def main():
                 else:
                     maps = um.merge_uv(views, mesh, lay, ctx, merge_cfg)
                 total = time.perf_counter() - t0
-            return maps, total - load_s[0], load_s[0], mem.peak
+            return maps, total - load_s[0] - image_s[0], load_s[0], mem.peak
 
         print(f"UV {args.size}^2, cameras {cams[0].width}x{cams[0].height} x{len(cams)}, texels {len(lay.index)}, "
               f"diffuse iterations {rcfg.iterations}, backend {args.backend}, {os.cpu_count()} CPUs")
@@ -161,7 +170,10 @@ def main():
             what = "first frame (compiles the kernels unless cached on disk)" if k == 0 else "next frame"
             print(f"merge_uv, {what}: {sec:.2f} s (+ {load:.2f} s reading the 3 views' .npy stacks), "
                   f"peak RSS {peak:.0f} MB ({base:.0f} MB before)")
+            if args.image_maps:
+                print(f"   + image maps (position image and image-space recovery, 3 views): {image_s[0]:.2f} s")
             if steps:
+                steps.pop("view input", None)  # the loader: reading, and the image maps when asked
                 print("   " + ", ".join(f"{n} {v:.2f} s" for n, v in steps.items()))
             best = sec if best is None else min(best, sec)
         print(f"recovered texels: {100 * (maps.weight > 0).sum() / len(lay.index):.1f}%")
