@@ -1,6 +1,9 @@
-"""The UV merge as compiled Dr.Jit kernels (LLVM backend): the same math as the numpy path, fused.
+"""The photometric recovery as compiled Dr.Jit kernels (LLVM backend): the numpy path's math, fused.
 
-:func:`diffcap.recover.uvmerge.merge_uv` with ``backend = "drjit"`` lands here. Per frame:
+Three entry points, each chosen by ``MergeConfig.backend`` ('auto' / 'drjit'): :func:`merge` for
+:func:`diffcap.recover.uvmerge.merge_uv`, :func:`recover_image` for the per-camera
+:func:`diffcap.recover.photometric.recover_image`, and :func:`zbuffer` / :func:`nearest_triangles`
+for the z-buffers of ``uvmerge.depth_view`` and ``photometric.surface_image``. The merge, per frame:
 
 1. one kernel interpolates every covered texel's position, shading normal and dp/du;
 2. per view, one kernel projects every texel, tests it against the view's z-buffer and computes
@@ -11,7 +14,8 @@
    per-channel diffuse normals with the near-field iterations, group ratio, specular normals,
    exit Fresnel through the analyzer, albedo, confidence, specular intensity), then adds the
    weighted estimates to the frame's (M, 22) accumulator;
-4. one kernel normalizes the accumulator, bakes tangent-space normals and writes the S x S maps.
+4. one kernel per map width normalizes the accumulator, bakes tangent-space normals and writes
+   the S x S maps (one lane per output float: plain stores, no zero fill, no scatter).
 
 Nothing but the inputs, the accumulator and the maps is stored: the per-sample temporaries live
 in registers, so the time is the gathers and the arithmetic, on all CPU threads. The numpy path
