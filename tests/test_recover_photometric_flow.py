@@ -41,3 +41,30 @@ def test_unknown_flow_method():
 
     with pytest.raises(ConfigError, match="unknown method"):
         flow.align_subframes(np.zeros((38, 4, 4, 3), np.float32), load_dome("fastage_small"), "magic")
+
+
+def test_flow_at_reduced_scale_recovers_a_smooth_displacement():
+    """flow.scale: DIS on half-size images, brought back to full size, still measures the motion."""
+    import cv2
+
+    from diffcap.core.errors import ConfigError
+    from diffcap.recover import flow as flw
+
+    rng = np.random.default_rng(0)
+    H, W = 288, 512
+    a = cv2.resize((rng.random((H // 8, W // 8)) * 255).astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC)
+    a = np.clip(cv2.GaussianBlur(a, (0, 0), 2), 0, 255).astype(np.uint8)
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    dx, dy = 2.5 + 1.5 * np.sin(xx / W * 3.1), -1.0 + np.cos(yy / H * 2.0)
+    b = cv2.remap(a, xx - dx, yy - dy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # a(x) = b(x + d(x))
+    inner = (slice(H // 8, -H // 8), slice(W // 8, -W // 8))
+    for scale in (1.0, 0.5):
+        f = flw.flows_from_gray({0: a, 1: b}, "dis", 0, scale)[1]
+        assert f.shape == (H, W, 2)
+        epe = np.hypot(f[..., 0] - dx, f[..., 1] - dy)[inner]
+        assert epe.mean() < 0.15, (scale, epe.mean())
+    still = flw.flows_from_gray({0: a, 1: a}, "dis", 0, 0.5)[1]
+    assert np.abs(still[inner]).max() < 0.05
+    for bad in (0.0, 1.5):
+        with pytest.raises(ConfigError, match="flow.scale"):
+            flw.flows_from_gray({0: a, 1: b}, "dis", 0, bad)

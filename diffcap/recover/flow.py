@@ -42,13 +42,32 @@ def _engine(method: str):
     raise ConfigError(f"flow.method: unknown method {method!r} (one of {', '.join(METHODS)})")
 
 
-def flows_from_gray(gray: dict[int, np.ndarray], method: str = "dis", ref: int = 0) -> dict[int, np.ndarray]:
-    """Flow float32 (H, W, 2) from the reference slot's uint8 image to every other tracking slot's."""
+def flows_from_gray(gray: dict[int, np.ndarray], method: str = "dis", ref: int = 0,
+                    scale: float = 1.0) -> dict[int, np.ndarray]:
+    """Flow float32 (H, W, 2) from the reference slot's uint8 image to every other tracking slot's.
+
+    ``scale`` < 1 computes the flow on images resized by it (area filter) and brings it back to
+    full size (bilinear, displacements divided by the scale): head motion is smooth, and DIS on a
+    4096 x 2304 pair takes about 4 s here against about 0.3 s at 1/4 size.
+    """
+    if not 0 < scale <= 1:
+        raise ConfigError(f"flow.scale must be in (0, 1], got {scale}")
     calc = _engine(method)
     g_ref = gray[ref]
     H, W = g_ref.shape
-    return {s: (np.zeros((H, W, 2), np.float32) if s == ref else calc(g_ref, g, None).astype(np.float32))
-            for s, g in gray.items()}
+    size = (max(8, int(round(W * scale))), max(8, int(round(H * scale))))
+    small = scale < 1 and size != (W, H)
+
+    def flow(g):
+        if not small:
+            return calc(g_ref, g, None).astype(np.float32)
+        f = calc(cv2.resize(g_ref, size, interpolation=cv2.INTER_AREA), cv2.resize(g, size, interpolation=cv2.INTER_AREA), None)
+        f = cv2.resize(f, (W, H), interpolation=cv2.INTER_LINEAR)
+        f[..., 0] *= np.float32(W / size[0])
+        f[..., 1] *= np.float32(H / size[1])
+        return f.astype(np.float32)
+
+    return {s: (np.zeros((H, W, 2), np.float32) if s == ref else flow(g)) for s, g in gray.items()}
 
 
 def reference_slot(dome, ref_slot: int | None = None) -> int:
@@ -60,11 +79,12 @@ def reference_slot(dome, ref_slot: int | None = None) -> int:
     return ref
 
 
-def tracking_flows(images: np.ndarray, dome, method: str = "dis", ref_slot: int | None = None) -> dict[int, np.ndarray]:
+def tracking_flows(images: np.ndarray, dome, method: str = "dis", ref_slot: int | None = None,
+                   flow_scale: float = 1.0) -> dict[int, np.ndarray]:
     """Flow float32 (H, W, 2) from the reference slot to every tracking slot (pixel offsets x, y)."""
     ref = reference_slot(dome, ref_slot)
     scale = 1.0 / max(float(np.percentile(images[ref].mean(-1), 99.5)), 1e-12)
-    return flows_from_gray({s: to_gray8(images[s], scale) for s in tracking_slots(dome)}, method, ref)
+    return flows_from_gray({s: to_gray8(images[s], scale) for s in tracking_slots(dome)}, method, ref, flow_scale)
 
 
 def slot_displacement(flows: dict[int, np.ndarray], dome, k: int) -> np.ndarray:
@@ -100,12 +120,13 @@ def warp(img: np.ndarray, disp: np.ndarray) -> np.ndarray:
                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
-def align_subframes(images: np.ndarray, dome, method: str = "dis", ref_slot: int | None = None) -> np.ndarray:
+def align_subframes(images: np.ndarray, dome, method: str = "dis", ref_slot: int | None = None,
+                    flow_scale: float = 1.0) -> np.ndarray:
     """Subframes float32 (K, H, W, 3) resampled to the reference time (``method='none'``: unchanged)."""
     if method == "none":
         return images
     if method not in METHODS:
         raise ConfigError(f"flow.method: unknown method {method!r} (one of {', '.join(METHODS)})")
-    disp = subframe_flows(tracking_flows(images, dome, method, ref_slot), dome)
+    disp = subframe_flows(tracking_flows(images, dome, method, ref_slot, flow_scale), dome)
     return np.stack([warp(images[k], disp[k]) if np.abs(disp[k]).max() > 0 else images[k]
                      for k in range(len(images))]).astype(np.float32)

@@ -44,6 +44,12 @@ class FlowConfig:
 
     method: str = "none"
     """'none', 'dis', 'deepflow' or 'tvl1' (diffcap.recover.flow)"""
+    scale: float = 1.0
+    """flow computed on the tracking images resized by this factor, then upsampled (0.25 at 4K)"""
+
+    def __post_init__(self):
+        if not 0 < self.scale <= 1:
+            raise ValueError(f"flow.scale must be in (0, 1], got {self.scale}")
 
 
 @dataclass(frozen=True)
@@ -190,7 +196,7 @@ def load_geometry(capture: CaptureFolder, f: int, geometry: str | os.PathLike | 
 # ----------------------------------------------------------------------------- recovery
 def view_stacks(view: ViewCapture, dome, cfg: PhotometricConfig) -> tuple[np.ndarray, np.ndarray]:
     """(cross, parallel) (7, H, W, 3) of a view, after optional flow alignment."""
-    imgs = flw.align_subframes(view.images, dome, cfg.flow.method)
+    imgs = flw.align_subframes(view.images, dome, cfg.flow.method, flow_scale=cfg.flow.scale)
     return pattern_stacks(imgs, dome, cfg.recovery.cross_group, cfg.recovery.parallel_group, view.source)
 
 
@@ -214,7 +220,7 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
         scale = 1.0 / max(float(np.percentile(ref_img.mean(-1), 99.5)), 1e-12)
         gray = {k: flw.to_gray8(ref_img if k == ref else capture.subframe(f, camera, k, cfg.layer), scale)
                 for k in tracking_slots(dome)}
-        disp = flw.flows_from_gray(gray, cfg.flow.method, ref)
+        disp = flw.flows_from_gray(gray, cfg.flow.method, ref, cfg.flow.scale)
     out = []
     for g in (rc.cross_group, rc.parallel_group):
         stack = np.zeros((7, camera.height, camera.width, 3), np.float32)
