@@ -68,7 +68,8 @@ def register(groups) -> None:
     rc = groups["recover"]
     p = rc.add_parser("photometric", help="polarized gradient illumination -> albedo, specular, normal UV maps per frame")
     p.add_argument("capture", help="capture folder (diffcap synth capture, or your own in the same layout)")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, help="output folder; rerun into it with the same config to resume "
+                                                 "(complete frames are skipped)")
     p.add_argument("--preset", default=DEFAULT_PRESET, help=f"eval/ preset or .toml (default {DEFAULT_PRESET})")
     add_frames(p)
     p.add_argument("--geometry", default=None, help="folder of recovered meshes (fNNNN.ply); default ground truth")
