@@ -200,12 +200,29 @@ def view_stacks(view: ViewCapture, dome, cfg: PhotometricConfig) -> tuple[np.nda
     return pattern_stacks(imgs, dome, cfg.recovery.cross_group, cfg.recovery.parallel_group, view.source)
 
 
+def _prefetched(fn, items, depth: int = 2):
+    """``fn(item)`` for each item, in order, with up to ``depth`` calls running ahead on threads
+    (EXR decoding and cv2 release the GIL: reading 4K subframes two at a time is about 3x faster
+    here). At most ``depth`` + 1 results exist at once."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    items = list(items)
+    with ThreadPoolExecutor(max(1, depth)) as ex:
+        pending = deque(ex.submit(fn, it) for it in items[:depth])
+        for i in range(len(items)):
+            if i + depth < len(items):
+                pending.append(ex.submit(fn, items[i + depth]))
+            yield pending.popleft().result()
+
+
 def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig) -> tuple[np.ndarray, np.ndarray]:
     """(cross, parallel) (7, H, W, 3) of one camera, reading one subframe at a time.
 
     With flow alignment the tracking subframes are read first (kept as 8-bit grey for the flow),
     then every pattern subframe is read, warped by its interpolated displacement and averaged
-    into its (pattern, group) slot: memory stays at the two stacks plus one subframe.
+    into its (pattern, group) slot: memory stays at the two stacks plus a few subframes (two are
+    read ahead on threads; the sums run in a fixed order, so the result does not depend on timing).
     """
     from .core import PATTERNS
     from .views import slots_of, tracking_slots
@@ -218,23 +235,29 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
         ref = flw.reference_slot(dome)
         ref_img = capture.subframe(f, camera, ref, cfg.layer)
         scale = 1.0 / max(float(np.percentile(ref_img.mean(-1), 99.5)), 1e-12)
-        gray = {k: flw.to_gray8(ref_img if k == ref else capture.subframe(f, camera, k, cfg.layer), scale)
-                for k in tracking_slots(dome)}
+        others = [k for k in tracking_slots(dome) if k != ref]
+        gray = {ref: flw.to_gray8(ref_img, scale)}
+        gray.update(zip(others, _prefetched(lambda k: flw.to_gray8(capture.subframe(f, camera, k, cfg.layer), scale),
+                                            others)))
         disp = flw.flows_from_gray(gray, cfg.flow.method, ref, cfg.flow.scale)
-    out = []
-    for g in (rc.cross_group, rc.parallel_group):
-        stack = np.zeros((7, camera.height, camera.width, 3), np.float32)
+    plan = []  # (group index, pattern index, slot, number of slots averaged)
+    for gi, g in enumerate((rc.cross_group, rc.parallel_group)):
         for i, p in enumerate(PATTERNS):
             ks = slots_of(dome, p, g)
             if not ks:
                 raise InputError(f"{capture.root}: the schedule has no subframe with pattern {p!r} in group {g!r}")
-            for k in ks:
-                img = capture.subframe(f, camera, k, cfg.layer)
-                if disp is not None:
-                    img = flw.warp(img, flw.slot_displacement(disp, dome, k))
-                stack[i] += img
-            stack[i] *= np.float32(1.0 / len(ks))
-        out.append(stack)
+            plan += [(gi, i, k, len(ks)) for k in ks]
+
+    def read(item):
+        k = item[2]
+        img = capture.subframe(f, camera, k, cfg.layer)
+        return img if disp is None else flw.warp(img, flw.slot_displacement(disp, dome, k))
+
+    out = [np.zeros((7, camera.height, camera.width, 3), np.float32) for _ in range(2)]
+    for (gi, i, _, _), img in zip(plan, _prefetched(read, plan)):
+        out[gi][i] += img
+    for gi, i, n in sorted({(gi, i, n) for gi, i, _, n in plan}):
+        out[gi][i] *= np.float32(1.0 / n)
     return out[0], out[1]
 
 
