@@ -28,6 +28,8 @@ def report() -> dict:
         info["ok"] = cuda  # the CUDA backend does not need LLVM
         info["problem"] = str(exc)
         info["fix"] = mitsuba_env.FIX
+    # diffcap.recover runs its photometric kernels on Dr.Jit's LLVM backend when it is usable (merge.backend = auto)
+    info["recovery_kernels"] = "drjit (LLVM)" if info["libllvm"] else "numpy (no libLLVM >= 16)"
     if info["ok"] and os.environ.get("DIFFCAP_DOCTOR_NO_RENDER") != "1":
         info["render_check"] = _render_check()
     return info
@@ -58,6 +60,7 @@ def run(args) -> int:
         print(f"polarized variant {info['polarized_variant']}")
         ll = info["libllvm"]
         print(f"libLLVM           {ll['path'] + ' (' + str(ll['major']) + ')' if ll else 'NOT USABLE'}")
+        print(f"recovery kernels  {info['recovery_kernels']}")
         if "render_check" in info:
             print(f"render check      {info['render_check']}")
     if not info["ok"]:
