@@ -13,7 +13,6 @@ import pytest
 from diffcap.recover import core, fused, normals as nrm, uvmerge as um
 from diffcap.recover.sweeps import SYNTH_RECOVERY
 
-pytestmark = pytest.mark.skipif(not fused.available(), reason="Dr.Jit's LLVM backend is not available")
 
 def _both(views, mesh, ctx, size=128, **kw):
     lay = um.texel_layout(mesh, size)
@@ -92,9 +91,9 @@ def test_zbuffer_matches_rasterizer(dome):
 def test_backend_setting():
     with pytest.raises(ValueError, match="backend"):
         um.MergeConfig(backend="cuda")
-    assert um.use_fused(um.MergeConfig(backend="drjit"))
-    assert um.use_fused(um.MergeConfig())  # the default runs the compiled path where it can
-    assert not um.use_fused(um.MergeConfig(backend="numpy"))
+    assert um.use_fused("drjit")
+    assert um.use_fused(um.MergeConfig().backend)  # the default runs the compiled path where it can
+    assert not um.use_fused("numpy")
 
 
 def test_without_llvm_16_auto_falls_back_and_drjit_names_the_fix(monkeypatch):
@@ -104,9 +103,9 @@ def test_without_llvm_16_auto_falls_back_and_drjit_names_the_fix(monkeypatch):
 
     monkeypatch.setattr(mitsuba_env, "find_libllvm", lambda: [mitsuba_env.LLVMInfo("/usr/lib/libLLVM-15.so", 15)])
     assert not fused.available()
-    assert not um.use_fused(um.MergeConfig())
+    assert not um.use_fused(um.MergeConfig().backend)
     with pytest.raises(EnvironmentProblem, match="libllvm19"):
-        um.use_fused(um.MergeConfig(backend="drjit"))
+        um.use_fused("drjit")
 
 
 def test_fused_rejects_mismatched_stacks(sphere_views, dome):

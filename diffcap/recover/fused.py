@@ -334,8 +334,6 @@ def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.
     cross = np.ascontiguousarray(cross, np.float32)
     parallel = np.ascontiguousarray(parallel, np.float32)
     flat = np.flatnonzero(np.asarray(mask).ravel())
-    rows = np.full(H * W, _NO_ROW, np.uint32)
-    rows[flat] = np.arange(len(flat), dtype=np.uint32)
     out_shapes = {"albedo": 3, "specular": 1, "normal": 3, "normal_specular": 3, "spec_conf": 1, "diffuse_full": 3,
                   "specular_full": 3, "normal_diffuse_r": 3, "normal_diffuse_g": 3, "normal_diffuse_b": 3}
     if len(flat) == 0:
@@ -364,17 +362,12 @@ def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.
             "normal_diffuse_b": nd[2]}
     comps = {k: ([x.x, x.y, x.z] if isinstance(x, Array3f) else [Float(x)]) for k, x in vals.items()}
     dr.eval(*[q for lst in comps.values() for q in lst])  # per-pixel results, one array per component
-    rows_dr = UInt32(rows)
+    rows = _rows(llvm, flat, H * W)
     out = {}
     for k, lst in comps.items():
-        C = len(lst)
-        L = dr.arange(UInt32, H * W * C)
-        j = L // C
-        r = dr.gather(UInt32, rows_dr, j)
-        ok = r != _NO_ROW
-        kk = L - j * C
+        r, ok, kk = _output_lanes(dr, llvm, rows, len(lst))
         val = dr.gather(Float, lst[0], r, ok)
-        for q in range(1, C):
+        for q in range(1, len(lst)):
             val = dr.select(kk == q, dr.gather(Float, lst[q], r, ok), val)
         out[k] = val
     dr.eval(*out.values())
@@ -521,16 +514,11 @@ def merge(views, mesh: Mesh, layout, ctx: Context, cfg, depth_views=None, progre
         if progress is not None:
             progress(M)
 
-    # 4. normalize, bake, write the maps. One lane per output float: lane L of a map of width C is
-    # component L % C of texel L // C, so every map is written once, densely, in its (S, S, C)
-    # layout (no zero fill, no scatter; both are slow here); uncovered or unseen texels get 0.
+    # 4. normalize, bake, write the maps (one lane per output float; unseen texels get 0)
     rows = _texel_rows(llvm, layout)
 
     def texel(C: int):
-        L = dr.arange(UInt32, S * S * C)
-        j = L // C  # division by a constant: a multiply and shift
-        r = dr.gather(UInt32, rows, j)
-        return r, r != _NO_ROW, L - j * C
+        return _output_lanes(dr, llvm, rows, C)
 
     def col(r, ok, c):
         return dr.gather(Float, acc, r * 22 + c, ok)
@@ -578,15 +566,30 @@ _NO_ROW = 0xFFFFFFFF
 _ROWS: dict = {}
 
 
+def _rows(llvm, flat: np.ndarray, n: int):
+    """UInt32 (n,): the position of each of n pixels in the compacted list ``flat`` (``_NO_ROW`` if absent)."""
+    rows = np.full(n, _NO_ROW, np.uint32)
+    rows[flat] = np.arange(len(flat), dtype=np.uint32)
+    return llvm.UInt32(rows)
+
+
 def _texel_rows(llvm, layout):
-    """UInt32 (S * S,): each texel's row in the layout (``_NO_ROW`` where uncovered), built once per layout."""
+    """:func:`_rows` of a layout's covered texels in its S x S map, built once per layout."""
     hit = _ROWS.get(id(layout))
     if hit is None or hit[0] is not layout:
-        rows = np.full(layout.size * layout.size, _NO_ROW, np.uint32)
-        rows[layout.index] = np.arange(len(layout.index), dtype=np.uint32)
         _ROWS.clear()
-        hit = _ROWS[id(layout)] = (layout, llvm.UInt32(rows))
+        hit = _ROWS[id(layout)] = (layout, _rows(llvm, layout.index, layout.size * layout.size))
     return hit[1]
+
+
+def _output_lanes(dr, llvm, rows, C: int):
+    """(row, covered, component) for one lane per output float of an (n, C) map: lane L is component
+    L % C of pixel L // C, so a map is written once, densely (no zero fill, no scatter: both are slow
+    here), with uncovered pixels left to 0 by masked gathers. ``rows``: :func:`_rows`."""
+    L = dr.arange(llvm.UInt32, dr.width(rows) * C)
+    j = L // C  # division by a constant: a multiply and shift
+    r = dr.gather(llvm.UInt32, rows, j)
+    return r, r != _NO_ROW, L - j * C
 
 
 class _Clock:

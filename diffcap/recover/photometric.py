@@ -274,7 +274,7 @@ def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.
         name -> float32 (H, W[, C]) maps (zero outside the mask): albedo, specular, normal,
         normal_specular, normal_diffuse_r/g/b, spec_conf, diffuse_full, specular_full, mask.
     """
-    if use_fused(MergeConfig(backend=backend)):
+    if use_fused(backend):
         from . import fused
 
         return fused.recover_image(camera, cross, parallel, position, mask, ctx)
@@ -382,7 +382,7 @@ def surface_image(camera, mesh, backend: str = "auto") -> tuple[np.ndarray, np.n
     xy, z = project(camera, mesh.positions)
     F = mesh.faces[(z[mesh.faces] > 1e-3).all(1)]
     H, W = camera.height, camera.width
-    if use_fused(MergeConfig(backend=backend)):
+    if use_fused(backend):
         from . import fused
 
         tri_img = fused.nearest_triangles(xy, z, F, H, W)
@@ -396,10 +396,7 @@ def surface_image(camera, mesh, backend: str = "auto") -> tuple[np.ndarray, np.n
     tri = F[tri_img.ravel()[flat]]
     a, b, c = P[tri[:, 0]], P[tri[:, 1]], P[tri[:, 2]]
     n = np.cross(b - a, c - a)
-    i, j = np.divmod(flat, W)
-    K = camera.K
-    d = np.stack([(j - K[0, 2]) / K[0, 0], (i - K[1, 2]) / K[1, 1], np.ones(len(flat))], -1) @ camera.R
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)  # Camera.pixel_rays at the covered pixels
+    d = camera.rays(*np.divmod(flat, W))
     C = camera.center
     den = np.einsum("mi,mi->m", n, d)
     t = np.einsum("mi,mi->m", n, a - C) / np.where(np.abs(den) < 1e-12, 1e-12, den)

@@ -67,8 +67,7 @@ class MergeConfig:
     path), or 'auto' (drjit where its LLVM backend runs)"""
 
     def __post_init__(self):
-        if self.backend not in ("auto", "drjit", "numpy"):
-            raise ValueError(f"merge backend must be auto, drjit or numpy, got {self.backend!r}")
+        _check_backend(self.backend)
 
 
 @dataclass(frozen=True)
@@ -132,13 +131,19 @@ class DepthView:
     scale: float
 
 
-def use_fused(cfg: MergeConfig) -> bool:
-    """Whether the compiled Dr.Jit path (:mod:`diffcap.recover.fused`) runs for ``cfg.backend``."""
-    if cfg.backend == "numpy":
+def _check_backend(backend: str) -> None:
+    if backend not in ("auto", "drjit", "numpy"):
+        raise ValueError(f"merge backend must be auto, drjit or numpy, got {backend!r}")
+
+
+def use_fused(backend: str) -> bool:
+    """Whether the compiled Dr.Jit path (:mod:`diffcap.recover.fused`) runs for a ``MergeConfig.backend``."""
+    _check_backend(backend)
+    if backend == "numpy":
         return False
     from . import fused
 
-    if cfg.backend == "drjit":
+    if backend == "drjit":
         fused.require()
         return True
     return fused.available()
@@ -167,7 +172,7 @@ def depth_view(camera, mesh: Mesh, cfg: MergeConfig, parts=None) -> DepthView:
     F = m.faces
     front = (z[F] > 1e-3).all(1)
     F = F[front]
-    if use_fused(cfg):
+    if use_fused(cfg.backend):
         from . import fused
 
         zb = fused.zbuffer(xy_s, z, F, h, w)
@@ -313,7 +318,7 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
         depth_views: optional precomputed :class:`DepthView` per view.
         progress: optional callable(n_texels_done) for a progress bar.
     """
-    if use_fused(cfg):
+    if use_fused(cfg.backend):
         from . import fused
 
         return fused.merge(views, mesh, layout, ctx, cfg, depth_views, progress)

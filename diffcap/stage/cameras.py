@@ -77,6 +77,11 @@ class Camera:
     def pixel_rays(self) -> np.ndarray:
         """Unit world-space directions through every pixel centre, float64 (H, W, 3)."""
         j, i = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+        return self.rays(i, j)
+
+    def rays(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Unit world-space directions float64 (..., 3) through the centres of pixels (rows, cols) (pinhole)."""
+        i, j = np.asarray(rows, np.float64), np.asarray(cols, np.float64)
         d = np.stack([(j - self.K[0, 2]) / self.K[0, 0], (i - self.K[1, 2]) / self.K[1, 1], np.ones_like(j)], -1)
         d = d @ self.R  # camera -> world (R^T applied on the right)
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
