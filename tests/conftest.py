@@ -10,6 +10,34 @@ os.environ.setdefault("DIFFCAP_NO_PROGRESS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
+def _face_model_for_tests() -> None:
+    """Without the ICT Face Model beside the clone (../shared/ict-facekit) or $DIFFCAP_ICT_PATH, the
+    tests (and the CLI runs they start) use the built-in head, as ``diffcap demo`` does."""
+    from pathlib import Path
+
+    from diffcap.performer.facemodel import resolve_model_path
+
+    p = resolve_model_path(None)
+    if p != "builtin" and not (Path(p) / "generic_neutral_mesh.obj").is_file():
+        os.environ["DIFFCAP_ICT_PATH"] = "builtin"
+        print(f"tests: no ICT Face Model at {p}; using the built-in head")
+        return False
+    return p != "builtin"
+
+
+HAVE_ICT = _face_model_for_tests()
+
+
+@pytest.fixture(scope="session")
+def ict_model():
+    """The ICT Face Model; tests of the ICT files themselves (vertex counts, regions) need it."""
+    if not HAVE_ICT:
+        pytest.skip("the ICT Face Model is not beside the clone (../shared/ict-facekit) nor at $DIFFCAP_ICT_PATH")
+    from diffcap.performer.facemodel import load_face_model
+
+    return load_face_model()
+
+
 @pytest.fixture(scope="session")
 def mi_rgb():
     """Mitsuba in the rgb variant (cuda_ad_rgb where a GPU exists, else llvm_ad_rgb)."""

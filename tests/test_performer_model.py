@@ -18,8 +18,8 @@ ICT = fm.DEFAULT_ICT
 
 
 @pytest.fixture(scope="module")
-def ict():
-    return fm.load_face_model()
+def ict(ict_model):
+    return ict_model
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +109,7 @@ def test_linearity(ict):
     np.testing.assert_allclose(posed, ict.positions(ident, a) @ R.T + t, atol=1e-6)
 
 
-def test_cache_roundtrip_and_key(tmp_path, monkeypatch):
+def test_cache_roundtrip_and_key(tmp_path, monkeypatch, ict_model):
     # a model folder of symlinks with one real (touchable) file
     folder = tmp_path / "FaceXModel"
     folder.mkdir()
@@ -131,7 +131,7 @@ def test_cache_roundtrip_and_key(tmp_path, monkeypatch):
     assert fm.model_key(folder) != k1
 
 
-def test_missing_and_malformed_model(tmp_path):
+def test_missing_and_malformed_model(tmp_path, ict_model):
     with pytest.raises(InputError, match="ICT-FaceKit"):
         fm.load_face_model(tmp_path / "nowhere")
     folder = tmp_path / "bad"

@@ -122,8 +122,8 @@ def _write(path, rows, header=arkit_csv.HEADER):
     path.write_text("\n".join(",".join(r) for r in [list(header)] + rows) + "\n")
 
 
-def test_csv_sides_follow_geometry(tmp_path):
-    model = load_face_model()
+def test_csv_sides_follow_geometry(tmp_path, ict_model):
+    model = ict_model
     left, swap = arkit_csv.model_sides(model)
     p = tmp_path / "blink.csv"
     _write(p, [_row(), _row(Timecode="00:00:00:01.000", EyeBlinkLeft=1, BrowInnerUp=0.5, JawLeft=1)])

@@ -13,8 +13,8 @@ from diffcap.performer.wrinkles import WrinkleConfig, dynamic_maps, triangle_str
 
 
 @pytest.fixture(scope="module")
-def ict():
-    return load_face_model()
+def ict(ict_model):
+    return ict_model
 
 
 @pytest.fixture(scope="module")
