@@ -1,6 +1,6 @@
 """Geometry recovery: face-region vertex error vs image resolution and number of views, and time.
 
-Renders (diffcap.recover.mvrender, full-on dome as a constant environment) a sampled ICT identity
+Renders (diffcap.testing.mvrender, full-on dome as a constant environment) a sampled ICT identity
 in 2 frames (neutral; expression + 9.3 deg / 7 mm head motion) from all 24 machine-vision cameras
 at 1/8 size (324 x 256, the capture_default size), derives 1/16 by area-downsampling (exactly the
 Camera.scaled grid), then runs the geometry pipeline for each (scale, view set) and prints
@@ -34,8 +34,8 @@ def main() -> None:
 
     mitsuba_env.init("rgb")
     from diffcap.performer.facemodel import load_face_model
-    from diffcap.recover import geometry as G
-    from diffcap.recover.mvrender import procedural_albedo, render_views
+    from diffcap.recover.geometry import pipeline as G
+    from diffcap.testing.mvrender import procedural_albedo, render_views
     from diffcap.stage.dome import load_dome
 
     fm = load_face_model(None)

@@ -30,10 +30,10 @@ import numpy as np
 
 def fake_stacks(cam, mesh, dome, ctx, rng):
     """Closed-form Lambertian pattern images of the z-buffered mesh (distant dome table), float32 (7, H, W, 3)."""
-    from diffcap.recover import normals as nrm
-    from diffcap.recover.photometric import surface_image
+    from diffcap.recover.photometric import normals as nrm
+    from diffcap.recover.photometric.pipeline import surface_image
     from diffcap.performer.raster import rasterize
-    from diffcap.recover.uvmerge import project
+    from diffcap.recover.photometric.uvmerge import project
 
     xy, z = project(cam, mesh.positions)
     F = mesh.faces[(z[mesh.faces] > 1e-3).all(1)]
@@ -97,7 +97,9 @@ def main():
     args = ap.parse_args()
 
     from diffcap.performer.facemodel import load_face_model
-    from diffcap.recover import core, fused, uvmerge as um
+    from diffcap.recover.photometric import samples as core
+    from diffcap.recover.photometric import fused
+    from diffcap.recover.photometric import uvmerge as um
     from diffcap.recover.cli import load_eval_preset
     from diffcap.stage import load_dome
 
@@ -129,7 +131,7 @@ def main():
             del cross, par
         t_inp = time.perf_counter() - t
         load_s, image_s = [0.0], [0.0]
-        from diffcap.recover.photometric import recover_image, surface_image
+        from diffcap.recover.photometric.pipeline import recover_image, surface_image
 
         def loader(cam, fc, fp, backend):
             def load():
@@ -184,7 +186,7 @@ def main():
             dr.flush_malloc_cache()  # give Dr.Jit's cached blocks back before the numpy path allocates its own
             ref, sec_np, _, peak_np = run(replace(mcfg, backend="numpy"))
             ok = ref.weight > 0
-            from diffcap.recover.normals import angle_deg
+            from diffcap.recover.photometric.normals import angle_deg
 
             dn = angle_deg(ref.normal[ok], maps.normal[ok])
             da = np.abs(ref.albedo[ok] - maps.albedo[ok]).max()

@@ -19,10 +19,10 @@ import numpy as np
 
 
 def sequence(args):
-    from diffcap.recover import stabilize as S
+    from diffcap.recover.stabilize import model as S
 
     if args.recovered:
-        from diffcap.recover.stabilize_run import _frames_of, read_maps
+        from diffcap.recover.stabilize.run import _frames_of, read_maps
         from pathlib import Path
 
         root = Path(args.recovered)
@@ -46,7 +46,7 @@ def sequence(args):
         cut = lambda a: cv2.resize(np.ascontiguousarray(a[r0:r1, c0:c1]), (args.size, args.size), interpolation=cv2.INTER_AREA)  # noqa: E731
         N, G = cut(N), np.stack([cut(g) for g in G])
     else:
-        from diffcap.recover.mvrender import procedural_albedo
+        from diffcap.testing.mvrender import procedural_albedo
 
         s = args.size
         N = cv2.resize(procedural_albedo(2 * s, 5), (s, s), interpolation=cv2.INTER_AREA)
@@ -77,7 +77,7 @@ def main() -> None:
     ap.add_argument("--drift", type=float, default=2.0)
     ap.add_argument("--iterations", type=int, default=200)
     args = ap.parse_args()
-    from diffcap.recover import stabilize as S
+    from diffcap.recover.stabilize import model as S
 
     A, N, D, mask = sequence(args)
 

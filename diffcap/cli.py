@@ -35,6 +35,7 @@ COMMAND_MODULES = [
     "diffcap.performer.cli",
     "diffcap.capture.cli",
     "diffcap.recover.cli",
+    "diffcap.validation.cli",
     "diffcap.dataset.cli",
     "diffcap.asset.cli",
     "diffcap.demo",

@@ -60,9 +60,9 @@ SPHERE_ALBEDO = (0.6, 0.45, 0.35)
 @pytest.fixture(scope="session")
 def sphere_views(mi_rgb, dome):
     """(mesh, views): a 0.1 m UV sphere of albedo SPHERE_ALBEDO, roughness 0.1, rendered by
-    diffcap.recover.synthetic from the three high-speed cameras at 1/16 size; views are
+    diffcap.validation.synthetic from the three high-speed cameras at 1/16 size; views are
     (camera, cross (7, H, W, 3), parallel (7, H, W, 3))."""
-    from diffcap.recover import synthetic as sy
+    from diffcap.validation import synthetic as sy
 
     mesh = sy.uv_sphere(0.1, 48, 96)
     views = []

@@ -1,4 +1,4 @@
-"""The compiled Dr.Jit UV merge (diffcap.recover.fused) against the numpy reference path.
+"""The compiled Dr.Jit UV merge (diffcap.recover.photometric.fused) against the numpy reference path.
 
 Both paths implement the same math; the fused one uses exact bilinear weights where cv2.remap
 quantizes them to 1/32 pixel, so the maps agree to a few hundredths of a degree, not bitwise.
@@ -10,8 +10,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from diffcap.recover import core, fused, normals as nrm, uvmerge as um
-from diffcap.recover.sweeps import SYNTH_RECOVERY
+from diffcap.recover.photometric import samples as core
+from diffcap.recover.photometric import fused
+from diffcap.recover.photometric import normals as nrm
+from diffcap.recover.photometric import uvmerge as um
+from diffcap.validation.sweeps import SYNTH_RECOVERY
 
 
 def _both(views, mesh, ctx, size=128, **kw):
@@ -120,7 +123,7 @@ def test_fused_rejects_mismatched_stacks(sphere_views, dome):
 @pytest.mark.parametrize("recovery", ["synthetic", "default"])
 def test_fused_image_recovery_matches_numpy(sphere_views, dome, recovery):
     """Per-camera (image-space) recovery: same pixels, maps within the tables' interpolation difference."""
-    from diffcap.recover.photometric import recover_image, surface_image
+    from diffcap.recover.photometric.pipeline import recover_image, surface_image
 
     mesh, views = sphere_views
     rc = SYNTH_RECOVERY if recovery == "synthetic" else core.RecoveryConfig()
@@ -145,7 +148,7 @@ def test_fused_image_recovery_matches_numpy(sphere_views, dome, recovery):
 def test_surface_image_matches_rasterizer(dome):
     """The position image of the built-in head: same covered pixels, same points (ties on shared edges aside)."""
     from diffcap.performer.facemodel import load_face_model
-    from diffcap.recover.photometric import surface_image
+    from diffcap.recover.photometric.pipeline import surface_image
 
     mesh = load_face_model("builtin").neutral_mesh()
     cam = dome.cameras_of("high_speed")[1].scaled(1 / 8)

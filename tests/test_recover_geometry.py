@@ -1,7 +1,7 @@
 """Geometry from the machine-vision views: MVS, template fit, head pose, geometry maps, CLI,
 and the training-set builder from recovered data.
 
-A tiny capture is rendered once per module (real Mitsuba renders, diffcap.recover.mvrender):
+A tiny capture is rendered once per module (real Mitsuba renders, diffcap.testing.mvrender):
 the 8 machine-vision cameras of the middle row at 1/16 size (162 x 128), the ICT model with a
 sampled identity, frame 0 neutral, frame 1 with an expression and a known head motion (9.3 deg,
 7 mm). Stated tolerances (measured here: about 1.6 / 1.8 mm mean, 0.45 deg, 0.8 mm).
@@ -26,8 +26,8 @@ VIEWS = [f"mv{k:02d}" for k in range(8, 16)]
 @pytest.fixture(scope="module")
 def scene(mi_rgb):
     from diffcap.performer.facemodel import load_face_model
-    from diffcap.recover import geometry as G
-    from diffcap.recover.mvrender import procedural_albedo, render_views
+    from diffcap.recover.geometry import pipeline as G
+    from diffcap.testing.mvrender import procedural_albedo, render_views
     from diffcap.stage.dome import load_dome
 
     fm = load_face_model(None)
@@ -57,7 +57,7 @@ def test_mvs_points_lie_on_the_surface(scene):
     import trimesh
     from scipy.spatial import cKDTree
 
-    from diffcap.recover import mvs
+    from diffcap.recover.geometry import mvs
 
     f, imgs, masks = scene["frames"][0]
     cloud = mvs.reconstruct(imgs, masks, scene["cams"])
@@ -74,7 +74,7 @@ def test_mvs_points_lie_on_the_surface(scene):
 
 
 def test_fit_keeps_topology_and_is_accurate(scene):
-    from diffcap.recover import geometry as G
+    from diffcap.recover.geometry import pipeline as G
 
     fm = scene["fm"]
     rows = G.error_table(scene["res"], scene["truth"], fm)
@@ -90,14 +90,14 @@ def test_fit_keeps_topology_and_is_accurate(scene):
 
 
 def test_head_pose_recovered(scene):
-    from diffcap.recover import geometry as G
+    from diffcap.recover.geometry import pipeline as G
 
     rows = G.pose_errors(scene["res"], scene["poses"], scene["poses"][0])
     assert rows[1]["rot_true_deg"] == pytest.approx(9.34, abs=0.01)
     assert rows[1]["rot_err_deg"] < ROT_DEG
     assert rows[1]["trans_err_mm"] < TRANS_MM
     # pose-free geometry: the rigid vertices of frame 1 land on the neutral frame's
-    from diffcap.recover.pose import rigid_vertices
+    from diffcap.recover.geometry.pose import rigid_vertices
 
     rig = rigid_vertices(scene["fm"])
     d = np.linalg.norm(scene["res"][1].pose_free[rig] - scene["res"][0].pose_free[rig], axis=1)
@@ -105,7 +105,7 @@ def test_head_pose_recovered(scene):
 
 
 def test_kabsch_exact_and_rejects_bad_shapes():
-    from diffcap.recover.pose import kabsch, rotation_angle_deg
+    from diffcap.recover.geometry.pose import kabsch, rotation_angle_deg
 
     rng = np.random.default_rng(1)
     X = rng.standard_normal((50, 3))
@@ -119,7 +119,7 @@ def test_kabsch_exact_and_rejects_bad_shapes():
 
 def test_geometry_map_is_the_pose_free_surface(scene):
     from diffcap.performer.geomap import sample_vertices
-    from diffcap.recover.geometry import uv_box
+    from diffcap.recover.geometry.pipeline import uv_box
 
     fg = scene["res"][1]
     fm = scene["fm"]
@@ -132,7 +132,7 @@ def test_geometry_map_is_the_pose_free_surface(scene):
 
 
 def test_mvs_bad_input_raises(scene):
-    from diffcap.recover import mvs
+    from diffcap.recover.geometry import mvs
 
     f, imgs, masks = scene["frames"][0]
     with pytest.raises(InputError, match="cameras"):
@@ -179,7 +179,7 @@ def cli_runs(scene, tmp_path_factory):
 
 def test_geometry_cli_writes_run_folder(cli_runs, scene):
     from diffcap.core import exr
-    from diffcap.recover import geometry as G
+    from diffcap.recover.geometry import pipeline as G
 
     assert cli_runs["rc"] == 0
     g = cli_runs["root"] / "geo"
@@ -232,7 +232,7 @@ def test_training_set_from_recovered_has_disjoint_split(cli_runs, scene):
     assert mask[118:138, 118:138].mean() > 0.99 and mask[:8, :8].max() == 0
     assert ts.textures(0).shape == (512, 512, 7)
     R, t = ts.pose(1)
-    from diffcap.recover.pose import rotation_angle_deg
+    from diffcap.recover.geometry.pose import rotation_angle_deg
 
     Rt = scene["poses"][1][0]
     assert rotation_angle_deg(R, Rt) < ROT_DEG
@@ -245,8 +245,8 @@ def test_nonrigid_refinement_follows_the_cloud():
     import trimesh
 
     from diffcap.performer.facemodel import load_face_model
-    from diffcap.recover import fit
-    from diffcap.recover.mvs import PointCloud
+    from diffcap.recover.geometry import fit
+    from diffcap.recover.geometry.mvs import PointCloud
 
     fm = load_face_model(None)
     m = fm.neutral_mesh()

@@ -1,6 +1,6 @@
 """Photometric recovery on real Mitsuba renders of spheres: the issue's accuracy targets.
 
-Renders: diffcap.recover.synthetic (every LED of the FaStage dome as a point light, deterministic
+Renders: diffcap.validation.synthetic (every LED of the FaStage dome as a point light, deterministic
 next-event estimation, diffuse-only and specular-only materials rendered apart) and the capture
 stage's fast polarized renderer (diffcap.capture.fast) for the separation and polarization model.
 """
@@ -9,9 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from diffcap.recover import core, normals as nrm, synthetic as sy, uvmerge as um
-from diffcap.recover.photometric import recover_image
-from diffcap.recover.sweeps import SYNTH_RECOVERY, image_errors
+from diffcap.recover.photometric import samples as core
+from diffcap.recover.photometric import normals as nrm
+from diffcap.validation import synthetic as sy
+from diffcap.recover.photometric import uvmerge as um
+from diffcap.recover.photometric.pipeline import recover_image
+from diffcap.validation.sweeps import SYNTH_RECOVERY, image_errors
 
 from conftest import SPHERE_ALBEDO
 
@@ -103,7 +106,7 @@ def test_uv_merge_three_views(sphere_views, dome):
 def test_capture_renderer_polarization_model(mi_rgb, dome):
     """On the capture stage's polarized renderer (LED polarizers, Fresnel coat, analyzer): frontal camera."""
     from diffcap.capture import content, fast, materials
-    from diffcap.recover import views as vw
+    from diffcap.recover.photometric import views as vw
 
     cam = dome.cameras_of("high_speed")[0].scaled(1 / 32)
     mat = materials.SurfaceMaterial(albedo=ALBEDO, specular=1.0, roughness=0.15)

@@ -64,7 +64,7 @@ def _copy(capture_dir, tmp_path):
 
 def _recover(cap, tmp_path):
     from diffcap.recover.cli import load_eval_preset
-    from diffcap.recover.photometric import run_photometric
+    from diffcap.recover.photometric.pipeline import run_photometric
 
     cfg, _ = load_eval_preset("photometric_sphere", ["merge.size=64"])
     return run_photometric(cap, tmp_path / "out", cfg)

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from diffcap.recover import flow, sweeps as sw, synthetic as sy
+from diffcap.recover.photometric import flow
+from diffcap.validation import sweeps as sw
+from diffcap.validation import synthetic as sy
 
 
 def test_subframe_flow_interpolation():
@@ -48,7 +50,7 @@ def test_flow_at_reduced_scale_recovers_a_smooth_displacement():
     import cv2
 
     from diffcap.core.errors import ConfigError
-    from diffcap.recover import flow as flw
+    from diffcap.recover.photometric import flow as flw
 
     rng = np.random.default_rng(0)
     H, W = 288, 512

@@ -5,7 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from diffcap.performer.raster import dilate
-from diffcap.recover import normals as nrm, synthetic as sy, tangent as tan, uvmerge as um
+from diffcap.recover.photometric import normals as nrm
+from diffcap.validation import synthetic as sy
+from diffcap.recover.photometric import tangent as tan
+from diffcap.recover.photometric import uvmerge as um
 
 
 def test_bake_unbake_roundtrip():

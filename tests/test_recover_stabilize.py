@@ -15,14 +15,14 @@ import pytest
 import torch
 
 from diffcap.core.errors import InputError
-from diffcap.recover import stabilize as S
+from diffcap.recover.stabilize import model as S
 
 SIZE, FRAMES, DRIFT = 64, 6, 2.0
 RATIO_GOAL = 3.0
 
 
 def _sequence(size=SIZE, frames=FRAMES, drift=DRIFT, seed=0):
-    from diffcap.recover.mvrender import procedural_albedo
+    from diffcap.testing.mvrender import procedural_albedo
 
     N = cv2.resize(procedural_albedo(2 * size, 5), (size, size), interpolation=cv2.INTER_AREA)
     yy, xx = np.mgrid[0:size, 0:size] / size
@@ -174,9 +174,9 @@ def test_stabilize_cli(tmp_path):
 
 @pytest.mark.parametrize("preset", ["stabilize_default", "stabilize_tiny", "geometry_default", "geometry_tiny"])
 def test_presets_load(preset):
-    from diffcap.recover.geometry_cli import load_run_preset
-    from diffcap.recover.geometry_run import GeometryRunConfig
-    from diffcap.recover.stabilize_run import StabilizeRunConfig
+    from diffcap.recover.cli_geometry import load_run_preset
+    from diffcap.recover.geometry.run import GeometryRunConfig
+    from diffcap.recover.stabilize.run import StabilizeRunConfig
 
     cls = StabilizeRunConfig if preset.startswith("stabilize") else GeometryRunConfig
     cfg = load_run_preset(cls, preset)

@@ -49,7 +49,7 @@ class RecoveredBuildConfig:
     roughness: float = 0.35
     """Constant GGX roughness of the neutral textures (not recovered)."""
     mask_level: float = 0.03
-    """Foreground threshold of the machine-vision images (see recover.geometry_run.foreground_mask)."""
+    """Foreground threshold of the machine-vision images (see recover.geometry.run.foreground_mask)."""
 
 
 def crop_image(img: np.ndarray, cam, crop: Camera) -> np.ndarray:
@@ -80,8 +80,8 @@ def build_from_recovered(geometry_dir, stabilized_dir, capture_dir, out, cfg: Re
                          frames=None) -> Path:
     """Write a ``source="recovered"`` training set; returns index.json's path."""
     from ..performer.facemodel import load_face_model
-    from ..recover.geometry_run import foreground_mask
-    from ..recover.photometric import CaptureFolder
+    from ..recover.geometry.run import foreground_mask
+    from ..recover.photometric.pipeline import CaptureFolder
     from . import crops as crops_mod
 
     gdir, sdir = Path(geometry_dir), Path(stabilized_dir)
@@ -110,8 +110,8 @@ def build_from_recovered(geometry_dir, stabilized_dir, capture_dir, out, cfg: Re
         model = load_face_model(run.model_path)
     except (InputError, KeyError, OSError):
         model = load_face_model(None)
-    from ..recover.geometry import uv_box
-    from ..recover.pose import model_vertex_sets
+    from ..recover.geometry.pipeline import uv_box
+    from ..recover.geometry.pose import model_vertex_sets
 
     lm = model_vertex_sets(model).get("landmarks")
     if lm is None or (lm < 0).any():

@@ -1,4 +1,9 @@
-"""Capture math: photometric recovery of PBR maps from polarized spherical-gradient subframes
-(separation, normals, albedo, optional flow alignment, UV merge across the high-speed views,
-tangent-space bake) and its validation against rendered truth; geometry recovery and texture
-stabilization live beside it (``geometry_cli``)."""
+"""Stage 4, the capture math of Sec. 4: from what the cameras recorded to per-frame assets.
+
+- :mod:`.photometric`: polarized spherical-gradient subframes -> PBR maps (separation, normals,
+  albedo/specular, optional flow alignment, UV merge across the high-speed views, tangent bake).
+- :mod:`.geometry`: machine-vision views -> MVS point clouds -> template fit -> head pose -> geometry maps.
+- :mod:`.stabilize`: the texture-stabilization U-Net Phi over a recovered sequence.
+
+Validation against rendered truth is not here: it lives in :mod:`diffcap.validation`.
+"""

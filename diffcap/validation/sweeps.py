@@ -21,9 +21,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import synthetic as sy
-from .core import Context, RecoveryConfig
-from .normals import angle_deg
-from .photometric import recover_image
+from ..recover.photometric.samples import Context, RecoveryConfig
+from ..recover.photometric.normals import angle_deg
+from ..recover.photometric.pipeline import recover_image
 
 SYNTH_RECOVERY = RecoveryConfig(led_model="point", led_transmission=1.0, diffuse_fresnel=False)
 """recovery settings matching ``synthetic``'s renders (point LEDs, no LED polarizer loss, Lambertian diffuse)"""
@@ -154,8 +154,8 @@ def motion_errors(dome, camera, rendered: dict, mat: sy.Material, method: str) -
     """Image-space errors of a moving render after alignment ``method``."""
     import cv2
 
-    from .flow import align_subframes
-    from .views import pattern_stacks
+    from ..recover.photometric.flow import align_subframes
+    from ..recover.photometric.views import pattern_stacks
 
     imgs = align_subframes(rendered["images"], dome, method)
     cross, par = pattern_stacks(imgs, dome)

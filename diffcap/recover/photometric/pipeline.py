@@ -27,13 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core import exr
-from ..core.errors import ConfigError, InputError
-from ..core.preview import auto_exposure, colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
-from ..stage.cameras import read_calibration
-from ..stage.schedule import subframes
+from ...core import exr
+from ...core.errors import ConfigError, InputError
+from ...core.preview import auto_exposure, colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
+from ...stage.cameras import read_calibration
+from ...stage.schedule import subframes
 from . import flow as flw
-from .core import Context, RecoveryConfig, analyzer_axes, recover_samples
+from .samples import Context, RecoveryConfig, analyzer_axes, recover_samples
 from .uvmerge import MergeConfig, UVMaps, depth_view, merge_uv, texel_layout, use_fused
 from .views import ViewCapture, check_view, pattern_stacks
 
@@ -43,7 +43,7 @@ class FlowConfig:
     """Subframe alignment (``[flow]`` table)."""
 
     method: str = "none"
-    """'none', 'dis', 'deepflow' or 'tvl1' (diffcap.recover.flow)"""
+    """'none', 'dis', 'deepflow' or 'tvl1' (diffcap.recover.photometric.flow)"""
     scale: float = 1.0
     """flow computed on the tracking images resized by this factor, then upsampled (0.25 at 4K)"""
 
@@ -75,10 +75,10 @@ class CaptureFolder:
     """Read access to a capture folder (layout in the module docstring)."""
 
     def __init__(self, root: str | os.PathLike):
-        from ..stage.config import DomeConfig
-        from ..stage.dome import Dome
-        from ..stage.schedule import validate_schedule
-        from ..core.config import from_dict, load_toml
+        from ...stage.config import DomeConfig
+        from ...stage.dome import Dome
+        from ...stage.schedule import validate_schedule
+        from ...core.config import from_dict, load_toml
 
         self.root = Path(root)
         if not self.root.is_dir():
@@ -146,7 +146,7 @@ class CaptureFolder:
         return out
 
     def performer(self):
-        from ..performer.run import PerformerRun
+        from ...performer.run import PerformerRun
 
         p = self.root / "performer.json"
         try:
@@ -224,7 +224,7 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
     into its (pattern, group) slot: memory stays at the two stacks plus a few subframes (two are
     read ahead on threads; the sums run in a fixed order, so the result does not depend on timing).
     """
-    from .core import PATTERNS
+    from .samples import PATTERNS
     from .views import slots_of, tracking_slots
 
     dome, rc = capture.dome, cfg.recovery
@@ -374,7 +374,7 @@ def surface_image(camera, mesh, backend: str = "auto") -> tuple[np.ndarray, np.n
     """(position float32 (H, W, 3), mask bool (H, W)) of the mesh seen through each pixel centre.
 
     Ray-plane intersection with the z-buffered triangle (depth test; Dr.Jit kernels
-    (``recover.fused.nearest_triangles``) or ``performer.raster`` by ``backend``), exact for the
+    (``recover.photometric.fused.nearest_triangles``) or ``performer.raster`` by ``backend``), exact for the
     geometry given (ground truth or recovered).
     """
     from .uvmerge import project
@@ -387,7 +387,7 @@ def surface_image(camera, mesh, backend: str = "auto") -> tuple[np.ndarray, np.n
 
         tri_img = fused.nearest_triangles(xy, z, F, H, W)
     else:
-        from ..performer.raster import rasterize
+        from ...performer.raster import rasterize
 
         tri_img = rasterize(xy[F], H, W, depth=-z[F]).tri
     mask = tri_img >= 0
@@ -432,8 +432,8 @@ def run_photometric(capture_dir, out, cfg: PhotometricConfig, frames=None, geome
     Resumable: rerun into the same ``out`` with the same config and it skips the frames already
     complete (``maps.exr`` is each frame's last file); a different config is refused.
     """
-    from ..core.config import to_dict
-    from ..core.runfolder import RunFolder, config_matches, progress
+    from ...core.config import to_dict
+    from ...core.runfolder import RunFolder, config_matches, progress
 
     cap = CaptureFolder(capture_dir)
     frames = list(frames) if frames is not None else cap.frames

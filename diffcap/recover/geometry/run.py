@@ -26,13 +26,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..core import exr
-from ..core.atomic import write_text
-from ..core.config import to_dict
-from ..core.errors import InputError
-from ..core.preview import contact_sheet, normals_to_rgb8, write_png
-from ..core.runfolder import RunFolder
-from .geometry import FrameGeometry, GeometryConfig, error_table, pose_errors, recover_sequence, select_cameras
+from ...core import exr
+from ...core.atomic import write_text
+from ...core.config import to_dict
+from ...core.errors import InputError
+from ...core.preview import contact_sheet, normals_to_rgb8, write_png
+from ...core.runfolder import RunFolder
+from .pipeline import FrameGeometry, GeometryConfig, error_table, pose_errors, recover_sequence, select_cameras
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,7 @@ def _resample(imgs: np.ndarray, masks: np.ndarray, cams) -> tuple[np.ndarray, np
 
 def write_frame(out: Path, r: FrameGeometry) -> None:
     """A frame's npz, geometry map and fit record."""
-    from ..core.atomic import atomic_path
+    from ...core.atomic import atomic_path
 
     with atomic_path(out / f"f{r.frame:04d}.npz") as tmp:
         with open(tmp, "wb") as fh:
@@ -111,7 +111,7 @@ def error_curve_png(path: Path, rows: list[dict]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..core.atomic import atomic_path
+    from ...core.atomic import atomic_path
 
     fr = [r["frame"] for r in rows]
     fig, ax = plt.subplots(figsize=(5, 3), dpi=100)
@@ -129,8 +129,8 @@ def error_curve_png(path: Path, rows: list[dict]) -> None:
 
 def run_geometry(capture_dir, out, cfg: GeometryRunConfig = GeometryRunConfig(), frames=None, preset: str = ""):
     """Recover every requested frame of a capture; returns (RunFolder, results, metrics dict)."""
-    from ..performer.facemodel import load_face_model
-    from .photometric import CaptureFolder
+    from ...performer.facemodel import load_face_model
+    from ..photometric.pipeline import CaptureFolder
 
     cap = CaptureFolder(capture_dir)
     frames = list(frames) if frames is not None else list(cap.frames)

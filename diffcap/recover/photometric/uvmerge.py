@@ -9,14 +9,14 @@ and dp/du come from the frame's geometry (ground truth or recovered). Each view 
 3. weights the texel by the view angle, ``max(0, n_s . v) ** view_power``, and by the distance
    to the nearest silhouette or depth discontinuity in the z-buffer, ``smoothstep(d / edge_px)``;
 4. samples the 7 cross and 7 parallel pattern images bilinearly at the projection and runs
-   :func:`diffcap.recover.core.recover_samples` with the texel's exact p and view direction.
+   :func:`diffcap.recover.photometric.samples.recover_samples` with the texel's exact p and view direction.
 
 The views' estimates are blended with those weights (normals: weighted vector sum, then
 normalized; specular normals additionally by their confidence). Texels are processed in tiles
 (``tile_texels``), so memory is bounded by the accumulators (22 floats per texel) plus one tile.
 
 That is the numpy reference path (``backend = "numpy"``). By default (``"auto"``) the same math
-runs as compiled Dr.Jit kernels, :mod:`diffcap.recover.fused`, about 4x faster at 4096^2
+runs as compiled Dr.Jit kernels, :mod:`diffcap.recover.photometric.fused`, about 4x faster at 4096^2
 (benchmarks/bench_recover.py); the z-buffers of :func:`depth_view` follow the same switch.
 """
 from __future__ import annotations
@@ -28,11 +28,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..core.structures import Mesh
-from ..performer.geomap import uv_raster
-from ..performer.raster import rasterize
+from ...core.structures import Mesh
+from ...performer.geomap import uv_raster
+from ...performer.raster import rasterize
 from . import tangent as tan
-from .core import Context, analyzer_axes, recover_samples
+from .samples import Context, analyzer_axes, recover_samples
 from .normals import normalize
 
 
@@ -63,7 +63,7 @@ class MergeConfig:
     dilate_px: int = 2
     """texels the merged maps are grown past the charts' borders"""
     backend: str = "auto"
-    """'drjit' (compiled Dr.Jit LLVM kernels, :mod:`diffcap.recover.fused`), 'numpy' (the tiled reference
+    """'drjit' (compiled Dr.Jit LLVM kernels, :mod:`diffcap.recover.photometric.fused`), 'numpy' (the tiled reference
     path), or 'auto' (drjit where its LLVM backend runs)"""
 
     def __post_init__(self):
@@ -137,7 +137,7 @@ def _check_backend(backend: str) -> None:
 
 
 def use_fused(backend: str) -> bool:
-    """Whether the compiled Dr.Jit path (:mod:`diffcap.recover.fused`) runs for a ``MergeConfig.backend``."""
+    """Whether the compiled Dr.Jit path (:mod:`diffcap.recover.photometric.fused`) runs for a ``MergeConfig.backend``."""
     _check_backend(backend)
     if backend == "numpy":
         return False

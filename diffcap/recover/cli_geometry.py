@@ -1,6 +1,6 @@
 """``diffcap recover geometry CAPTURE --out DIR`` and ``diffcap recover stabilize RECOVERED --out DIR``.
 
-Registered by :mod:`diffcap.recover.cli` (shared with the photometric commands).
+Registered by :mod:`diffcap.recover.cli` beside the photometric command.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ def load_run_preset(cls, preset: str, overrides=()):
 
 
 def _geometry(args) -> int:
-    from .geometry_run import GeometryRunConfig, run_geometry
+    from .geometry.run import GeometryRunConfig, run_geometry
 
     cfg = load_run_preset(GeometryRunConfig, args.preset, args.set)
     t0 = time.perf_counter()
@@ -36,7 +36,7 @@ def _geometry(args) -> int:
 
 
 def _stabilize(args) -> int:
-    from .stabilize_run import StabilizeRunConfig, run_stabilize
+    from .stabilize.run import StabilizeRunConfig, run_stabilize
 
     cfg = load_run_preset(StabilizeRunConfig, args.preset, args.set)
     t0 = time.perf_counter()

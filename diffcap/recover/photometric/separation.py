@@ -13,7 +13,7 @@ in the cross image::
 the specular radiance (same units as the images). Solving the 2x2 system per pixel gives both.
 The weak polarization of the diffuse light (Fresnel transmission out of the surface) makes
 ``parallel - cross`` over-estimate S by a few percent at grazing light (MITSUBA_NOTES §1 table);
-:mod:`diffcap.recover.validate` measures that leakage against pure-diffuse/specular renders.
+:mod:`diffcap.validation.validate` measures that leakage against pure-diffuse/specular renders.
 """
 from __future__ import annotations
 

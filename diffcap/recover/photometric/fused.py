@@ -1,16 +1,16 @@
 """The photometric recovery as compiled Dr.Jit kernels (LLVM backend): the numpy path's math, fused.
 
 Three entry points, each chosen by ``MergeConfig.backend`` ('auto' / 'drjit'): :func:`merge` for
-:func:`diffcap.recover.uvmerge.merge_uv`, :func:`recover_image` for the per-camera
-:func:`diffcap.recover.photometric.recover_image`, and :func:`zbuffer` / :func:`nearest_triangles`
+:func:`diffcap.recover.photometric.uvmerge.merge_uv`, :func:`recover_image` for the per-camera
+:func:`diffcap.recover.photometric.pipeline.recover_image`, and :func:`zbuffer` / :func:`nearest_triangles`
 for the z-buffers of ``uvmerge.depth_view`` and ``photometric.surface_image``. The merge, per frame:
 
 1. one kernel interpolates every covered texel's position, shading normal and dp/du;
 2. per view, one kernel projects every texel, tests it against the view's z-buffer and computes
-   its weight (:func:`diffcap.recover.uvmerge.visibility_weights`); the texels with weight > 0
+   its weight (:func:`diffcap.recover.photometric.uvmerge.visibility_weights`); the texels with weight > 0
    are compacted (``dr.compress``);
 3. per view, one kernel over those texels samples the 7 cross and 7 parallel pattern images
-   bilinearly and runs the whole of :func:`diffcap.recover.core.recover_samples` (separation,
+   bilinearly and runs the whole of :func:`diffcap.recover.photometric.samples.recover_samples` (separation,
    per-channel diffuse normals with the near-field iterations, group ratio, specular normals,
    exit Fresnel through the analyzer, albedo, confidence, specular intensity), then adds the
    weighted estimates to the frame's (M, 22) accumulator;
@@ -32,10 +32,10 @@ import os
 
 import numpy as np
 
-from ..core.structures import Mesh
+from ...core.structures import Mesh
 from . import albedo as alb
 from . import tangent as tan
-from .core import PATTERNS, Context
+from .samples import PATTERNS, Context
 
 _MAX_INDEX = (1 << 32) - 1
 
@@ -43,7 +43,7 @@ _MAX_INDEX = (1 << 32) - 1
 def available() -> bool:
     """True when Dr.Jit's LLVM backend can run here: a libLLVM >= 16 is found (LLVM 14/15 abort
     the process in the first kernel, so they count as absent) and Dr.Jit loads it."""
-    from ..core import mitsuba_env
+    from ...core import mitsuba_env
 
     try:
         info = mitsuba_env.check_llvm()
@@ -60,7 +60,7 @@ def available() -> bool:
 
 def require() -> None:
     """Raise :class:`~diffcap.core.errors.EnvironmentProblem` (with the fix) unless :func:`available`."""
-    from ..core import mitsuba_env
+    from ...core import mitsuba_env
 
     mitsuba_env.check_llvm()  # names the fix when no libLLVM >= 16 is found
     if not available():
@@ -84,7 +84,7 @@ def _f32(a) -> np.ndarray:
 
 
 def _nz(dr, v, eps: float = 1e-12):
-    """v / max(|v|, eps) (zero vectors stay zero), as :func:`diffcap.recover.normals.normalize`."""
+    """v / max(|v|, eps) (zero vectors stay zero), as :func:`diffcap.recover.photometric.normals.normalize`."""
     return v / dr.maximum(dr.norm(v), eps)
 
 
@@ -188,7 +188,7 @@ class _Camera:
         return self.fx * a + self.cx, self.fy * b + self.cy, Z
 
     def analyzer(self, dr, llvm, v):
-        """World analyzer axes for view directions v (:func:`diffcap.recover.core.analyzer_axes`)."""
+        """World analyzer axes for view directions v (:func:`diffcap.recover.photometric.samples.analyzer_axes`)."""
         d = -v
         xs = _nz(dr, dr.cross(d, self.up))
         ys = dr.cross(-d, xs)
@@ -238,7 +238,7 @@ class _Recovery:
         return _nz(dr, llvm.Array3f(*self.inverse.lookup(dr, llvm, g_dir)))
 
     def diffuse_normal(self, dr, llvm, g_m, p):
-        """(n, T) of one colour channel: :func:`diffcap.recover.normals.diffuse_normals` for one lane."""
+        """(n, T) of one colour channel: :func:`diffcap.recover.photometric.normals.diffuse_normals` for one lane."""
         it = self.cfg.iterations
         target = _nz(dr, g_m)
         n = self.initial(dr, llvm, target) if it > 0 else target
@@ -261,7 +261,7 @@ class _Recovery:
         return n, T
 
     def recover(self, dr, llvm, cross, par, v, p, analyzer):
-        """Per-lane :func:`diffcap.recover.core.recover_samples`; cross/par: lists of 7 Array3f."""
+        """Per-lane :func:`diffcap.recover.photometric.samples.recover_samples`; cross/par: lists of 7 Array3f."""
         cfg = self.cfg
         sep = cfg.separation
         ks = 1.0 / (sep.t_spec_parallel - sep.t_spec_cross)
@@ -320,7 +320,7 @@ class _Recovery:
 
 def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.ndarray, mask: np.ndarray,
                   ctx: Context) -> dict[str, np.ndarray]:
-    """:func:`diffcap.recover.photometric.recover_image` as Dr.Jit kernels (same arguments and result).
+    """:func:`diffcap.recover.photometric.pipeline.recover_image` as Dr.Jit kernels (same arguments and result).
 
     One kernel recovers the masked pixels (compacted) into per-component arrays; one more per map
     width writes the (H, W[, C]) maps densely, zero outside the mask.
@@ -402,7 +402,7 @@ def nearest_triangles(xy: np.ndarray, z: np.ndarray, faces: np.ndarray, h: int, 
 
 
 def _depth_and_triangle(xy, z, faces, h: int, w: int, triangles: bool):
-    from ..performer.raster import _candidates
+    from ...performer.raster import _candidates
 
     dr, llvm = _jit()
     tri_xy = np.asarray(xy, np.float64)[faces]
@@ -457,7 +457,7 @@ def _depth_and_triangle(xy, z, faces, h: int, w: int, triangles: bool):
 
 
 def merge(views, mesh: Mesh, layout, ctx: Context, cfg, depth_views=None, progress=None, timings=None):
-    """:func:`diffcap.recover.uvmerge.merge_uv` on Dr.Jit's LLVM backend (same arguments and result).
+    """:func:`diffcap.recover.photometric.uvmerge.merge_uv` on Dr.Jit's LLVM backend (same arguments and result).
 
     ``timings``: optional dict that receives the seconds of each step (for benchmarks).
     """
@@ -614,7 +614,7 @@ class _Clock:
 
 
 def _weights(dr, llvm, c: _Camera, dv, P, N, cfg):
-    """Per-texel weight of one view (0 where not visible): :func:`diffcap.recover.uvmerge.visibility_weights`."""
+    """Per-texel weight of one view (0 where not visible): :func:`diffcap.recover.photometric.uvmerge.visibility_weights`."""
     h, w = dv.z.shape
     zbuf = llvm.Float(_f32(dv.z))
     edge = llvm.Float(_f32(dv.edge_dist))

@@ -27,8 +27,8 @@ import numpy as np
 
 from ..core.atomic import write_text
 from ..core.preview import colormap8, contact_sheet, write_png
-from .normals import angle_deg
-from .photometric import CaptureFolder, PhotometricConfig, read_uv_maps
+from ..recover.photometric.normals import angle_deg
+from ..recover.photometric.pipeline import CaptureFolder, PhotometricConfig, read_uv_maps
 from .sweeps import SweepConfig, _stats, image_errors
 
 
@@ -201,7 +201,7 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
              run_sweeps: bool = True) -> dict:
     """Compute metrics and write ``metrics.json``, ``report.md`` and ``figures/``; returns the metrics."""
     from ..core.runfolder import progress
-    from .uvmerge import texel_layout
+    from ..recover.photometric.uvmerge import texel_layout
 
     cap = CaptureFolder(capture_dir)
     rec = Path(recovered_dir)

@@ -24,12 +24,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..core import exr
-from ..core.atomic import write_text
-from ..core.errors import InputError
-from ..core.preview import colormap8, contact_sheet, linear_to_srgb8, write_png
-from ..core.runfolder import RunFolder, progress
-from . import stabilize as S
+from ...core import exr
+from ...core.atomic import write_text
+from ...core.errors import InputError
+from ...core.preview import colormap8, contact_sheet, linear_to_srgb8, write_png
+from ...core.runfolder import RunFolder, progress
+from . import model as S
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ Sequence order: the neutral frame first (identity coefficients solved with the e
 weights held at zero, the definition of the neutral frame), then every other frame with that
 identity fixed, starting from the previous frame's pose and weights (temporal tracking). The
 head pose of a frame is the Kabsch motion of the rigid vertices from the neutral frame's fit
-(:mod:`diffcap.recover.pose`); the geometry map stores the pose-free surface (the performer's
+(:mod:`diffcap.recover.geometry.pose`); the geometry map stores the pose-free surface (the performer's
 convention: head-local positions, metres) over the face tile of the UV atlas.
 
 Validation (:func:`vertex_error`): per-vertex distance to the ground-truth mesh in the same
@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.errors import InputError
-from ..core.runfolder import progress
-from ..core.structures import Mesh
+from ...core.errors import InputError
+from ...core.runfolder import progress
+from ...core.structures import Mesh
 from . import fit as fit_mod
 from . import mvs as mvs_mod
 from . import pose as pose_mod
@@ -62,7 +62,7 @@ class FrameGeometry:
         pose_free: float32 (N, 3) the surface in the neutral frame's head frame.
         geometry: float32 (S, S, 3) geometry map of the pose-free surface, metres.
         geometry_mask: bool (S, S) texels a triangle covers.
-        fit: the :class:`~diffcap.recover.fit.FitResult`; points: fused cloud size.
+        fit: the :class:`~diffcap.recover.geometry.fit.FitResult`; points: fused cloud size.
     """
 
     frame: int
@@ -78,7 +78,7 @@ class FrameGeometry:
 
 def uv_box(model, region: str) -> tuple[float, float, float, float]:
     """UV box of the geometry map for a model and region (``face`` needs the ICT atlas)."""
-    from ..performer.facemodel import FACE_UV_BOX
+    from ...performer.facemodel import FACE_UV_BOX
 
     if region not in ("face", "atlas"):
         raise InputError(f"geomap_region must be 'face' or 'atlas', got {region!r}")
@@ -114,7 +114,7 @@ def select_cameras(cameras, names: list[str], scale: float):
 def frame_geometry(frame: int, cloud: mvs_mod.PointCloud, model, template: Mesh, result: fit_mod.FitResult,
                    neutral_positions: np.ndarray, rigid: np.ndarray, cfg: GeometryConfig) -> FrameGeometry:
     """Pose, pose-free surface and geometry map of one fitted frame."""
-    from ..performer.geomap import geometry_map
+    from ...performer.geomap import geometry_map
 
     R, t = pose_mod.head_pose(result.positions, neutral_positions, rigid)
     free = pose_mod.pose_free(result.positions, (R, t))

@@ -16,7 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..core.errors import ConfigError
+from ...core.errors import ConfigError
 from .views import tracking_slots
 
 METHODS = ("none", "dis", "deepflow", "tvl1")
@@ -89,7 +89,7 @@ def tracking_flows(images: np.ndarray, dome, method: str = "dis", ref_slot: int 
 
 def slot_displacement(flows: dict[int, np.ndarray], dome, k: int) -> np.ndarray:
     """Displacement float32 (H, W, 2) of slot k, linear in time between the tracking slots around it."""
-    from ..stage.schedule import subframes
+    from ...stage.schedule import subframes
 
     if k in flows:
         return flows[k]

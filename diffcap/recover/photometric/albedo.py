@@ -2,7 +2,7 @@
 
 Albedo: a Lambertian point with normal n at p under the full pattern of the cross group has
 radiance ``rho/pi * E(n, p)`` with ``E = sum_l I_l max(0, n.omega_l)/d_l^2`` the irradiance of
-the dome's LEDs; :class:`~diffcap.recover.normals.DomeResponse` tabulates ``E/pi`` (with its
+the dome's LEDs; :class:`~diffcap.recover.photometric.normals.DomeResponse` tabulates ``E/pi`` (with its
 first-order change in p), so ``rho = D_full / T(n, p)``.
 
 Specular intensity: the specular radiance under the full pattern is modelled as a uniform dome
@@ -20,8 +20,8 @@ import math
 
 import numpy as np
 
-from ..stage.config import SubframeSpec
-from ..stage.schedule import led_intensities
+from ...stage.config import SubframeSpec
+from ...stage.schedule import led_intensities
 
 
 def albedo_from_full(D_full: np.ndarray, T_full: np.ndarray, eps: float = 1e-6) -> np.ndarray:

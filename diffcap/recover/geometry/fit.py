@@ -38,8 +38,8 @@ from scipy.sparse.linalg import spsolve
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from ..core.errors import InputError
-from ..core.structures import Mesh, vertex_normals
+from ...core.errors import InputError
+from ...core.structures import Mesh, vertex_normals
 from .mvs import PointCloud
 
 
@@ -176,7 +176,7 @@ def visible_counts(positions: np.ndarray, faces: np.ndarray, cameras, vertices: 
     A vertex is seen by a camera when it projects inside the image, faces it, and its depth is
     within ``tol`` of the z-buffer of the mesh (``positions`` float (N, 3), ``faces`` (F, 3)).
     """
-    from ..performer.raster import rasterize
+    from ...performer.raster import rasterize
 
     P = np.asarray(positions, np.float64)
     nrm = vertex_normals(P, faces).astype(np.float64)

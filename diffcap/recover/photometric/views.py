@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.errors import InputError
-from ..stage.schedule import subframes
-from .core import PATTERNS
+from ...core.errors import InputError
+from ...stage.schedule import subframes
+from .samples import PATTERNS
 
 
 @dataclass(frozen=True)

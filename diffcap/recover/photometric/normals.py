@@ -30,9 +30,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..stage.config import SubframeSpec
+from ...stage.config import SubframeSpec
 from .albedo import fresnel_sp
-from ..stage.schedule import led_intensities
+from ...stage.schedule import led_intensities
 
 AXES_PAIRS = (("gx", "gxc"), ("gy", "gyc"), ("gz", "gzc"))
 

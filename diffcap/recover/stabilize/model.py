@@ -42,7 +42,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as Fn
 
-from ..core.errors import InputError
+from ...core.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -228,7 +228,7 @@ def initial_flows(albedo: np.ndarray, neutral: np.ndarray, mask: np.ndarray | No
         return np.zeros((T, H, W, 2), np.float32)
     if cfg.init_flow != "dis":
         raise InputError(f"stabilize: init_flow must be 'dis' or 'none', got {cfg.init_flow!r}")
-    from ..core.preview import linear_to_srgb8
+    from ...core.preview import linear_to_srgb8
 
     lum = lambda a: np.asarray(a, np.float32) @ np.array([0.2126, 0.7152, 0.0722], np.float32)  # noqa: E731
     ln = lum(neutral)
@@ -340,7 +340,7 @@ def apply(flow: np.ndarray, albedo: np.ndarray, specular: np.ndarray | None = No
 
 def save_checkpoint(path: str | Path, net: StabilizerNet, extra: dict | None = None) -> None:
     """torch.save of the weights with the architecture args (atomic)."""
-    from ..core.atomic import atomic_path
+    from ...core.atomic import atomic_path
 
     with atomic_path(path) as tmp:
         torch.save({"format": "diffcap.stabilizer/1", "config": asdict(net.cfg), "state": net.state_dict(),

@@ -27,8 +27,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..core.errors import InputError
-from ..core.preview import linear_to_srgb8
+from ...core.errors import InputError
+from ...core.preview import linear_to_srgb8
 
 
 @dataclass(frozen=True)

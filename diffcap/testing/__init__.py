@@ -1,0 +1,1 @@
+"""Helpers that only tests and benchmarks import (test scenes and renders); never the pipeline."""
