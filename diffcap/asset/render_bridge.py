@@ -6,6 +6,11 @@ lights (the shading model of ``diffcap.dataset.crops``) as a differentiable torc
 target="drjit")``: torch tensors enter Dr.Jit zero-copy, the scene parameters are set, and the
 adjoint pass returns texture and vertex gradients to torch.
 
+:class:`PBRRenderer` renders the whole PBR stack (rho_d, rho_s, alpha, tangent-space normal) with
+the capture's skin material under any :class:`~diffcap.asset.renderer.LightSpec`: its scene is
+:func:`diffcap.asset.renderer.scene_dict`, the one evaluation renders with, so training loss and
+evaluation cannot drift apart; only the integrator differs (gradients need the AD integrators).
+
 Integrators: with ``vertex_grad=True`` ``direct_projective`` (handles visibility / silhouettes;
 MITSUBA_NOTES section 5 measured it unbiased on welded meshes with smooth normals, 0.87x on meshes
 with duplicated seam vertices), else ``prb`` (texture gradients only). The caller must have set
@@ -19,8 +24,21 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from ..capture.content import SceneContent, ShapeSpec
+from ..capture.materials import SurfaceMaterial
+from ..core.structures import vertex_normals
 from ..dataset import crops
 from ..dataset.layout import Camera, PointLight
+from . import renderer as asset_renderer
+
+
+def _set_camera(params, cam: Camera, size: tuple[int, int], spp: int) -> None:
+    if (cam.height, cam.width) != size:
+        raise ValueError(f"camera is {cam.width}x{cam.height}, renderer was built for {size[1]}x{size[0]}")
+    d = crops.sensor_dict(cam, spp)
+    params["sensor.to_world"] = d["to_world"]
+    params["sensor.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * cam.width / cam.K[0, 0])))
+    params.update()
 
 
 class MeshRenderer:
@@ -53,12 +71,7 @@ class MeshRenderer:
 
     def set_camera(self, cam: Camera) -> None:
         """Move the sensor (same image size) without rebuilding the scene."""
-        if (cam.height, cam.width) != self.size:
-            raise ValueError(f"camera is {cam.width}x{cam.height}, renderer was built for {self.size[1]}x{self.size[0]}")
-        d = crops.sensor_dict(cam, self.spp)
-        self.params["sensor.to_world"] = d["to_world"]
-        self.params["sensor.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * cam.width / cam.K[0, 0])))
-        self.params.update()
+        _set_camera(self.params, cam, self.size, self.spp)
 
     def _make_fn(self):
         import drjit as dr
@@ -84,3 +97,71 @@ class MeshRenderer:
         if camera is not None:
             self.set_camera(camera)
         return self._fn(vertices.contiguous(), albedo.contiguous(), self.spp, int(seed))
+
+
+#: ``mi.traverse`` keys of the skin shape's PBR textures (``capture.materials.bsdf_dict``: pplastic in normalmap).
+PBR_KEYS = {"albedo": "skin.bsdf.nested_bsdf.diffuse_reflectance.data",
+            "specular": "skin.bsdf.nested_bsdf.specular_reflectance.data",
+            "roughness": "skin.bsdf.nested_bsdf.alpha.data", "normal": "skin.bsdf.normalmap.data"}
+
+
+class PBRRenderer:
+    """Differentiable renderer of the asset's skin (one topology) with the full PBR stack.
+
+    Args:
+        faces: int (F, 3); uv: float32 (N, 2) OBJ convention; positions: float32 (N, 3) initial world metres.
+        maps: initial :class:`~diffcap.core.structures.PBRMaps` (fixes the texture sizes).
+        camera: a crop :class:`Camera` (fixes the image size; :meth:`render` may move it) or a stage camera.
+        light: a :class:`~diffcap.asset.renderer.LightSpec`; dome: the dome for dome/olat lights.
+        spp: samples per pixel; vertex_grad: ``direct_projective`` (vertex + texture gradients) or
+            ``prb`` with max_depth 2 (texture gradients only; direct light either way).
+    """
+
+    def __init__(self, faces: np.ndarray, uv: np.ndarray, positions: np.ndarray, maps, camera, light,
+                 dome=None, spp: int = 8, vertex_grad: bool = True):
+        import mitsuba as mi
+
+        self.mi, self.spp = mi, spp
+        self.size = (camera.height, camera.width)
+        integ = ({"type": "direct_projective", "hide_emitters": True} if vertex_grad
+                 else {"type": "prb", "max_depth": 2, "hide_emitters": True})
+        P = np.asarray(positions, np.float32)
+        F = np.asarray(faces, np.int32)
+        mat = SurfaceMaterial(albedo=maps.albedo, specular=maps.specular, roughness=np.maximum(maps.roughness, 1e-3),
+                              normal=maps.normal)
+        content = SceneContent((ShapeSpec("skin", mat, P, F, np.asarray(uv, np.float32), vertex_normals(P, F)),))
+        d = asset_renderer.scene_dict(content, camera, light, dome=dome, spp=spp, integrator=integ)
+        self.scene = mi.load_dict(d, optimize=False)
+        self.params = mi.traverse(self.scene)
+        self.n_vertices = len(P)
+        self._fn = self._make_fn()
+
+    def _make_fn(self):
+        import drjit as dr
+
+        mi, params, scene = self.mi, self.params, self.scene
+
+        @dr.wrap(source="torch", target="drjit")
+        def render(vertices, albedo, specular, roughness, normal_rgb, spp, seed):
+            params["skin.vertex_positions"] = vertices.array
+            for k, v in (("albedo", albedo), ("specular", specular), ("roughness", roughness), ("normal", normal_rgb)):
+                params[PBR_KEYS[k]] = v
+            params.update()
+            return mi.render(scene, params, spp=spp, seed=seed, seed_grad=seed + 7919)
+
+        return render
+
+    def render(self, vertices: torch.Tensor, albedo: torch.Tensor, specular: torch.Tensor, roughness: torch.Tensor,
+               normal: torch.Tensor, camera: Camera | None = None, seed: int = 1) -> torch.Tensor:
+        """vertices float32 (N, 3) world metres; albedo (H, W, 3) linear RGB; specular, roughness (H, W);
+        normal (H, W, 3) tangent-space in [-1, 1] (renormalised here) -> image float32 (h, w, 3) linear
+        radiance. Differentiable in every input (vertices need ``vertex_grad=True``)."""
+        if vertices.shape != (self.n_vertices, 3):
+            raise ValueError(f"vertices must be ({self.n_vertices}, 3), got {tuple(vertices.shape)}")
+        if camera is not None:
+            _set_camera(self.params, camera, self.size, self.spp)
+        n = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+        img = self._fn(vertices.contiguous(), albedo.contiguous(), specular[..., None].contiguous(),
+                       roughness.clamp_min(1e-3)[..., None].contiguous(), ((n + 1) * 0.5).contiguous(),
+                       self.spp, int(seed))
+        return img[..., :3]

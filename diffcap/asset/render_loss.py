@@ -15,6 +15,7 @@ import torch.nn.functional as F
 from ..core.errors import InputError
 from ..dataset import crops
 from ..dataset.layout import Camera
+from .renderer import faces_in_box
 
 
 def uv_to_grid(uv: np.ndarray, box) -> torch.Tensor:
@@ -28,21 +29,6 @@ def uv_to_grid(uv: np.ndarray, box) -> torch.Tensor:
 def sample_vertices(gmap: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
     """Geometry map (3, G, G) sampled bilinearly at ``grid`` (1, 1, N, 2) -> (N, 3)."""
     return F.grid_sample(gmap[None], grid, mode="bilinear", padding_mode="border", align_corners=False)[0, :, 0].T
-
-
-def faces_in_box(mesh, box) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The part of ``mesh`` the geometry map covers: split at UV seams, faces whose three corners
-    lie in ``box`` = (u0, v0, u1, v1), vertices re-indexed. Returns (positions (M, 3), faces (F', 3), uv (M, 2))."""
-    P, Fc, UV, _, _ = mesh.render_arrays()
-    u0, v0, u1, v1 = box
-    inside = (UV[:, 0] >= u0) & (UV[:, 0] <= u1) & (UV[:, 1] >= v0) & (UV[:, 1] <= v1)
-    keep = inside[Fc].all(1)
-    if not keep.any():
-        raise InputError(f"no mesh face lies inside the geometry map's UV box {tuple(box)}")
-    used = np.unique(Fc[keep])
-    remap = np.full(len(P), -1, np.int64)
-    remap[used] = np.arange(len(used))
-    return P[used], remap[Fc[keep]].astype(np.int32), UV[used]
 
 
 def scale_camera(cam: Camera, size: int) -> Camera:
