@@ -24,6 +24,10 @@ with the same model as Mitsuba's ``pplastic`` in a polarized variant (diffcap.ca
   ``flip_invalid_normals`` and its terminator shadowing term 2 / (1 + sqrt(1 + a^2 tan^2 theta_l)),
   a^2 = min(tan^2(tilt) / 8, 1) (Conty Estevez et al. 2019), both on by default in Mitsuba.
 
+Fresnel amplitudes come from Mitsuba's ``fresnel_polarized``, the GGX D and Smith G from its
+``MicrofacetDistribution`` (in the shading frame); tests/test_core_optics.py checks them against the
+numpy reference, diffcap.core.optics, that recovery uses.
+
 Direct light only (one bounce, no inter-reflection, no subsurface transport). Output images
 are linear radiance, W/(sr m^2), per RGB channel, for white LEDs.
 """
@@ -87,28 +91,10 @@ def _eval(mi, tex, si, active, channels):
     return mi.Color3f(tex.eval(si, active))
 
 
-def _fresnel(dr, cos_i, eta):
-    """Fresnel amplitudes (r_s, r_p) for light in air hitting a dielectric of relative IOR eta."""
-    c = dr.clip(cos_i, 0.0, 1.0)
-    sin2_t = (1.0 - c * c) / (eta * eta)
-    cos_t = dr.safe_sqrt(1.0 - sin2_t)
-    r_s = (c - eta * cos_t) / (c + eta * cos_t)
-    r_p = (eta * c - cos_t) / (eta * c + cos_t)
-    return r_s, r_p
-
-
-def _smith_g1(dr, cos_w, w_dot_h, alpha):
-    c2 = dr.maximum(cos_w * cos_w, 1e-12)
-    tan2 = dr.maximum(1.0 - c2, 0.0) / c2
-    g = 2.0 / (1.0 + dr.sqrt(1.0 + alpha * alpha * tan2))
-    return dr.select(w_dot_h * cos_w > 0.0, g, 0.0)
-
-
-def _ggx_d(dr, cos_h, alpha):
-    a2 = alpha * alpha
-    c2 = cos_h * cos_h
-    den = c2 * (a2 - 1.0) + 1.0
-    return dr.select(cos_h > 1e-10, a2 / (math.pi * den * den), 0.0)
+def _fresnel(mi, dr, cos_i, eta):
+    """Fresnel amplitudes (r_s, r_p) for light in air hitting a dielectric of relative IOR eta (Mitsuba's)."""
+    a_s, a_p = mi.fresnel_polarized(dr.clip(cos_i, 0.0, 1.0), eta)[:2]
+    return dr.real(a_s), dr.real(a_p)
 
 
 class FastRenderer:
@@ -293,9 +279,12 @@ class FastRenderer:
         sh_a2 = dr.select(has_nmap, dr.minimum(0.125 * dr.maximum(1.0 - nz2, 0.0) / nz2, 1.0), 0.0)
         cos_v = dr.dot(nrm, v)
         front = valid & (cos_v > 0.0)
+        frame = mi.Frame3f(nrm)
+        v_sh = frame.to_local(v)
+        ggx = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, alpha, False)
 
         # ---- analyzer and the diffuse exit factor (LED-independent)
-        rs_o, rp_o = _fresnel(dr, cos_v, eta)
+        rs_o, rp_o = _fresnel(mi, dr, cos_v, eta)
         Ts_o, Tp_o = 1.0 - rs_o * rs_o, 1.0 - rp_o * rp_o
         if theta is None:
             a_hat = None
@@ -328,7 +317,7 @@ class FastRenderer:
             E = 0.5 * cos_led / dist2 * (2.0 / (1.0 + dr.sqrt(1.0 + sh_a2 * dr.maximum(1.0 - cz2, 0.0) / cz2)))
             ep = dr.normalize(e - l * dr.dot(e, l))   # field of the LED after its polarizer, perpendicular to the ray
             # diffuse: polarized transmission in
-            rs_i, rp_i = _fresnel(dr, cos_l, eta)
+            rs_i, rp_i = _fresnel(mi, dr, cos_l, eta)
             Ts_i, Tp_i = 1.0 - rs_i * rs_i, 1.0 - rp_i * rp_i
             sd = dr.cross(nrm, l)
             sd2 = dr.squared_norm(sd)
@@ -338,9 +327,9 @@ class FastRenderer:
             h = dr.normalize(l + v)
             cos_h = dr.dot(nrm, h)
             hl = dr.dot(h, l)
-            G = _smith_g1(dr, cos_v, dr.dot(v, h), alpha) * _smith_g1(dr, cos_l, hl, alpha)
-            val = _ggx_d(dr, cos_h, alpha) * G / (4.0 * cos_v)
-            r_s, r_p = _fresnel(dr, hl, eta)
+            h_loc = frame.to_local(h)
+            val = ggx.eval(h_loc) * ggx.G(v_sh, frame.to_local(l), h_loc) / (4.0 * cos_v)
+            r_s, r_p = _fresnel(mi, dr, hl, eta)
             s = dr.cross(l, v)
             s = dr.select(dr.squared_norm(s) > 1e-12, s, dr.cross(l, ep))
             s = dr.normalize(s)

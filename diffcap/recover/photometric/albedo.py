@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from ...core.optics import specular_brdf_cos
 from ...stage.config import SubframeSpec
 from ...stage.schedule import led_intensities
 
@@ -27,48 +28,6 @@ from ...stage.schedule import led_intensities
 def albedo_from_full(D_full: np.ndarray, T_full: np.ndarray, eps: float = 1e-6) -> np.ndarray:
     """rho (M, C) = D_full (M, C) / T (M, C): diffuse radiance over the predicted radiance for rho = 1."""
     return (D_full / np.maximum(T_full, eps)).astype(np.float32)
-
-
-def fresnel_sp(cos_i: np.ndarray, eta: float) -> tuple[np.ndarray, np.ndarray]:
-    """(R_s, R_p) Fresnel reflectances of a dielectric (outside index 1, inside ``eta`` > 1)."""
-    c = np.clip(cos_i, 0.0, 1.0)
-    ct = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
-    rs = (c - eta * ct) / np.maximum(c + eta * ct, 1e-12)
-    rp = (eta * c - ct) / np.maximum(eta * c + ct, 1e-12)
-    return rs * rs, rp * rp
-
-
-def fresnel_dielectric(cos_i: np.ndarray, eta: float) -> np.ndarray:
-    """Unpolarized Fresnel reflectance of a dielectric interface (outside index 1, inside ``eta``)."""
-    Rs, Rp = fresnel_sp(cos_i, eta)
-    return 0.5 * (Rs + Rp)
-
-
-def ggx_d(cos_h: np.ndarray, alpha: float) -> np.ndarray:
-    """GGX normal distribution D(h) for cos(theta_h)."""
-    c2 = cos_h * cos_h
-    a2 = alpha * alpha
-    den = c2 * (a2 - 1.0) + 1.0
-    return np.where(cos_h > 0, a2 / (math.pi * den * den), 0.0)
-
-
-def smith_g1(cos_v: np.ndarray, alpha: float) -> np.ndarray:
-    """Smith masking G1 for GGX."""
-    c2 = np.clip(cos_v * cos_v, 1e-12, 1.0)
-    tan2 = (1.0 - c2) / c2
-    return 2.0 / (1.0 + np.sqrt(1.0 + alpha * alpha * tan2))
-
-
-def specular_brdf_cos(n: np.ndarray, wi: np.ndarray, wo: np.ndarray, alpha: float, ior: float) -> np.ndarray:
-    """f_s * cos(theta_i) of the reference lobe for unit vectors (..., 3): F D G / (4 cos_o)."""
-    h = wi + wo
-    h = h / np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-12)
-    ci = np.einsum("...i,...i->...", n, wi)
-    co = np.einsum("...i,...i->...", n, wo)
-    ch = np.einsum("...i,...i->...", n, h)
-    F = fresnel_dielectric(np.einsum("...i,...i->...", wi, h), ior)
-    val = F * ggx_d(ch, alpha) * smith_g1(ci, alpha) * smith_g1(co, alpha) / (4.0 * np.maximum(co, 1e-6))
-    return np.where((ci > 0) & (co > 0), val, 0.0)
 
 
 @functools.lru_cache(maxsize=16)

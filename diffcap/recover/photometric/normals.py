@@ -30,26 +30,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ...core.optics import normalize, plane_fraction, polarized_transmission
 from ...stage.config import SubframeSpec
-from .albedo import fresnel_sp
 from ...stage.schedule import led_intensities
 
 AXES_PAIRS = (("gx", "gxc"), ("gy", "gyc"), ("gz", "gzc"))
-
-
-def normalize(v: np.ndarray, eps: float = 1e-12) -> np.ndarray:
-    """Unit vectors along the last axis (zero vectors stay zero)."""
-    v = np.asarray(v)
-    if v.ndim < 2 or v.shape[-1] != 3 or v.dtype.kind != "f":
-        n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
-        return v / np.maximum(n, eps)
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]  # the same sum, x^2 + y^2 + z^2 in order, without einsum's overhead
-    s = x * x
-    s += y * y
-    s += z * z
-    np.sqrt(s, out=s)
-    np.maximum(s, eps, out=s)
-    return v / s[..., None]
 
 
 def oct_encode(n: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -191,12 +176,6 @@ def _table_chunks(table: np.ndarray):
     return hit[1]
 
 
-def _group_leds(dome, group: str, pattern: str) -> tuple[np.ndarray, np.ndarray]:
-    I = led_intensities(dome, SubframeSpec(pattern, group))
-    sel = I > 0
-    return dome.led_pos[sel], I[sel]
-
-
 def lambert_response(dome, group: str, normals: np.ndarray, p: np.ndarray, led_model: str = "point",
                      patterns=("full", "gx", "gxc", "gy", "gyc", "gz", "gzc"),
                      fresnel_ior: float | None = None) -> dict[str, np.ndarray]:
@@ -231,12 +210,8 @@ def lambert_response(dome, group: str, normals: np.ndarray, p: np.ndarray, led_m
             l = d * inv[..., None]
             e = ax[None, c0:c0 + 64, :]
             ep = e - l * np.einsum("mlk,mlk->ml", l, e)[..., None]
-            sdir = np.cross(n[:, None, :], l)
-            q = np.einsum("mlk,mlk->ml", ep, sdir) ** 2 / np.maximum(
-                np.einsum("mlk,mlk->ml", ep, ep) * np.einsum("mlk,mlk->ml", sdir, sdir), 1e-12)
-            q = np.where(np.einsum("mlk,mlk->ml", sdir, sdir) > 1e-10, q, 0.5)
-            Rs, Rp = fresnel_sp(cos, fresnel_ior)
-            val = val * ((1.0 - Rp) + (Rp - Rs) * q)
+            q = plane_fraction(ep, np.cross(n[:, None, :], l), min_s2=1e-10)
+            val = val * polarized_transmission(cos, q, fresnel_ior)
         if led_model == "disk":
             val = val * np.maximum(-np.einsum("mlk,lk->ml", d, ln[c0:c0 + 64]) * inv, 0.0)
         acc += (val @ Wp[c0:c0 + 64]).astype(np.float64)

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ...core import optics
+from ...core.optics import exit_transmission
 from . import albedo as alb
 from . import normals as nrm
 from .separation import SeparationConfig, separate
@@ -120,35 +122,11 @@ def _smoothstep(x, a, b):
 
 
 def analyzer_axes(camera, v: np.ndarray) -> np.ndarray | None:
-    """World-space analyzer transmission axes (M, 3) of ``camera`` for rays toward view directions v (M, 3).
-
-    The Stokes frame of docs/NOTATION.md / Mitsuba's ``stokes``: x = d x up (image +x for a
-    centred ray), y = (-d) x x (image up), axis = cos(theta) x + sin(theta) y. None if the camera
-    has no polarizer.
-    """
+    """World-space analyzer axes (M, 3) of ``camera`` for rays toward view directions v (M, 3)
+    (:func:`diffcap.core.optics.analyzer_axes`); None if the camera has no polarizer."""
     if camera.polarizer_deg is None:
         return None
-    d = -np.asarray(v, np.float32)
-    up = -camera.R[1].astype(np.float32)  # world direction of image -y (up)
-    xs = nrm.normalize(np.cross(d, up[None, :]))
-    ys = np.cross(-d, xs)
-    th = np.radians(camera.polarizer_deg)
-    return (xs * np.float32(np.cos(th)) + ys * np.float32(np.sin(th))).astype(np.float32)
-
-
-def exit_transmission(n: np.ndarray, v: np.ndarray, ior: float, analyzer: np.ndarray | None) -> np.ndarray:
-    """Fresnel transmission out of the surface toward v (M,) seen through the analyzer, relative to t_depol.
-
-    Unpolarized: 1 - F. With an analyzer of axis a: T_p + (T_s - T_p) q, q = (a.s)^2 / |s|^2, s = n x v.
-    """
-    cos = np.einsum("mi,mi->m", n, v)
-    Rs, Rp = alb.fresnel_sp(cos, ior)
-    if analyzer is None:
-        return (1.0 - 0.5 * (Rs + Rp)).astype(np.float32)
-    so = np.cross(n, v)
-    s2 = np.einsum("mi,mi->m", so, so)
-    q = np.where(s2 > 1e-12, np.einsum("mi,mi->m", so, analyzer) ** 2 / np.maximum(s2, 1e-12), 0.5)
-    return ((1.0 - Rp) + (Rp - Rs) * q).astype(np.float32)
+    return optics.analyzer_axes(-np.asarray(v, np.float32), -camera.R[1].astype(np.float32), camera.polarizer_deg)
 
 
 def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: np.ndarray | None,
