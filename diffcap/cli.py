@@ -6,7 +6,7 @@
     diffcap recover photometric|geometry|stabilize ...
     diffcap validate CAPTURE ...
     diffcap dataset build ...
-    diffcap train|infer|bench ...
+    diffcap train|infer ...
     diffcap demo
 
 Each stage's ``cli`` module has ``register(groups)`` that adds its sub-commands to the groups
@@ -26,7 +26,6 @@ GROUPS = {
     "synth": "synthetic performers and rendered captures",
     "recover": "capture math: photometric maps, geometry, texture stabilization",
     "dataset": "the neural asset's training set",
-    "asset": "the neural facial asset: training, inference, applications",
 }
 # Modules that register commands; a stage not yet present is skipped.
 COMMAND_MODULES = [

@@ -12,7 +12,7 @@ the capture's skin material under any :class:`~diffcap.asset.renderer.LightSpec`
 evaluation cannot drift apart; only the integrator differs (gradients need the AD integrators).
 
 Integrators: with ``vertex_grad=True`` ``direct_projective`` (handles visibility / silhouettes;
-MITSUBA_NOTES section 5 measured it unbiased on welded meshes with smooth normals, 0.87x on meshes
+docs/MITSUBA_FINDINGS.md (differentiable rendering) measured it unbiased on welded meshes with smooth normals, 0.87x on meshes
 with duplicated seam vertices), else ``prb`` (texture gradients only). The caller must have set
 a Mitsuba ``*_ad_rgb`` variant (``diffcap.core.mitsuba_env.init("rgb")``) whose backend matches
 the torch device (llvm <-> CPU, cuda <-> CUDA).

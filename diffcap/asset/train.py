@@ -21,7 +21,6 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from ..core.config import from_dict, to_dict
@@ -441,7 +440,3 @@ class _CsvLog:
 def train(cfg: TrainConfig, data_dir, out, stage: str = "all", resume: bool = False, stop_at: int | None = None) -> dict:
     """Train (or resume) a run; returns the final held-out metrics."""
     return Trainer(cfg, data_dir, out, resume=resume).run(stage, stop_at)
-
-
-def as_numpy_metrics(m: dict) -> dict[str, float]:
-    return {k: float(np.asarray(v)) for k, v in m.items()}

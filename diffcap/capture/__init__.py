@@ -1,4 +1,4 @@
-"""The rendered capture (issue 4): what the FaStage's cameras record, polarized, with ground truth.
+"""The rendered capture: what the FaStage's cameras record, polarized, with ground truth.
 
 - :mod:`.materials`: pplastic-style skin/eyes/teeth/gums materials from PBR maps.
 - :mod:`.content`: shapes + materials as arrays (sphere, mesh, a performer at any time).

@@ -413,9 +413,6 @@ def _np3(c) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- module API
-def subframe_times(dome, frame_start: float = 0.0, static: bool = False) -> list[float]:
-    """Exposure time of every subframe of a frame (seconds); ``static`` gives the frame start for all."""
-    return [frame_start if static else frame_start + s.time_offset for s in schedule_subframes(dome)]
 
 
 def render_subframes(dome, camera, content: ContentSource, subframes: Sequence[Subframe] | None = None, *,

@@ -9,7 +9,7 @@ code imports ``mitsuba`` lazily and never sets a variant itself.
 Variants (``kind``):
 ``rgb``        ``cuda_ad_rgb`` where a CUDA device is present, else ``llvm_ad_rgb``
 ``polarized``  ``cuda_ad_spectral_polarized`` / ``llvm_ad_spectral_polarized`` (the pip wheel has no
-               rgb_polarized variant; see MITSUBA_NOTES)
+               rgb_polarized variant; docs/MITSUBA_FINDINGS.md)
 ``mono_polarized``  ``*_ad_mono_polarized``
 """
 from __future__ import annotations

@@ -40,14 +40,6 @@ def write_png(path: str | os.PathLike, img8: np.ndarray) -> Path:
     return Path(path)
 
 
-def save_linear(path: str | os.PathLike, img: np.ndarray, exposure: float | None = None,
-                mask: np.ndarray | None = None) -> Path:
-    """sRGB preview of a linear image; ``exposure=None`` picks one with :func:`auto_exposure`."""
-    if exposure is None:
-        exposure = auto_exposure(img, mask)
-    return write_png(path, linear_to_srgb8(img, exposure))
-
-
 def normals_to_rgb8(n: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """Unit normals (H, W, 3) in [-1, 1] -> uint8 image via (n + 1) / 2 (no sRGB curve)."""
     out = np.round(np.clip((np.asarray(n) + 1.0) * 0.5, 0, 1) * 255).astype(np.uint8)

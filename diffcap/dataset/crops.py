@@ -73,7 +73,7 @@ def face_mesh(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: 
 
     Args:
         positions: float32 (N, 3) world metres (one UV per vertex: split seams first, e.g.
-            ``Mesh.render_arrays``; weld for vertex gradients, see MITSUBA_NOTES section 5).
+            ``Mesh.render_arrays``; weld for vertex gradients, see docs/MITSUBA_FINDINGS.md).
         faces: int (F, 3); uv: float32 (N, 2) OBJ convention (v up); albedo: float32 (H, W, 3)
             linear RGB, row 0 at v = 1.
         normals: float32 (N, 3) unit vertex normals (e.g. ``Mesh.render_arrays``' normals of the

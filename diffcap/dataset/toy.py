@@ -2,7 +2,7 @@
 
 The "face" is a height-field patch (an ellipsoidal cap with a nose) on a regular grid whose UV
 is the normalised (x, y): one UV island, no seams, so the mesh is welded (good for projective
-vertex gradients, MITSUBA_NOTES section 5) and its geometry map is an exact bilinear resampling
+vertex gradients, docs/MITSUBA_FINDINGS.md) and its geometry map is an exact bilinear resampling
 of the vertex grid. Three expression weights deform it (``jaw_open``, ``smile``, ``brow_raise``) and
 add wrinkles to albedo / normal / specular. It offers the read side of the performer run API
 (``n_frames``, ``fps``, ``mesh``, ``maps``, ``neutral_maps``, ``geometry_map``, ``pose``,

@@ -65,7 +65,7 @@ ATLAS = {
 FACE_UV_BOX = (0.0, 0.25, 0.75, 1.0)
 _DROPPED_CELL = (0.25, 0.0, 0.0)  # lashes, occlusion, lacrimal fluid, eye blend: not rendered
 
-#: ICT vertex ranges (0-indexed, inclusive) from ../shared/ict-facekit/NOTES.md.
+#: ICT vertex ranges (0-indexed, inclusive), from the ICT FaceKit's notes.
 MOUTH_SOCKET_VERTS = (11248, 13293)
 EYE_SOCKET_VERTS = (13294, 14061)
 

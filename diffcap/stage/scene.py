@@ -10,7 +10,7 @@ LED models:
 
 ``reference=True`` puts a physical polarizer sheet (Mitsuba ``polarizer`` BSDF on a small
 rectangle) 1 cm in front of each lit LED, oriented to transmit along the LED's polarizer axis.
-Polarizer sheets only work with ``volpath`` in a polarized variant (MITSUBA_NOTES §1), and the
+Polarizer sheets only work with ``volpath`` in a polarized variant (docs/MITSUBA_FINDINGS.md), and the
 camera's analyzer is applied afterwards to the Stokes image (``stokes`` integrator output).
 """
 from __future__ import annotations
@@ -148,7 +148,7 @@ def emitter_dicts(dome, intensities: np.ndarray, *, model: str = "disk", referen
         if reference:
             q = p + SHEET_OFFSET * dome.led_normal[i]
             # look_at(up=u): theta = 0 transmits along the sheet's horizontal, i.e. orthogonal to u,
-            # which is the LED's polarizer axis (MITSUBA_NOTES §1).
+            # which is the LED's polarizer axis (docs/MITSUBA_FINDINGS.md).
             out[f"pol{i:04d}"] = {
                 "type": "rectangle",
                 "to_world": T().look_at(origin=q.tolist(), target=[0, 0, 0], up=up.tolist()) @ T().scale(1.5 * r),
@@ -164,7 +164,7 @@ def build_scene(dome, camera, intensities: np.ndarray, shapes: dict, *, referenc
 
     The default integrator is ``direct`` (non-reference) or ``stokes`` over ``volpath`` (reference;
     polarized variant required). Load with ``mi.load_dict(d, optimize=False)`` when addressing
-    parameters by name (MITSUBA_NOTES §7).
+    parameters by name (docs/MITSUBA_FINDINGS.md).
     """
     if integrator is None:
         integrator = ({"type": "stokes", "nested": {"type": "volpath", "max_depth": 8}} if reference
@@ -177,21 +177,3 @@ def build_scene(dome, camera, intensities: np.ndarray, shapes: dict, *, referenc
     scene.update(shapes)
     scene.update(emitter_dicts(dome, intensities, model=model, reference=reference))
     return scene
-
-
-def subframe_scene(dome, camera, subframe, frame_start: float, shapes_at, *, static: bool = False, **kw) -> dict:
-    """Scene dict of one subframe: the performer at the subframe's own time, lit by its pattern.
-
-    Args:
-        dome: the dome.
-        camera: the camera that records the subframe.
-        subframe: a :class:`~diffcap.stage.schedule.Subframe`.
-        frame_start: start time of the 1/24 s frame, seconds.
-        shapes_at: callable ``t -> {name: shape dict}`` giving the performer's shapes at time t.
-        static: evaluate the performer at ``frame_start`` for every subframe (no motion inside a frame).
-        **kw: passed to :func:`build_scene` (``reference``, ``model``, ``integrator``, ``spp``, ...).
-    """
-    from .schedule import led_intensities
-
-    t = frame_start if static else frame_start + subframe.time_offset
-    return build_scene(dome, camera, led_intensities(dome, subframe.spec), shapes_at(t), **kw)

@@ -11,7 +11,7 @@ weights ``W[k, l]`` (LED l's radiant intensity in pattern k). All K patterns sha
 so outputs are exactly linear in the pattern (gradient + complement = full to float precision).
 Mitsuba must be initialised with ``mitsuba_env.init("rgb")`` first.
 
-Polarization model of the composed subframes (MITSUBA_NOTES §1, measured there with polarizer
+Polarization model of the composed subframes (docs/MITSUBA_FINDINGS.md, polarized rendering; measured with polarizer
 sheets): the cross-polarized image holds ``t_depol`` (= 1/2) of the depolarized diffuse light and
 no specular; the parallel-polarized image holds the same diffuse part plus the full specular.
 """

@@ -28,7 +28,6 @@ import numpy as np
 
 from ...core import exr
 from ...core.atomic import write_text
-from ...core.config import to_dict
 from ...core.errors import InputError
 from ...core.preview import contact_sheet, normals_to_rgb8, write_png
 from ...core.runfolder import RunFolder
@@ -182,8 +181,3 @@ def run_geometry(capture_dir, out, cfg: GeometryRunConfig = GeometryRunConfig(),
     write_text(outp / "metrics.json", json.dumps(metrics, indent=1))
     run.finish()
     return run, results, metrics
-
-
-def config_dict(cfg: GeometryRunConfig) -> dict:
-    """TOML-ready dict of a run config."""
-    return to_dict(cfg)

@@ -35,7 +35,7 @@ from ...stage.schedule import subframes
 from . import flow as flw
 from .samples import Context, RecoveryConfig, analyzer_axes, recover_samples
 from .uvmerge import MergeConfig, UVMaps, depth_view, merge_uv, texel_layout, use_fused
-from .views import ViewCapture, check_view, pattern_stacks
+from .views import ViewCapture, check_view
 
 
 @dataclass(frozen=True)
@@ -194,10 +194,6 @@ def load_geometry(capture: CaptureFolder, f: int, geometry: str | os.PathLike | 
 
 
 # ----------------------------------------------------------------------------- recovery
-def view_stacks(view: ViewCapture, dome, cfg: PhotometricConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(cross, parallel) (7, H, W, 3) of a view, after optional flow alignment."""
-    imgs = flw.align_subframes(view.images, dome, cfg.flow.method, flow_scale=cfg.flow.scale)
-    return pattern_stacks(imgs, dome, cfg.recovery.cross_group, cfg.recovery.parallel_group, view.source)
 
 
 def _prefetched(fn, items, depth: int = 2):

@@ -1,6 +1,6 @@
 """Diffuse/specular separation from the cross- and parallel-polarized images of one pattern.
 
-Model (MITSUBA_NOTES §1, measured with polarizer sheets and a virtual analyzer): the diffuse light
+Model (docs/MITSUBA_FINDINGS.md, polarized rendering; measured with polarizer sheets and a virtual analyzer): the diffuse light
 leaving skin is depolarized, so an ideal linear analyzer passes ``t_depol`` = 1/2 of it in
 either orientation; the single-scattered specular light keeps the LED's polarization, so the
 analyzer passes ``t_spec_parallel`` (~1) of it in the parallel image and ``t_spec_cross`` (~0)
@@ -12,7 +12,7 @@ in the cross image::
 ``D`` is the diffuse radiance the group's LEDs would produce seen *without* an analyzer, ``S``
 the specular radiance (same units as the images). Solving the 2x2 system per pixel gives both.
 The weak polarization of the diffuse light (Fresnel transmission out of the surface) makes
-``parallel - cross`` over-estimate S by a few percent at grazing light (MITSUBA_NOTES §1 table);
+``parallel - cross`` over-estimate S by a few percent at grazing light (the table in docs/MITSUBA_FINDINGS.md);
 :mod:`diffcap.validation.validate` measures that leakage against pure-diffuse/specular renders.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Tangent-space normal maps in Mitsuba's ``normalmap`` convention (MITSUBA_NOTES §4).
+"""Tangent-space normal maps in Mitsuba's ``normalmap`` convention (docs/MITSUBA_FINDINGS.md).
 
 Mitsuba perturbs the *shading* frame: z = the interpolated vertex normal n_s, x = s =
 normalize(dp/du - n_s (n_s . dp/du)) (Gram-Schmidt of the triangle's dp/du), y = t = n_s x s,
