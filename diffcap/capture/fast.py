@@ -7,9 +7,10 @@ specular radiance that reaches the camera through its analyzer. Runs in any RGB 
 (``llvm_ad_rgb`` on CPU, ``cuda_ad_rgb`` on a GPU): polarization is handled analytically,
 with the same model as Mitsuba's ``pplastic`` in a polarized variant (diffcap.capture.reference):
 
-- LED l: a small Lambertian disk (intensity I cos(beta), one-sided, toward the dome centre)
-  behind an ideal linear polarizer (transmits half, fully polarized along ``led_pol_axis``
-  projected perpendicular to the ray).
+- LED l: a small Lambertian disk (intensity I cos(beta), one-sided, toward the dome centre;
+  ``led_model="point"``: an isotropic point of intensity I, for validation scenes) behind an
+  ideal linear polarizer (transmits half, fully polarized along ``led_pol_axis`` projected
+  perpendicular to the ray).
 - Specular: GGX microfacet lobe, D G / (4 cos_o), scaled by rho_s; the LED's field is split
   into s/p components of the microfacet's plane of incidence, reflected with the Fresnel
   amplitudes r_s, r_p of the coat (IOR ``ior``), and projected on the analyzer.
@@ -28,6 +29,9 @@ Fresnel amplitudes come from Mitsuba's ``fresnel_polarized``, the GGX D and Smit
 ``MicrofacetDistribution`` (in the shading frame); tests/test_core_optics.py checks them against the
 numpy reference, diffcap.core.optics, that recovery uses.
 
+The kernel reads in steps (:meth:`FastRenderer._chunk` is the driver): primary hits, materials,
+shading frame, analyzer, the LED term inside a Dr.Jit loop over the lit LEDs, outputs.
+
 Direct light only (one bounce, no inter-reflection, no subsurface transport). Output images
 are linear radiance, W/(sr m^2), per RGB channel, for white LEDs.
 """
@@ -35,12 +39,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Literal, Sequence
 
 import numpy as np
 
 from ..stage.schedule import Subframe, led_intensities, subframes as schedule_subframes
 from .content import ContentSource, SceneContent, content_at, shape_entries, update_positions
+
+LedModel = Literal["disk", "point"]
 
 GT_NAMES = ("alpha", "albedo", "specular", "roughness", "normal", "geo_normal", "position", "uv", "depth", "part")
 """Ground-truth buffers of :func:`render_gt` (see its docstring for dtype, shape and units)."""
@@ -97,6 +103,54 @@ def _fresnel(mi, dr, cos_i, eta):
     return dr.real(a_s), dr.real(a_p)
 
 
+@dataclass
+class _Primary:
+    """The camera rays of one chunk (n = pixels x spp lanes)."""
+
+    n: int
+    d: object      # Vector3f: unit ray directions, world
+    C: object      # Point3f: the camera centre
+    ax: list       # the camera's axes (rows of R) as Vector3f: image x, image y (down), optical axis
+    si: object     # SurfaceInteraction3f of the first hit
+    valid: object  # Bool: the ray hit a surface
+
+
+@dataclass
+class _Hit:
+    """Material values at the hits."""
+
+    alb: object       # Color3f rho_d
+    rho_s: object     # Float specular intensity
+    alpha: object     # Float GGX roughness (>= 1e-4)
+    eta: object       # Float relative IOR of the coat
+    nmap: object      # Color3f tangent-space normal map value in [0, 1] ((0.5, 0.5, 1) without a map)
+    has_nmap: object  # Bool
+    part: object      # UInt32 1 + index of the shape hit (0 = none)
+
+
+@dataclass
+class _Shading:
+    """The shading frame of the hits (normal map applied)."""
+
+    n_s: object     # Vector3f interpolated vertex normal
+    nrm: object     # Vector3f perturbed shading normal
+    v: object       # Vector3f unit direction to the camera
+    cos_v: object   # Float nrm . v
+    front: object   # Bool: hit and seen from the front
+    sh_a2: object   # Float alpha^2 of the normal map's shadowing term (0 without a map)
+    frame: object   # Frame3f around nrm
+    v_loc: object   # Vector3f v in that frame
+    ggx: object     # MicrofacetDistribution (GGX, the hits' alpha)
+
+
+@dataclass
+class _Analyzer:
+    """The camera's analyzer at the hits."""
+
+    a_hat: object   # Vector3f world transmission axis, or None (no polarizer: S0)
+    d_out: object   # Float Fresnel exit factor of the depolarized diffuse light through the analyzer
+
+
 class FastRenderer:
     """Renders one camera of the dome with the fast analytic renderer.
 
@@ -108,14 +162,22 @@ class FastRenderer:
         spp: pixel samples (box filter).
         seed: pixel-jitter seed; the same seed gives bitwise-identical images.
         chunk_samples: samples per kernel launch (memory bound; default 2^20 on CPU, 2^23 on CUDA).
+        led_model: ``"disk"`` (the stage's LEDs: one-sided, cosine emission toward the dome centre)
+            or ``"point"`` (isotropic point LEDs, for validation scenes that isolate the LED model).
+        pixel_centres: one ray through each pixel centre instead of jittered samples (every
+            sample of a pixel is then the same ray; use ``spp=1``): images and ground-truth
+            buffers see exactly the same surface point.
     """
 
     def __init__(self, dome, camera, content: SceneContent, *, spp: int = 4, seed: int = 0,
-                 chunk_samples: int | None = None):
+                 chunk_samples: int | None = None, led_model: LedModel = "disk", pixel_centres: bool = False):
         mi = _mi()
         self.dome, self.camera, self.spp, self.seed = dome, camera, int(spp), int(seed)
         if self.spp < 1:
             raise ValueError("spp must be >= 1")
+        if led_model not in ("disk", "point"):
+            raise ValueError(f"led_model must be 'disk' or 'point', got {led_model!r}")
+        self.led_model, self.pixel_centres = led_model, bool(pixel_centres)
         self.chunk = int(chunk_samples or (1 << 23 if mi.variant().startswith("cuda") else 1 << 20))
         self._content = None
         self.set_content(content)
@@ -223,17 +285,32 @@ class FastRenderer:
             out["m"] = W.shape[0]
         return out
 
+    # ------------------------------------------------------------------ the kernel, in steps
     def _chunk(self, mi, dr, p0, p1, theta, led, K, want_gt):
+        """Pixels [p0, p1): primary hits, materials, shading frame, analyzer, the LED loop, outputs."""
+        ray = self._primary_hits(mi, dr, p0, p1)
+        mat = self._materials(mi, dr, ray)
+        sh = self._shading_frame(mi, dr, ray, mat)
+        ana = self._analyzer(mi, dr, ray, sh, mat, theta)
+        acc_d, acc_s = self._led_loop(mi, dr, ray, mat, sh, ana, led, K)
+        return self._outputs(mi, dr, p0, p1, ray, mat, sh, led, K, acc_d, acc_s, want_gt)
+
+    # ---- primary hits
+    def _primary_hits(self, mi, dr, p0, p1) -> _Primary:
+        """One camera ray per sample (jittered box filter, or the pixel centre), traced to its first hit."""
         cam, spp = self.camera, self.spp
         n = (p1 - p0) * spp
         idx = dr.arange(mi.UInt32, n)
         pix = mi.UInt32(p0) + idx // spp
         row, col = pix // cam.width, pix % cam.width
-        gidx = mi.UInt32(p0 * spp) + idx
-        ju = mi.sample_tea_float32(gidx, mi.UInt32(2 * self.seed + 1))
-        jv = mi.sample_tea_float32(gidx, mi.UInt32(2 * self.seed + 2))
-        x = mi.Float(col) + ju - 0.5
-        y = mi.Float(row) + jv - 0.5
+        if self.pixel_centres:
+            x, y = mi.Float(col), mi.Float(row)
+        else:
+            gidx = mi.UInt32(p0 * spp) + idx
+            ju = mi.sample_tea_float32(gidx, mi.UInt32(2 * self.seed + 1))
+            jv = mi.sample_tea_float32(gidx, mi.UInt32(2 * self.seed + 2))
+            x = mi.Float(col) + ju - 0.5
+            y = mi.Float(row) + jv - 0.5
         Kc = cam.K
         dc = mi.Vector3f((x - float(Kc[0, 2])) / float(Kc[0, 0]), (y - float(Kc[1, 2])) / float(Kc[1, 1]), 1.0)
         R = cam.R
@@ -241,9 +318,12 @@ class FastRenderer:
         d = dr.normalize(ax[0] * dc.x + ax[1] * dc.y + ax[2] * dc.z)
         C = mi.Point3f(*[float(v) for v in cam.center])
         si = self._scene.ray_intersect(mi.Ray3f(C, d))
-        valid = si.is_valid()
+        return _Primary(n, d, C, ax, si, si.is_valid())
 
-        # ---- materials at the hit
+    # ---- materials
+    def _materials(self, mi, dr, ray: _Primary) -> _Hit:
+        """Material values at the hits, from each shape's textures (defaults where nothing is hit)."""
+        si, valid = ray.si, ray.valid
         alb = mi.Color3f(0.0)
         rho_s = mi.Float(0.0)
         alpha = mi.Float(0.3)
@@ -261,139 +341,150 @@ class FastRenderer:
             if m.normal is not None:
                 nmap = dr.select(on, _eval(mi, m.normal, si, on, 3), nmap)
                 has_nmap |= on
-        alpha = dr.maximum(alpha, 1e-4)
+        return _Hit(alb, rho_s, dr.maximum(alpha, 1e-4), eta, nmap, has_nmap, part)
+
+    # ---- shading frame
+    def _shading_frame(self, mi, dr, ray: _Primary, mat: _Hit) -> _Shading:
+        """Mitsuba's ``normalmap``: frame from dp/du, ``flip_invalid_normals``, terminator shadowing."""
+        si, valid = ray.si, ray.valid
         n_s = si.sh_frame.n
         t_s = dr.normalize(si.dp_du - n_s * dr.dot(n_s, si.dp_du))
         b_s = dr.cross(n_s, t_s)
-        v = -d
-        nl = mi.Vector3f(nmap.x, nmap.y, nmap.z) * 2.0 - 1.0
-        # normalmap's flip_invalid_normals: mirror the tangent part if the perturbed normal
-        # faces away from the camera
+        v = -ray.d
+        nl = mi.Vector3f(mat.nmap.x, mat.nmap.y, mat.nmap.z) * 2.0 - 1.0
+        # flip_invalid_normals: mirror the tangent part if the perturbed normal faces away from the camera
         v_loc = mi.Vector3f(dr.dot(v, t_s), dr.dot(v, b_s), dr.dot(v, n_s))
         flip = v_loc.z * dr.dot(v_loc, nl) <= 0.0
         nl = dr.normalize(dr.select(flip, mi.Vector3f(-nl.x, -nl.y, nl.z), nl))
         nrm = dr.normalize(t_s * nl.x + b_s * nl.y + n_s * nl.z)
         nrm = dr.select(valid, nrm, n_s)
-        # normalmap's shadowing function (Conty Estevez et al. 2019): alpha^2 from the tilt
+        # the shadowing function (Conty Estevez et al. 2019): alpha^2 from the tilt
         nz2 = dr.maximum(nl.z * nl.z, 1e-12)
-        sh_a2 = dr.select(has_nmap, dr.minimum(0.125 * dr.maximum(1.0 - nz2, 0.0) / nz2, 1.0), 0.0)
+        sh_a2 = dr.select(mat.has_nmap, dr.minimum(0.125 * dr.maximum(1.0 - nz2, 0.0) / nz2, 1.0), 0.0)
         cos_v = dr.dot(nrm, v)
         front = valid & (cos_v > 0.0)
         frame = mi.Frame3f(nrm)
-        v_sh = frame.to_local(v)
-        ggx = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, alpha, False)
+        ggx = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, mat.alpha, False)
+        return _Shading(n_s, nrm, v, cos_v, front, sh_a2, frame, frame.to_local(v), ggx)
 
-        # ---- analyzer and the diffuse exit factor (LED-independent)
-        rs_o, rp_o = _fresnel(mi, dr, cos_v, eta)
+    # ---- analyzer
+    def _analyzer(self, mi, dr, ray: _Primary, sh: _Shading, mat: _Hit, theta) -> _Analyzer:
+        """The analyzer axis in the Stokes frame of the ray, and the diffuse light's exit factor through it."""
+        rs_o, rp_o = _fresnel(mi, dr, sh.cos_v, mat.eta)
         Ts_o, Tp_o = 1.0 - rs_o * rs_o, 1.0 - rp_o * rp_o
         if theta is None:
-            a_hat = None
-            d_out = 0.5 * (Ts_o + Tp_o)
-        else:
-            up = -ax[1]
-            xs = dr.normalize(dr.cross(d, up))
-            ys = dr.cross(-d, xs)
-            th = math.radians(float(theta))
-            a_hat = xs * math.cos(th) + ys * math.sin(th)
-            so = dr.cross(nrm, v)
-            so2 = dr.squared_norm(so)
-            qs = dr.select(so2 > 1e-12, dr.square(dr.dot(a_hat, so)) / dr.maximum(so2, 1e-30), 0.5)
-            d_out = 0.5 * (Tp_o + (Ts_o - Tp_o) * qs)
+            return _Analyzer(None, 0.5 * (Ts_o + Tp_o))
+        d = ray.d
+        up = -ray.ax[1]
+        xs = dr.normalize(dr.cross(d, up))
+        ys = dr.cross(-d, xs)
+        th = math.radians(float(theta))
+        a_hat = xs * math.cos(th) + ys * math.sin(th)
+        so = dr.cross(sh.nrm, sh.v)
+        so2 = dr.squared_norm(so)
+        qs = dr.select(so2 > 1e-12, dr.square(dr.dot(a_hat, so)) / dr.maximum(so2, 1e-30), 0.5)
+        return _Analyzer(a_hat, 0.5 * (Tp_o + (Ts_o - Tp_o) * qs))
 
-        P = si.p
+    # ---- LED term
+    def _led_term(self, mi, dr, ray: _Primary, mat: _Hit, sh: _Shading, ana: _Analyzer, led, j):
+        """(diffuse, specular) radiance factors that LED j adds at every hit (0 where it is shadowed)."""
+        P, nrm, v, eta = ray.si.p, sh.nrm, sh.v, mat.eta
+        q = dr.gather(mi.Point3f, led["pos"], j)
+        ln = dr.gather(mi.Vector3f, led["nrm"], j)
+        e = dr.gather(mi.Vector3f, led["pol"], j)
+        dl = q - P
+        dist2 = dr.squared_norm(dl)
+        l = dl * dr.rsqrt(dist2)
+        cos_led = -dr.dot(ln, l)
+        cos_l = dr.dot(nrm, l)
+        ok = sh.front & (cos_l > 0.0) & (dr.dot(sh.n_s, l) * cos_l > 0.0)
+        if self.led_model == "disk":
+            ok &= cos_led > 0.0
+        ok &= ~self._scene.ray_test(ray.si.spawn_ray_to(q), ok)
+        cz2 = dr.maximum(dr.square(dr.dot(sh.n_s, l)), 1e-12)
+        emit = cos_led / dist2 if self.led_model == "disk" else 1.0 / dist2
+        E = 0.5 * emit * (2.0 / (1.0 + dr.sqrt(1.0 + sh.sh_a2 * dr.maximum(1.0 - cz2, 0.0) / cz2)))
+        ep = dr.normalize(e - l * dr.dot(e, l))   # field of the LED after its polarizer, perpendicular to the ray
+        # diffuse: polarized transmission in
+        rs_i, rp_i = _fresnel(mi, dr, cos_l, eta)
+        Ts_i, Tp_i = 1.0 - rs_i * rs_i, 1.0 - rp_i * rp_i
+        sd = dr.cross(nrm, l)
+        sd2 = dr.squared_norm(sd)
+        qd = dr.select(sd2 > 1e-12, dr.square(dr.dot(ep, sd)) / dr.maximum(sd2, 1e-30), 0.5)
+        dval = E * cos_l * (1.0 / math.pi) * (Tp_i + (Ts_i - Tp_i) * qd) * ana.d_out
+        # specular: Fresnel on the microfacet h, GGX D and Smith G in the shading frame
+        h = dr.normalize(l + v)
+        hl = dr.dot(h, l)
+        h_loc = sh.frame.to_local(h)
+        val = sh.ggx.eval(h_loc) * sh.ggx.G(sh.v_loc, sh.frame.to_local(l), h_loc) / (4.0 * sh.cos_v)
+        r_s, r_p = _fresnel(mi, dr, hl, eta)
+        s = dr.cross(l, v)
+        s = dr.select(dr.squared_norm(s) > 1e-12, s, dr.cross(l, ep))
+        s = dr.normalize(s)
+        p_in = dr.cross(s, -l)
+        p_out = dr.cross(s, v)
+        Eo = s * (r_s * dr.dot(ep, s)) + p_out * (r_p * dr.dot(ep, p_in))
+        pol_term = dr.squared_norm(Eo) if ana.a_hat is None else dr.square(dr.dot(Eo, ana.a_hat))
+        sval = E * val * pol_term
+        return dr.select(ok, dval, 0.0), dr.select(ok, sval, 0.0)
+
+    @staticmethod
+    def _led_features(mi, dr, led, j) -> list:
+        """LED j's weights in the accumulated basis (see :meth:`_led_arrays`)."""
+        if led["mode"] == "basis":
+            g1 = dr.gather(mi.Float, led["g1"], j)
+            wd = dr.gather(mi.Vector3f, led["wdir"], j)
+            base = [1.0, wd.x, wd.y, wd.z]
+            return [b * (1.0 - g1) for b in base] + [b * g1 for b in base]
+        return [dr.gather(mi.Float, w, j) for w in led["w"]]
+
+    def _led_loop(self, mi, dr, ray: _Primary, mat: _Hit, sh: _Shading, ana: _Analyzer, led, K):
+        """Accumulate every lit LED's term into the M basis features (a Dr.Jit loop, one LED per iteration)."""
+        n, M, nled = ray.n, led["m"], led["n"]
 
         def body(j, acc_d, acc_s):
-            q = dr.gather(mi.Point3f, led["pos"], j)
-            ln = dr.gather(mi.Vector3f, led["nrm"], j)
-            e = dr.gather(mi.Vector3f, led["pol"], j)
-            dl = q - P
-            dist2 = dr.squared_norm(dl)
-            l = dl * dr.rsqrt(dist2)
-            cos_led = -dr.dot(ln, l)
-            cos_l = dr.dot(nrm, l)
-            ok = front & (cos_l > 0.0) & (cos_led > 0.0) & (dr.dot(n_s, l) * cos_l > 0.0)
-            ok &= ~self._scene.ray_test(si.spawn_ray_to(q), ok)
-            cz2 = dr.maximum(dr.square(dr.dot(n_s, l)), 1e-12)
-            E = 0.5 * cos_led / dist2 * (2.0 / (1.0 + dr.sqrt(1.0 + sh_a2 * dr.maximum(1.0 - cz2, 0.0) / cz2)))
-            ep = dr.normalize(e - l * dr.dot(e, l))   # field of the LED after its polarizer, perpendicular to the ray
-            # diffuse: polarized transmission in
-            rs_i, rp_i = _fresnel(mi, dr, cos_l, eta)
-            Ts_i, Tp_i = 1.0 - rs_i * rs_i, 1.0 - rp_i * rp_i
-            sd = dr.cross(nrm, l)
-            sd2 = dr.squared_norm(sd)
-            qd = dr.select(sd2 > 1e-12, dr.square(dr.dot(ep, sd)) / dr.maximum(sd2, 1e-30), 0.5)
-            dval = E * cos_l * (1.0 / math.pi) * (Tp_i + (Ts_i - Tp_i) * qd) * d_out
-            # specular: Fresnel on the microfacet h
-            h = dr.normalize(l + v)
-            cos_h = dr.dot(nrm, h)
-            hl = dr.dot(h, l)
-            h_loc = frame.to_local(h)
-            val = ggx.eval(h_loc) * ggx.G(v_sh, frame.to_local(l), h_loc) / (4.0 * cos_v)
-            r_s, r_p = _fresnel(mi, dr, hl, eta)
-            s = dr.cross(l, v)
-            s = dr.select(dr.squared_norm(s) > 1e-12, s, dr.cross(l, ep))
-            s = dr.normalize(s)
-            p_in = dr.cross(s, -l)
-            p_out = dr.cross(s, v)
-            Eo = s * (r_s * dr.dot(ep, s)) + p_out * (r_p * dr.dot(ep, p_in))
-            pol_term = dr.squared_norm(Eo) if a_hat is None else dr.square(dr.dot(Eo, a_hat))
-            sval = E * val * pol_term
-            dval = dr.select(ok, dval, 0.0)
-            sval = dr.select(ok, sval, 0.0)
-            if led["mode"] == "basis":
-                g1 = dr.gather(mi.Float, led["g1"], j)
-                wd = dr.gather(mi.Vector3f, led["wdir"], j)
-                base = [1.0, wd.x, wd.y, wd.z]
-                feats = [b * (1.0 - g1) for b in base] + [b * g1 for b in base]
-            else:
-                feats = [dr.gather(mi.Float, w, j) for w in led["w"]]
+            dval, sval = self._led_term(mi, dr, ray, mat, sh, ana, led, j)
+            feats = self._led_features(mi, dr, led, j)
             acc_d = [a + f * dval for a, f in zip(acc_d, feats)]
             acc_s = [a + f * sval for a, f in zip(acc_s, feats)]
             return j + 1, acc_d, acc_s
 
-        M = led["m"]
-        zero = lambda: dr.zeros(mi.Float, n)
+        zero = lambda: dr.zeros(mi.Float, n)  # noqa: E731
         state = (dr.zeros(mi.UInt32, n), [zero() for _ in range(M)], [zero() for _ in range(M)])
-        nled = led["n"]
         if K and nled:
             _, acc_d, acc_s = dr.while_loop(state, lambda j, a, b: j < nled, body)
-        else:
-            acc_d, acc_s = state[1], state[2]
+            return acc_d, acc_s
+        return state[1], state[2]
 
+    # ---- outputs
+    def _outputs(self, mi, dr, p0, p1, ray: _Primary, mat: _Hit, sh: _Shading, led, K, acc_d, acc_s, want_gt):
+        """Per-pattern images from the features, box-filtered to pixels, and the ground-truth buffers."""
+        spp, n, si, P = self.spp, ray.n, ray.si, ray.si.p
+        zero = lambda: dr.zeros(mi.Float, n)  # noqa: E731
         inv = 1.0 / spp
-        fr = mi.Float(front)
+        fr = mi.Float(sh.front)
         coef = led["coef"]
-        if K and not nled:
+        if K and not led["n"]:
             acc_d, acc_s = [zero() for _ in range(K)], [zero() for _ in range(K)]
             coef = np.eye(K)
         d_out_l, s_out_l = [], []
         for k in range(K):
             ad = sum((acc_d[m] * float(coef[k, m]) for m in range(len(acc_d)) if coef[k, m] != 0.0), zero())
             as_ = sum((acc_s[m] * float(coef[k, m]) for m in range(len(acc_s)) if coef[k, m] != 0.0), zero())
-            d_out_l.append(alb * (ad * fr))
-            s_out_l.append(mi.Color3f(rho_s * as_ * fr))
+            d_out_l.append(mat.alb * (ad * fr))
+            s_out_l.append(mi.Color3f(mat.rho_s * as_ * fr))
         # evaluate the LED loop once for every output before the per-pixel reductions (each
         # block_sum would otherwise re-run the loop for its own input)
         per_sample = [d_out_l, s_out_l]
         if want_gt:
-            per_sample += [alb, rho_s, alpha, nrm, si.n, P, si.uv, valid, part]
+            per_sample += [mat.alb, mat.rho_s, mat.alpha, sh.nrm, si.n, P, si.uv, ray.valid, mat.part]
         dr.eval(*per_sample)
         # box filter: mean of the spp samples of each pixel
-        red = lambda a: dr.block_sum(a, spp) * inv
+        red = lambda a: dr.block_sum(a, spp) * inv  # noqa: E731
         res_d = np.zeros((K, p1 - p0, 3), np.float32)
         res_s = np.zeros((K, p1 - p0, 3), np.float32)
         outs = [red(c) for k in range(K) for c in (d_out_l[k], s_out_l[k])]
-        gt_vals = {}
-        if want_gt:
-            vf = mi.Float(valid)
-            hits = dr.block_sum(vf, spp)
-            norm_ = lambda a: dr.block_sum(a * vf, spp) / dr.maximum(hits, 1.0)
-            uvf = mi.Vector2f(si.uv.x, 1.0 - si.uv.y)
-            depth = dr.dot(P - C, ax[2])
-            gt_vals = {"alpha": hits * inv, "albedo": norm_(alb), "specular": norm_(rho_s),
-                       "roughness": norm_(alpha), "normal": norm_(nrm), "geo_normal": norm_(si.n),
-                       "position": norm_(mi.Vector3f(P)), "uv": norm_(uvf), "depth": norm_(depth),
-                       "part": dr.gather(mi.UInt32, part, dr.arange(mi.UInt32, p1 - p0) * spp)}
+        gt_vals = self._gt_buffers(mi, dr, p0, p1, ray, mat, sh) if want_gt else {}
         dr.eval(outs, gt_vals)
         for k in range(K):
             res_d[k] = _np3(outs[2 * k])
@@ -405,6 +496,19 @@ class FastRenderer:
                 a = a.T
             gt_np[name] = np.ascontiguousarray(a, dtype=np.uint32 if name == "part" else np.float32)
         return res_d, res_s, gt_np
+
+    def _gt_buffers(self, mi, dr, p0, p1, ray: _Primary, mat: _Hit, sh: _Shading) -> dict:
+        """The :data:`GT_NAMES` buffers: hit-weighted means over each pixel's samples."""
+        spp, si, P = self.spp, ray.si, ray.si.p
+        vf = mi.Float(ray.valid)
+        hits = dr.block_sum(vf, spp)
+        norm_ = lambda a: dr.block_sum(a * vf, spp) / dr.maximum(hits, 1.0)  # noqa: E731
+        uvf = mi.Vector2f(si.uv.x, 1.0 - si.uv.y)
+        depth = dr.dot(P - ray.C, ray.ax[2])
+        return {"alpha": hits * (1.0 / spp), "albedo": norm_(mat.alb), "specular": norm_(mat.rho_s),
+                "roughness": norm_(mat.alpha), "normal": norm_(sh.nrm), "geo_normal": norm_(si.n),
+                "position": norm_(mi.Vector3f(P)), "uv": norm_(uvf), "depth": norm_(depth),
+                "part": dr.gather(mi.UInt32, mat.part, dr.arange(mi.UInt32, p1 - p0) * spp)}
 
 
 def _np3(c) -> np.ndarray:
