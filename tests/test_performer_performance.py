@@ -10,8 +10,8 @@ import pytest
 from diffcap.core.errors import InputError
 from diffcap.performer import arkit_csv
 from diffcap.performer.facemodel import ICT_EXPRESSIONS, load_face_model
-from diffcap.performer.performance import Performance, euler_to_matrix, generate_script, matrix_to_euler
-from diffcap.performer.script import EMOTIONS, ScriptConfig
+from diffcap.performer.performance import Performance, euler_to_matrix, matrix_to_euler
+from diffcap.performer.script import EMOTIONS, ScriptConfig, generate_script
 
 NAMES = ICT_EXPRESSIONS
 

@@ -23,6 +23,7 @@ def register(groups) -> None:
     p.add_argument("--frames", type=int, default=None, help="number of frames (scales the script to fit)")
     p.add_argument("--seed", type=int, default=0, help="seed for identity, script and textures")
     p.add_argument("--csv", default=None, help="Live Link Face ARKit CSV to perform instead of the script")
-    p.add_argument("--model", default=None, help="ICT FaceXModel folder or 'builtin' (default: preset / $DIFFCAP_ICT_PATH)")
+    p.add_argument("--model", default=None, help="ICT FaceXModel folder, 'builtin', or your own head: an .obj/.ply/.glb/.gltf file in metres, "
+                   "cm or mm, +y up, face towards +z (README 'Your own head'; default: preset / $DIFFCAP_ICT_PATH)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. textures.size=512")
     p.set_defaults(func=_cmd_performer)

@@ -1,9 +1,11 @@
 """The face model: neutral + identity modes x coefficients + expression shapes x weights.
 
 :func:`load_face_model` reads the ICT Face Model (light) from its published folder of OBJ
-files, or builds the small built-in fallback head (``path="builtin"``). A loaded ICT model is
-cached as one ``.npz`` under ``$DIFFCAP_CACHE`` (else ``~/.cache/diffcap``), keyed by the input
-files' sizes, modification times and a hash of their first and last 64 KiB.
+files, builds the small built-in fallback head (``path="builtin"``, :mod:`.fallback`), or makes
+an identity-only model of a user's head mesh (an ``.obj``/``.ply``/``.glb``/``.gltf`` path,
+:mod:`.usermesh`). A loaded model is cached as one ``.npz`` under ``$DIFFCAP_CACHE`` (else
+``~/.cache/diffcap``, :mod:`.modelcache`), keyed by the input files' sizes, modification times
+and a hash of their first and last 64 KiB.
 
 Units and frames (docs/NOTATION.md): ICT centimetres become metres (x 0.01) and the head centre
 (the centre of the bounding box of the skin above the chin) is moved to the world origin; the
@@ -19,7 +21,6 @@ the same thing before and after packing.
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -27,28 +28,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.atomic import atomic_path
 from ..core.config import PROJECT_ROOT
 from ..core.errors import InputError
 from ..core.structures import Mesh
+from . import fallback, usermesh
+from .expressions import ICT_EXPRESSIONS
+from .modelcache import cache_dir, input_key, read_cached, write_cached
 from .objio import read_obj, read_vertices
+
+__all__ = ["FaceModel", "load_face_model", "model_key", "resolve_model_path", "apply_pose", "ICT_EXPRESSIONS",
+           "FACE_UV_BOX", "RENDER_PARTS", "cache_dir"]
 
 ICT_URL = "https://github.com/ICT-VGL/ICT-FaceKit (folder FaceXModel)"
 DEFAULT_ICT = PROJECT_ROOT.parent / "shared" / "ict-facekit" / "FaceXModel"
 LOADER_VERSION = 3
 N_ICT_VERTICES = 26719
-
-#: The 53 ICT expression shapes (ARKit names with _L/_R), in the model's fixed order.
-ICT_EXPRESSIONS = ("browDown_L", "browDown_R", "browInnerUp_L", "browInnerUp_R", "browOuterUp_L",
-    "browOuterUp_R", "cheekPuff_L", "cheekPuff_R", "cheekSquint_L", "cheekSquint_R", "eyeBlink_L",
-    "eyeBlink_R", "eyeLookDown_L", "eyeLookDown_R", "eyeLookIn_L", "eyeLookIn_R", "eyeLookOut_L",
-    "eyeLookOut_R", "eyeLookUp_L", "eyeLookUp_R", "eyeSquint_L", "eyeSquint_R", "eyeWide_L",
-    "eyeWide_R", "jawForward", "jawLeft", "jawOpen", "jawRight", "mouthClose", "mouthDimple_L",
-    "mouthDimple_R", "mouthFrown_L", "mouthFrown_R", "mouthFunnel", "mouthLeft",
-    "mouthLowerDown_L", "mouthLowerDown_R", "mouthPress_L", "mouthPress_R", "mouthPucker",
-    "mouthRight", "mouthRollLower", "mouthRollUpper", "mouthShrugLower", "mouthShrugUpper",
-    "mouthSmile_L", "mouthSmile_R", "mouthStretch_L", "mouthStretch_R", "mouthUpperUp_L",
-    "mouthUpperUp_R", "noseSneer_L", "noseSneer_R",)
 
 #: ICT material -> (scale, u offset, v offset) of the atlas cell its UDIM tile is packed into.
 ATLAS = {
@@ -95,8 +89,8 @@ class FaceModel:
     """A linear face model with a fixed topology (vertex order of the source model).
 
     Fields:
-        name: ``"ict"`` or ``"builtin"``.
-        source: the folder (or ``"builtin"``) it was loaded from.
+        name: ``"ict"``, ``"builtin"`` or ``"user"`` (a head mesh file, :mod:`.usermesh`).
+        source: the folder, mesh file or ``"builtin"`` it was loaded from.
         neutral: float32 (N, 3), metres, world frame, the generic neutral face.
         identity_basis: float32 (M, N, 3), metres, identity mode i minus the neutral.
         expression_basis: float32 (E, N, 3), metres, expression shape j minus the neutral.
@@ -112,6 +106,7 @@ class FaceModel:
             measured on the geometry at load time.
         extra_names / extra_basis: shapes outside ``expression_names`` (ICT: cheekRaiser_L/R,
             PupilDilate_L/R), float32 (X, N, 3).
+        notes: how a user mesh was read (units, UV source, expressions found, ignored shapes).
     """
 
     name: str
@@ -128,6 +123,7 @@ class FaceModel:
     left_suffix: str = "_L"
     extra_names: tuple = ()
     extra_basis: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3), np.float32))
+    notes: tuple = ()
 
     @property
     def n_identity(self) -> int:
@@ -244,11 +240,6 @@ def apply_pose(positions: np.ndarray, pose) -> np.ndarray:
 
 # ---------------------------------------------------------------- ICT loading
 
-def cache_dir() -> Path:
-    """``$DIFFCAP_CACHE`` or ``~/.cache/diffcap``."""
-    return Path(os.environ.get("DIFFCAP_CACHE") or Path.home() / ".cache" / "diffcap")
-
-
 def _ict_files(folder: Path) -> tuple[list[str], list[str], list[str]]:
     idx = folder / "vertex_indices.json"
     neutral = folder / "generic_neutral_mesh.obj"
@@ -272,21 +263,6 @@ def _ict_files(folder: Path) -> tuple[list[str], list[str], list[str]]:
     extras = [n for n in ("cheekRaiser_L", "cheekRaiser_R", "PupilDilate_L", "PupilDilate_R")
               if (folder / f"{n}.obj").is_file()]
     return list(names), ids, extras
-
-
-def input_key(folder: Path, stems: list[str]) -> str:
-    """Cache key: loader version + per file (name, size, mtime_ns, SHA-256 of first+last 64 KiB)."""
-    h = hashlib.sha256(f"diffcap-ict-v{LOADER_VERSION}".encode())
-    for stem in sorted(stems):
-        p = folder / stem
-        st = p.stat()
-        h.update(f"{stem}:{st.st_size}:{st.st_mtime_ns}:".encode())
-        with open(p, "rb") as f:
-            h.update(f.read(65536))
-            if st.st_size > 65536:
-                f.seek(max(65536, st.st_size - 65536))
-                h.update(f.read(65536))
-    return h.hexdigest()[:24]
 
 
 def _pack_uv(obj, mat_of_face: np.ndarray):
@@ -364,11 +340,14 @@ def _build_ict(folder: Path) -> dict:
 
 
 def _left_suffix(neutral: np.ndarray, names: tuple, basis: np.ndarray) -> str:
-    """Which of _L/_R moves +x (the performer's left): compared on eyeBlink, mouthSmile, browDown."""
+    """Which of _L/_R moves +x (the performer's left): compared on eyeBlink, mouthSmile, browDown,
+    cheekSquint (shapes that move nothing do not vote; no votes: ``_L``)."""
     votes = 0
     for stem in ("eyeBlink", "mouthSmile", "browDown", "cheekSquint"):
         if f"{stem}_L" in names:
             d = np.linalg.norm(basis[names.index(f"{stem}_L")], axis=1)
+            if not d.any():
+                continue
             votes += 1 if float((d * (neutral[:, 0] > 0)).sum()) > float((d * (neutral[:, 0] < 0)).sum()) else -1
     return "_L" if votes >= 0 else "_R"
 
@@ -386,7 +365,8 @@ def _from_arrays(a, name: str, source: str) -> FaceModel:
                      landmarks=np.asarray(a["landmarks"], np.int32),
                      left_suffix=_left_suffix(neutral, names, basis),
                      extra_names=tuple(str(s) for s in a["extra_names"]),
-                     extra_basis=np.asarray(a["extra_basis"], np.float32))
+                     extra_basis=np.asarray(a["extra_basis"], np.float32),
+                     notes=tuple(str(s) for s in a.get("notes", ())))
 
 
 def resolve_model_path(path: str | os.PathLike | None) -> str:
@@ -396,37 +376,38 @@ def resolve_model_path(path: str | os.PathLike | None) -> str:
     return "builtin" if str(path) == "builtin" else str(Path(path).expanduser().resolve())
 
 
+def _ict_key(folder: Path) -> str:
+    names, ids, extras = _ict_files(folder)
+    stems = [f"{s}.obj" for s in ids + names + extras] + ["generic_neutral_mesh.obj", "vertex_indices.json"]
+    return input_key(folder, stems, f"diffcap-ict-v{LOADER_VERSION}")
+
+
+def _ict_arrays(folder: Path, key: str) -> dict:
+    name = f"ict_{key}.npz"
+    arrays = read_cached(name)
+    if arrays is None:
+        arrays = _build_ict(folder)
+        write_cached(name, arrays)
+    return arrays
+
+
 @functools.lru_cache(maxsize=4)
 def _load_cached(path: str, key: str) -> FaceModel:
     if path == "builtin":
-        from .fallback import build_fallback_arrays
-        return _from_arrays(build_fallback_arrays(), "builtin", "builtin")
-    folder = Path(path)
-    cfile = cache_dir() / f"ict_{key}.npz"
-    if cfile.is_file():
-        try:
-            with np.load(cfile, allow_pickle=False) as z:
-                return _from_arrays({k: z[k] for k in z.files}, "ict", path)
-        except (OSError, ValueError, KeyError):
-            pass  # a damaged cache is rebuilt below
-    arrays = _build_ict(folder)
-    cfile.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(cfile) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-    return _from_arrays(arrays, "ict", path)
+        return _from_arrays(fallback.build_fallback_arrays(), "builtin", "builtin")
+    if usermesh.is_mesh_file(path):
+        return _from_arrays(usermesh.build_user_arrays(Path(path), key), "user", path)
+    return _from_arrays(_ict_arrays(Path(path), key), "ict", path)
 
 
 def model_key(path: str | os.PathLike | None = None) -> str:
     """The cache key (input checksum) of the model at ``path`` (``"builtin"`` for the fallback)."""
     p = resolve_model_path(path)
     if p == "builtin":
-        from .fallback import FALLBACK_VERSION
-        return f"builtin-v{FALLBACK_VERSION}"
-    folder = Path(p)
-    names, ids, extras = _ict_files(folder)
-    stems = [f"{s}.obj" for s in ids + names + extras] + ["generic_neutral_mesh.obj", "vertex_indices.json"]
-    return input_key(folder, stems)
+        return f"builtin-v{fallback.FALLBACK_VERSION}"
+    if usermesh.is_mesh_file(p):
+        return usermesh.user_mesh_key(Path(p))
+    return _ict_key(Path(p))
 
 
 def load_face_model(path: str | os.PathLike | None = None) -> FaceModel:
@@ -435,10 +416,11 @@ def load_face_model(path: str | os.PathLike | None = None) -> FaceModel:
     Args:
         path: an ICT ``FaceXModel`` folder; None: ``$DIFFCAP_ICT_PATH``, else
             ``../shared/ict-facekit/FaceXModel`` beside the project root; ``"builtin"``: the
-            fallback head (no external files).
+            fallback head (no external files); a head mesh file (:mod:`.usermesh`).
 
     Raises:
-        InputError: the folder is missing or malformed; the message says where to get ICT-FaceKit.
+        InputError: the folder or file is missing or malformed; for a folder the message says
+            where to get ICT-FaceKit.
     """
     p = resolve_model_path(path)
     return _load_cached(p, model_key(p))

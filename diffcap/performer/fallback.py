@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.atomic import atomic_path
+from .expressions import ICT_EXPRESSIONS
+from .modelcache import read_cached, write_cached
 
 FALLBACK_VERSION = 1
 
@@ -35,7 +36,7 @@ def xatlas_atlas(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, 
     return uvs.astype(np.float32), idx.astype(np.int32)
 
 
-def _landmark_template() -> np.ndarray:
+def landmark_template() -> np.ndarray:
     """68 template points (metres) on the front of the procedural head, Multi-PIE order."""
     pts = []
     for a in np.linspace(-1, 1, 17):                       # jaw line 0-16 (-x to +x)
@@ -78,22 +79,16 @@ def _head(subdiv: int = 4):
     return p, ico.faces.astype(np.int64), u
 
 
-def build_fallback_arrays() -> dict:
-    """The fallback model as the arrays :func:`diffcap.performer.facemodel._from_arrays` reads
-    (cached under the diffcap cache folder: xatlas is the slow part)."""
-    from .facemodel import ICT_EXPRESSIONS, cache_dir
+def _assemble(skin_p: np.ndarray, skin_f: np.ndarray):
+    """The head's parts in one vertex array: skin, two eyeballs just behind the eye dents, teeth,
+    gums and the mouth socket (subdivided boxes).
 
-    cfile = cache_dir() / f"builtin_v{FALLBACK_VERSION}.npz"
-    if cfile.is_file():
-        try:
-            with np.load(cfile, allow_pickle=False) as z:
-                return {k: z[k] for k in z.files}
-        except (OSError, ValueError):
-            pass
+    Returns (P float64 (N, 3), faces int64 (F, 3), part_of_face int (F,) index into
+    skin, eye, eye, teeth, gums_tongue, mouth_socket; eye centres [(3,), (3,)]).
+    """
     import trimesh
 
-    skin_p, skin_f, unit = _head()
-    parts_p, parts_f, names = [skin_p], [skin_f], ["skin"]
+    parts_p, parts_f = [skin_p], [skin_f]
     off = len(skin_p)
     eye_centres = []
     for cx in (-0.033, 0.033):
@@ -104,24 +99,22 @@ def build_fallback_arrays() -> dict:
         e = trimesh.creation.icosphere(subdivisions=2, radius=0.0125)
         parts_p.append(e.vertices + c)
         parts_f.append(e.faces + off)
-        names.append("eye")
         off += len(e.vertices)
-    for nm, ext, ctr in (("teeth", (0.03, 0.012, 0.012), (0, -0.042, 0.065)),
-                         ("gums_tongue", (0.026, 0.006, 0.03), (0, -0.052, 0.05)),
-                         ("mouth_socket", (0.034, 0.03, 0.04), (0, -0.045, 0.045))):
+    for ext, ctr in (((0.03, 0.012, 0.012), (0, -0.042, 0.065)),      # teeth
+                     ((0.026, 0.006, 0.03), (0, -0.052, 0.05)),       # gums_tongue
+                     ((0.034, 0.03, 0.04), (0, -0.045, 0.045))):      # mouth_socket
         b = trimesh.creation.box(extents=ext)
         b = b.subdivide().subdivide()
         parts_p.append(b.vertices + np.asarray(ctr))
         parts_f.append(b.faces + off)
-        names.append(nm)
         off += len(b.vertices)
-    P = np.concatenate(parts_p)
-    Fc = np.concatenate(parts_f)
-    N = len(P)
     part_of_face = np.concatenate([[i] * len(f) for i, f in enumerate(parts_f)])
-    uv, face_uv = xatlas_atlas(P, Fc)
+    return np.concatenate(parts_p), np.concatenate(parts_f), part_of_face, eye_centres
 
-    # parts
+
+def _part_faces(P: np.ndarray, Fc: np.ndarray, part_of_face: np.ndarray, eye_centres) -> dict:
+    """Model part -> face ids: the skin's front (z > 0) is ``face``, the rest ``head_neck``;
+    an eyeball's faces within ~32 degrees of +z about its centre are ``iris``."""
     cen = P[Fc].mean(1)
     skin_faces = np.nonzero(part_of_face == 0)[0]
     is_face = (cen[skin_faces, 2] > 0.0) & (cen[skin_faces, 1] > -0.1)
@@ -132,7 +125,7 @@ def build_fallback_arrays() -> dict:
         d = cen[eye_faces] - c
         iris |= (part_of_face[eye_faces] == k + 1) & (d[:, 2] / np.linalg.norm(d, axis=1) > 0.85)
     empty = np.zeros(0, np.int32)
-    parts = {
+    return {
         "face": skin_faces[is_face], "head_neck": skin_faces[~is_face], "eye_sockets": empty,
         "sclera": eye_faces[~iris], "iris": eye_faces[iris],
         "teeth": np.nonzero(part_of_face == 3)[0], "gums_tongue": np.nonzero(part_of_face == 4)[0],
@@ -140,35 +133,34 @@ def build_fallback_arrays() -> dict:
         "lacrimal_fluid": empty, "eye_blend": empty, "eye_occlusion": empty, "lashes": empty,
     }
 
-    # landmarks: nearest front skin vertex (in x, y) to the template
-    tmpl = _landmark_template()
-    skin_v = np.arange(len(skin_p))
-    front_v = skin_v[skin_p[:, 2] > 0.02]
-    d = ((skin_p[front_v, None, :2] - tmpl[None, :, :2]) ** 2).sum(-1)
-    landmarks = front_v[np.argmin(d, axis=0)].astype(np.int32)
-    lm = P[landmarks]
 
-    # expression shapes (only the skin and, for the jaw, the teeth/gums move)
-    E = len(ICT_EXPRESSIONS)
-    basis = np.zeros((E, N, 3), np.float32)
+def template_landmarks(positions: np.ndarray, candidates: np.ndarray, template: np.ndarray) -> np.ndarray:
+    """int32 (68,) ids among ``candidates`` of the vertices nearest (in x, y) to each point of
+    ``template`` float (68, 3): landmarks of a front-facing (+z) face."""
+    d = ((positions[candidates, None, :2] - template[None, :, :2]) ** 2).sum(-1)
+    return candidates[np.argmin(d, axis=0)].astype(np.int32)
+
+
+def _expression_basis(P: np.ndarray, n_skin: int, lm: np.ndarray) -> np.ndarray:
+    """float32 (E, N, 3) ICT-named shapes: jaw, blinks, squints, smiles, frowns, brows, cheeks,
+    pucker move the skin (the jaw also the lower teeth/gums); every other shape is zero."""
+    N = len(P)
+    basis = np.zeros((len(ICT_EXPRESSIONS), N, 3), np.float32)
     skin_mask = np.zeros(N, bool)
-    skin_mask[:len(skin_p)] = True
-    front = np.clip(unit[:, 2], 0, None) if len(unit) else 0
+    skin_mask[:n_skin] = True
 
     def put(name, disp):
         basis[ICT_EXPRESSIONS.index(name)] = disp.astype(np.float32)
 
-    jaw = np.zeros((N, 3))
     below = np.clip((-0.035 - P[:, 1]) / 0.02, 0, 1) * (P[:, 2] > -0.02)
     lower_inner = np.zeros(N, bool)
-    lower_inner[len(skin_p):] = P[len(skin_p):, 1] < -0.047
+    lower_inner[n_skin:] = P[n_skin:, 1] < -0.047
     w_jaw = np.where(skin_mask, below, lower_inner.astype(float))
     ang = np.deg2rad(14.0)
     pivot = np.array([0.0, -0.01, -0.02])
     rel = P - pivot
     rot = np.array([[1, 0, 0], [0, np.cos(ang), np.sin(ang)], [0, -np.sin(ang), np.cos(ang)]])
-    jaw = (rel @ rot.T - rel) * w_jaw[:, None]
-    put("jawOpen", jaw)
+    put("jawOpen", (rel @ rot.T - rel) * w_jaw[:, None])
     for side, suf in ((1, "_L"), (-1, "_R")):
         eye = np.array([side * 0.033, 0.02, lm[45 if side > 0 else 36, 2]])
         upper = _gauss(P, eye + [0, 0.008, 0.0], 0.008) * skin_mask
@@ -184,31 +176,50 @@ def build_fallback_arrays() -> dict:
         put("browOuterUp" + suf, np.outer(_gauss(P, outer, 0.011) * skin_mask, [0, 0.008, 0]))
         put("browDown" + suf, np.outer(_gauss(P, 0.5 * (inner + outer), 0.012) * skin_mask, [-side * 0.002, -0.006, 0]))
         cheek = 0.45 * lm[47 if side > 0 else 40] + 0.3 * lm[13 if side > 0 else 3] + 0.25 * corner
-        nrm = P - np.array([0, 0, 0.0])
-        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)
+        nrm = P / np.maximum(np.linalg.norm(P, axis=1, keepdims=True), 1e-9)
         put("cheekPuff" + suf, nrm * (_gauss(P, cheek, 0.015) * skin_mask * 0.008)[:, None])
         put("cheekSquint" + suf, np.outer(_gauss(P, cheek, 0.012) * skin_mask, [0, 0.005, 0.001]))
     mouth = _gauss(P, np.array([0, -0.042, lm[51, 2]]), 0.013) * skin_mask
     put("mouthPucker", (np.array([0, -0.042, 0]) - P) * np.array([0.3, 0.0, 0.0]) * mouth[:, None]
         + np.outer(mouth, [0, 0, 0.008]))
+    return basis
 
-    # identity modes
-    idb = np.zeros((4, N, 3), np.float32)
-    idb[0] = (P * np.array([0.06, 0, 0])).astype(np.float32)            # width
-    idb[1] = (P * np.array([0, 0.05, 0])).astype(np.float32)            # height
-    idb[2] = (P * np.array([0, 0, 0.05])).astype(np.float32)            # depth
-    idb[3] = np.outer(_gauss(P, lm[30], 0.012) * skin_mask, [0, 0, 0.004]).astype(np.float32)  # nose
 
+def _identity_basis(P: np.ndarray, n_skin: int, lm: np.ndarray) -> np.ndarray:
+    """float32 (4, N, 3) identity modes: width, height, depth (scalings) and a longer nose."""
+    skin_mask = np.zeros(len(P), bool)
+    skin_mask[:n_skin] = True
+    idb = np.zeros((4, len(P), 3), np.float32)
+    idb[0] = (P * np.array([0.06, 0, 0])).astype(np.float32)
+    idb[1] = (P * np.array([0, 0.05, 0])).astype(np.float32)
+    idb[2] = (P * np.array([0, 0, 0.05])).astype(np.float32)
+    idb[3] = np.outer(_gauss(P, lm[30], 0.012) * skin_mask, [0, 0, 0.004]).astype(np.float32)
+    return idb
+
+
+def build_fallback_arrays() -> dict:
+    """The fallback model as the arrays :func:`diffcap.performer.facemodel.load_face_model` reads
+    (cached under the diffcap cache folder: xatlas is the slow part)."""
+    name = f"builtin_v{FALLBACK_VERSION}.npz"
+    cached = read_cached(name)
+    if cached is not None:
+        return cached
+    skin_p, skin_f, _ = _head()
+    P, Fc, part_of_face, eye_centres = _assemble(skin_p, skin_f)
+    N = len(P)
+    uv, face_uv = xatlas_atlas(P, Fc)
+    parts = _part_faces(P, Fc, part_of_face, eye_centres)
+    front_v = np.arange(len(skin_p))[skin_p[:, 2] > 0.02]
+    landmarks = template_landmarks(skin_p, front_v, landmark_template())
+    lm = P[landmarks]
     arrays = {
-        "neutral": P.astype(np.float32), "identity_basis": idb, "expression_basis": basis,
+        "neutral": P.astype(np.float32), "identity_basis": _identity_basis(P, len(skin_p), lm),
+        "expression_basis": _expression_basis(P, len(skin_p), lm),
         "extra_basis": np.zeros((0, N, 3), np.float32), "expression_names": np.array(ICT_EXPRESSIONS),
         "extra_names": np.array([], dtype="<U1"), "faces": Fc.astype(np.int32), "uv": uv, "face_uv": face_uv,
         "landmarks": landmarks, **{f"part.{k}": np.asarray(v, np.int32) for k, v in parts.items()},
     }
-    cfile.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(cfile) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+    write_cached(name, arrays)
     return arrays
 
 

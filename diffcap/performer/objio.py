@@ -57,7 +57,7 @@ class ObjMesh:
         positions: float64 (N, 3) in file order.
         faces: int32 (F, 3) vertex indices (fans of the polygons, orientation kept).
         uv: float64 (T, 2) texture coordinates as stored (may span UDIM tiles u > 1).
-        face_uv: int32 (F, 3) indices into ``uv``.
+        face_uv: int32 (F, 3) indices into ``uv``; all -1 when the faces carry no vt indices.
         material: int32 (F,) index into ``materials`` per triangle.
         materials: tuple of usemtl names in order of first use.
         source_face: int32 (F,) index of the OBJ polygon each triangle came from.
@@ -73,7 +73,8 @@ class ObjMesh:
 
 
 def read_obj(path: str | os.PathLike) -> ObjMesh:
-    """Parse an OBJ with ``v``, ``vt``, ``usemtl`` and ``f v/vt[/vn]`` records; quads are triangulated."""
+    """Parse an OBJ with ``v``, ``vt``, ``usemtl`` and ``f v[/vt][/vn]`` records; polygons are fanned
+    into triangles. Raises InputError on a missing file, no faces or a bad index."""
     try:
         with open(path, "rb") as f:
             data = f.read()
@@ -93,12 +94,14 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
                 mat_names.append(name)
             cur = mat_names.index(name)
         elif line.startswith(b"f "):
-            corners = line[2:].split()
+            corners = [c.split(b"/") for c in line[2:].split()]
             try:
-                vi = [int(c.split(b"/")[0]) for c in corners]
-                ti = [int(c.split(b"/")[1]) for c in corners]
-            except (ValueError, IndexError):
-                raise InputError(f"{path}: malformed OBJ face line {line[:60]!r} (expected v/vt indices)") from None
+                vi = [int(c[0]) for c in corners]
+                ti = [int(c[1]) if len(c) > 1 and c[1] else 0 for c in corners]  # 0: no vt
+            except ValueError:
+                raise InputError(f"{path}: malformed OBJ face line {line[:60]!r} (expected v[/vt] indices)") from None
+            if len(vi) < 3:
+                raise InputError(f"{path}: malformed OBJ face line {line[:60]!r} (fewer than 3 corners)")
             for k in range(1, len(vi) - 1):
                 faces.append((vi[0], vi[k], vi[k + 1]))
                 fuv.append((ti[0], ti[k], ti[k + 1]))
@@ -113,9 +116,17 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
         raise InputError(f"{path}: malformed OBJ 'vt' lines") from None
     faces = np.asarray(faces, np.int64)
     fuv = np.asarray(fuv, np.int64)
+    no_vt = fuv == 0
+    if no_vt.any() and not no_vt.all():
+        raise InputError(f"{path}: malformed OBJ, some faces have vt indices and some do not")
     faces = np.where(faces < 0, faces + len(v) + 1, faces) - 1
-    fuv = np.where(fuv < 0, fuv + len(uv) + 1, fuv) - 1
-    if faces.min() < 0 or faces.max() >= len(v) or fuv.min() < 0 or fuv.max() >= len(uv):
+    if no_vt.all():
+        fuv = np.full_like(faces, -1)  # no UVs: every corner -1
+    else:
+        fuv = np.where(fuv < 0, fuv + len(uv) + 1, fuv) - 1
+        if fuv.min() < 0 or fuv.max() >= len(uv):
+            raise InputError(f"{path}: malformed OBJ, a vt index is out of range")
+    if faces.min() < 0 or faces.max() >= len(v):
         raise InputError(f"{path}: malformed OBJ, a face index is out of range")
     return ObjMesh(v, faces.astype(np.int32), uv, fuv.astype(np.int32), np.asarray(mats, np.int32),
                    tuple(mat_names), np.asarray(src, np.int32))

@@ -176,27 +176,3 @@ class Performance:
         except ValueError as exc:
             raise InputError(f"{path}: corrupt performance JSON ({exc})") from None
         return cls.from_json(d, str(path))
-
-
-def from_keys(names, times, weights, pose_times=None, angles=None, translation=None, fps: float = 24.0,
-              duration: float | None = None, neutral_frame: int = 0, segments=()) -> Performance:
-    """Build a :class:`Performance` from key arrays (pose keys default to the weight keys, zero pose)."""
-    t = np.asarray(times, np.float64)
-    q = t if pose_times is None else np.asarray(pose_times, np.float64)
-    return Performance(tuple(names), t, np.clip(np.asarray(weights, np.float32), 0, 1), q,
-                       np.zeros((len(q), 3)) if angles is None else np.asarray(angles, np.float64),
-                       np.zeros((len(q), 3)) if translation is None else np.asarray(translation, np.float64),
-                       float(t[-1]) if duration is None else float(duration), float(fps), neutral_frame,
-                       tuple(segments))
-
-
-def generate_script(cfg, seed: int, names=None, n_frames: int | None = None) -> Performance:
-    """Seeded capture script (see :func:`diffcap.performer.script.generate_script`).
-
-    ``names`` defaults to the ICT expression names (the order every model here uses).
-    """
-    from .script import generate_script as _gen
-    if names is None:
-        from .facemodel import ICT_EXPRESSIONS
-        names = ICT_EXPRESSIONS
-    return _gen(cfg, seed, names, n_frames)

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .expressions import ICT_EXPRESSIONS
 from .performance import Performance
 
 #: Exaggerated emotions as ARKit combinations (stem -> weight; stems without _L/_R apply to both sides).
@@ -100,13 +101,14 @@ def combo(names, stems: dict, scale: float = 1.0) -> np.ndarray:
     return np.clip(w, 0, 1)
 
 
-def generate_script(cfg: ScriptConfig, seed: int, names, n_frames: int | None = None) -> Performance:
+def generate_script(cfg: ScriptConfig, seed: int, names=ICT_EXPRESSIONS, n_frames: int | None = None) -> Performance:
     """A seeded capture script.
 
     Args:
         cfg: segment mix and lengths.
         seed: the same seed gives the same keys (bit-identical).
-        names: the model's expression names (E,), e.g. ``model.expression_names``.
+        names: the model's expression names (E,), e.g. ``model.expression_names`` (default:
+            the ICT's 53, the order every model here uses).
         n_frames: if given, every segment is scaled so the script lasts ``n_frames / fps``.
 
     Returns:

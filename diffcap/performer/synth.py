@@ -13,9 +13,10 @@ from .arkit_csv import model_sides, read_csv
 from .config import PerformerConfig
 from .facemodel import FACE_UV_BOX, load_face_model, model_key, resolve_model_path
 from .geomap import geometry_map
-from .performance import Performance, generate_script
+from .performance import Performance
 from .render import shaded
 from .run import FORMAT, frame_dir, write_geometry, write_json, write_maps, write_mesh_ply
+from .script import generate_script
 from .textures import neutral_textures
 from .wrinkles import dynamic_maps, wrinkle_fields
 
@@ -78,7 +79,7 @@ def synth_performer(cfg: PerformerConfig, out: str | os.PathLike, seed: int, *, 
                     extra={"preset": preset_name, "model_key": model_key(mpath)})
     root = run.path
     info = {
-        "format": FORMAT, "model": {"path": mpath, "key": model_key(mpath), "kind": model.name},
+        "format": FORMAT, "model": {"path": mpath, "key": model_key(mpath), "kind": model.name, "notes": list(model.notes)},
         "identity": [float(x) for x in identity], "seed": int(seed), "fps": perf.fps, "n_frames": N,
         "neutral_frame": perf.neutral_frame, "texture_size": cfg.textures.size, "geomap_size": cfg.geomap_size,
         "geomap_uv_box": list(box), "geomap_parts": list(gparts), "expression_names": list(model.expression_names),
