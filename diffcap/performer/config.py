@@ -13,7 +13,8 @@ class PerformerConfig:
     """Everything ``diffcap synth performer`` needs besides the seed."""
 
     model: str | None = None
-    """Face model folder, ``"builtin"``, or None for $DIFFCAP_ICT_PATH / ../shared/ict-facekit/FaceXModel."""
+    """ICT face model folder, ``"builtin"``, a head mesh file (.obj/.ply/.glb/.gltf, docs/PERFORMER_LAYOUT.md
+    "Your own head"), or None for $DIFFCAP_ICT_PATH / ../shared/ict-facekit/FaceXModel."""
     identity: list[float] | None = None
     """Identity coefficients (M values); None samples them from the seed."""
     identity_scale: float = 1.0
