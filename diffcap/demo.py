@@ -1,15 +1,23 @@
 """``diffcap demo``: the main job end to end on a small built-in example.
 
-Runs, each into its own run folder under ``--out``:
+Runs, each into its own run folder under ``--out``; first the honest chain, which reads only what
+a real stage records (the capture's ``rgb`` images, calibration, schedule, dome) and the face template:
 
 1. ``stage show fastage``                      the dome, its polarizers, cameras and timing
 2. ``synth performer performer_tiny``          a synthetic performer (ICT if found, else the built-in head)
 3. ``synth capture capture_demo``              the rendered capture (fast renderer, polarized)
-4. ``validate``                                photometric recovery + its errors against the rendered truth
-5. ``recover geometry`` (geometry_demo)        multi-view stereo + template fit, errors vs truth
+4. ``recover geometry`` (geometry_demo)        multi-view stereo + template fit
+5. ``recover photometric --geometry``          albedo, specular, normal maps on the recovered meshes
 6. ``recover stabilize`` (stabilize_tiny)      temporal texture stabilization of the recovered maps
 7. ``dataset build --recovered``               the neural asset's training set from the recovered data
 8. ``train tiny`` + ``infer``                  the neural facial asset, trained and run on it
+
+then validation against the rendered truth (the only steps that read it):
+
+9. ``validate --geometry-run``                 geometry: vertex and pose errors
+10. ``validate --recovered``                   photometric maps made on the recovered geometry
+11. ``validate --geometry truth``              the same recovery on the ground-truth meshes, so the cost of
+                                               geometry error on the maps shows next to it
 
 Every step is an ordinary CLI command (printed before it runs), so a user can rerun any of them.
 A rerun of the demo resumes: steps whose run folder is complete are skipped.
@@ -40,17 +48,24 @@ def _steps(out: Path, model: str) -> list[tuple[str, list[str], Path]]:
                        "--model", model], o("performer")),
         ("capture", ["synth", "capture", "capture_demo", "--performer", str(o("performer")),
                      "--out", str(o("capture"))], o("capture")),
-        ("validate", ["validate", str(o("capture")), "--out", str(o("validate")), "--no-sweeps",
-                      "--set", "merge.size=256"], o("validate")),
         ("geometry", ["recover", "geometry", str(o("capture")), "--out", str(o("geometry")),
-                      "--preset", "geometry_demo"], o("geometry")),
-        ("stabilize", ["recover", "stabilize", str(o("validate") / "recovered"), "--out", str(o("stabilize")),
+                      "--preset", "geometry_demo", "--template", model], o("geometry")),
+        ("photometric", ["recover", "photometric", str(o("capture")), "--geometry", str(o("geometry")),
+                         "--out", str(o("photometric")), "--set", "merge.size=256"], o("photometric")),
+        ("stabilize", ["recover", "stabilize", str(o("photometric")), "--out", str(o("stabilize")),
                        "--preset", "stabilize_tiny"], o("stabilize")),
         ("dataset", ["dataset", "build", "--recovered", str(o("geometry")), str(o("stabilize")),
                      "--capture", str(o("capture")), "--out", str(o("dataset")), "--set", "segment_length=2"],
          o("dataset")),
         ("train", ["train", "tiny", "--data", str(o("dataset")), "--out", str(o("train"))], o("train")),
         ("infer", ["infer", str(o("train") / "best.pt"), str(o("dataset")), "--out", str(o("infer"))], o("infer")),
+        ("validate_geometry", ["validate", str(o("capture")), "--geometry-run", str(o("geometry")),
+                               "--out", str(o("validate_geometry"))], o("validate_geometry") / "geometry"),
+        ("validate", ["validate", str(o("capture")), "--recovered", str(o("photometric")), "--out",
+                      str(o("validate")), "--no-sweeps", "--set", "merge.size=256"], o("validate")),
+        ("validate_truth_geometry", ["validate", str(o("capture")), "--geometry", "truth", "--out",
+                                     str(o("validate_truth_geometry")), "--no-sweeps", "--set", "merge.size=256"],
+         o("validate_truth_geometry")),
     ]
 
 
@@ -86,22 +101,36 @@ def run(args) -> int:
     return 0
 
 
-def _print_metrics(out: Path) -> None:
-    """One line per headline number of the demo's validation runs (read back from their metrics.json)."""
+def _photometric_line(path: Path) -> str | None:
+    if not path.is_file():
+        return None
     import numpy as np
 
-    v = out / "validate" / "metrics.json"
-    if v.is_file():
-        frames = json.loads(v.read_text())["frames"].values()
-        n = [f["merged"]["normal_tangent_deg"]["mean"] for f in frames]
-        a = [f["merged"]["albedo_rel"]["G"]["mean"] for f in frames]
-        print(f"photometric (merged UV, mean over frames): normal error {np.mean(n):.2f} deg, "
-              f"albedo |rel. error| (G) {100 * np.mean(a):.1f} %   [{v}]")
-    g = out / "geometry" / "metrics.json"
+    frames = json.loads(path.read_text())["frames"].values()
+    n = np.mean([f["merged"]["normal_tangent_deg"]["mean"] for f in frames])
+    a = np.mean([f["merged"]["albedo_rel"]["G"]["mean"] for f in frames])
+    s = np.mean([f["merged"]["specular_rel"]["mean"] for f in frames])
+    return f"normal error {n:5.2f} deg, albedo |rel. error| (G) {100 * a:5.1f} %, specular |rel. error| {100 * s:5.1f} %"
+
+
+def _print_metrics(out: Path) -> None:
+    """The headline numbers of the demo's validation runs (read back from their metrics files)."""
+    import numpy as np
+
+    g = out / "validate_geometry" / "geometry" / "geometry_metrics.json"
     if g.is_file():
-        err = [e["mean_mm"] for e in json.loads(g.read_text()).get("vertex_error", [])]
-        if err:
-            print(f"geometry: face-region vertex error {np.mean(err):.2f} mm mean over frames   [{g}]")
+        m = json.loads(g.read_text())
+        rot = np.mean([p["rot_err_deg"] for p in m["pose_error"]])
+        print(f"geometry (recovered vs truth, mean over frames): face-region vertex error {m['summary']['mean_mm']:.2f} mm "
+              f"(p95 {m['summary']['p95_mm']:.2f} mm), pose error {rot:.3f} deg   [{g}]")
+    rows = [("recovered geometry", out / "validate" / "metrics.json"),
+            ("truth geometry    ", out / "validate_truth_geometry" / "metrics.json")]
+    lines = [(name, _photometric_line(p), p) for name, p in rows]
+    if any(line for _, line, _ in lines):
+        print("photometric (merged UV maps vs truth, mean over frames):")
+        for name, line, p in lines:
+            if line:
+                print(f"  on {name}: {line}   [{p}]")
     e = out / "train" / "eval.csv"
     if e.is_file():
         import csv

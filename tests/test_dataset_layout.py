@@ -58,8 +58,8 @@ def test_round_trip(tmp_path):
 
 def test_missing_file_named(tmp_path):
     _write(tmp_path)
-    (tmp_path / "frames" / "000002" / "geometry.exr").unlink()
-    with pytest.raises(InputError, match="frames/000002/geometry.exr"):
+    (tmp_path / "frames" / "f0002" / "geometry.exr").unlink()
+    with pytest.raises(InputError, match="frames/f0002/geometry.exr"):
         TrainingSet.open(tmp_path)
 
 
@@ -78,7 +78,7 @@ def test_wrong_size_and_nan_refused(tmp_path):
     from diffcap.core import exr
 
     ts = TrainingSet.open(tmp_path)
-    bad = tmp_path / "frames" / "000001" / "geometry.exr"
+    bad = tmp_path / "frames" / "f0001" / "geometry.exr"
     exr.write_exr(bad, {"P": np.zeros((4, 4, 3), np.float32), "mask": np.ones((4, 4), np.float32)}, components={"P": "XYZ"})
     with pytest.raises(InputError, match="expected 8x8"):
         ts.geometry(1)

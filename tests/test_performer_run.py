@@ -37,7 +37,7 @@ def test_layout_and_determinism(run_dir, tmp_path):
         for rel in ("mesh.ply", "geometry.exr", "maps.exr", "wrinkles.exr", "frame.json"):
             assert (frame_dir(run_dir, f) / rel).is_file()
     man = json.loads((run_dir / "manifest.json").read_text())
-    assert man["status"] == "complete" and man["seed"] == 11 and "frames/000003/maps.exr" in man["outputs"]
+    assert man["status"] == "complete" and man["seed"] == 11 and "frames/f0003/maps.exr" in man["outputs"]
     again = tmp_path / "again"
     assert cli.main(["synth", "performer", "performer_tiny", "--out", str(again), "--seed", "11", "--frames", "4",
                      "--set", "textures.size=128"]) == 0

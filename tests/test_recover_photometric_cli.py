@@ -1,5 +1,6 @@
-"""End to end on the real chain: ``synth performer`` -> ``synth capture`` -> ``recover photometric``
--> ``validate``; and bad inputs (missing subframe, mismatched resolution, NaN) -> one clear error."""
+"""End to end on the real chain: ``synth performer`` -> ``synth capture`` -> ``recover photometric
+--geometry truth`` -> ``validate``; truth layers refused by ``recover``; and bad inputs (missing
+subframe, mismatched resolution, NaN) -> one clear error."""
 from __future__ import annotations
 
 import json
@@ -23,9 +24,11 @@ def capture_dir(tmp_path_factory, mi_rgb):
 
 
 def test_recover_and_validate(capture_dir, tmp_path, capsys):
+    from diffcap.capture.truth import TRUTH_GEOMETRY_NOTE
+
     out = tmp_path / "rec"
     assert main(["recover", "photometric", str(capture_dir), "--out", str(out), "--preset", "photometric_sphere",
-                 "--set", "merge.size=128"]) == 0
+                 "--set", "merge.size=128", "--set", "layer='rgb'", "--geometry", "truth"]) == 0
     maps = exr.read_exr(out / "frames" / "f0000" / "maps.exr")
     for ch in ("albedo.R", "specular", "normal.X", "normal_tangent.Z", "weight"):
         assert ch in maps
@@ -37,9 +40,12 @@ def test_recover_and_validate(capture_dir, tmp_path, capsys):
     assert (out / "previews" / "f0000.png").is_file()
     man = json.loads((out / "manifest.json").read_text())
     assert man["status"] == "complete" and "frames/f0000/maps.exr" in man["outputs"]
+    # made with ground-truth geometry: the manifest says so on its first key line
+    assert (out / "manifest.json").read_text().splitlines()[1].strip().startswith(f'"GROUND_TRUTH_USED": "{TRUTH_GEOMETRY_NOTE}')
 
+    # validation may read the noise-free radiance layer (recovery may not: test_recover_refuses_truth_layers)
     val = tmp_path / "val"
-    assert main(["validate", str(capture_dir), "--recovered", str(out), "--out", str(val), "--preset",
+    assert main(["validate", str(capture_dir), "--geometry", "truth", "--out", str(val), "--preset",
                  "photometric_sphere", "--no-sweeps"]) == 0
     m = json.loads((val / "metrics.json").read_text())
     cam = m["frames"]["0"]["cameras"]["hs00"]
@@ -53,7 +59,19 @@ def test_recover_and_validate(capture_dir, tmp_path, capsys):
     assert m["frames"]["0"]["merged"]["normal_tangent_deg"]["mean"] < 8.0
     report = (val / "report.md").read_text()
     assert "What causes the residuals" in report and "hs00" in report
+    assert report.splitlines()[0] == f"**{TRUTH_GEOMETRY_NOTE}**"
     assert (val / "figures" / "hist_normals.png").is_file()
+
+
+def test_recover_refuses_truth_layers_and_needs_geometry(capture_dir, tmp_path, capsys):
+    """``recover photometric`` reads the recorded layer only, and never falls back to truth geometry."""
+    args = ["recover", "photometric", str(capture_dir), "--out", str(tmp_path / "r"), "--set", "merge.size=32"]
+    assert main(args + ["--preset", "photometric_sphere", "--geometry", "truth"]) == 2  # layer = "radiance"
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "layer = 'radiance'" in err[0] and "validate" in err[0]
+    with pytest.raises(SystemExit) as exc:  # --geometry is required (argparse: usage + exit 2)
+        main(args)
+    assert exc.value.code == 2
 
 
 def _copy(capture_dir, tmp_path):
@@ -63,11 +81,12 @@ def _copy(capture_dir, tmp_path):
 
 
 def _recover(cap, tmp_path):
+    from diffcap.capture.truth import TruthGeometry
     from diffcap.recover.cli import load_eval_preset
     from diffcap.recover.photometric.pipeline import run_photometric
 
-    cfg, _ = load_eval_preset("photometric_sphere", ["merge.size=64"])
-    return run_photometric(cap, tmp_path / "out", cfg)
+    cfg, _ = load_eval_preset("photometric_sphere", ["merge.size=64", "layer='rgb'"])
+    return run_photometric(cap, tmp_path / "out", cfg, geometry=TruthGeometry(cap))
 
 
 def test_missing_subframe(capture_dir, tmp_path):
@@ -83,7 +102,7 @@ def test_mismatched_resolution(capture_dir, tmp_path):
     cap = _copy(capture_dir, tmp_path)
     f = cap / "frames" / "f0000" / "hs" / "hs00" / "k05_gx_lon.exr"
     exr.write_exr(f, {"rgb": np.zeros((10, 12, 3), np.float32), "radiance": np.zeros((10, 12, 3), np.float32)})
-    with pytest.raises(InputError, match=r"k05_gx_lon.exr: layer radiance is 12x10, expected 64x36"):
+    with pytest.raises(InputError, match=r"k05_gx_lon.exr: layer rgb is 12x10, expected 64x36"):
         _recover(cap, tmp_path)
 
 
@@ -91,15 +110,15 @@ def test_nan_subframe(capture_dir, tmp_path):
     cap = _copy(capture_dir, tmp_path)
     f = cap / "frames" / "f0000" / "hs" / "hs00" / "k09_gz_lat.exr"
     ch = exr.read_exr(f)
-    img = exr.layer(ch, "radiance", "RGB")
+    img = exr.layer(ch, "rgb", "RGB")
     img[3, 4, 1] = np.nan
-    exr.write_exr(f, {"rgb": exr.layer(ch, "rgb", "RGB"), "radiance": img})
-    with pytest.raises(InputError, match=r"k09_gz_lat.exr: channel radiance.G holds 1 NaN/Inf"):
+    exr.write_exr(f, {"rgb": img, "radiance": exr.layer(ch, "radiance", "RGB")})
+    with pytest.raises(InputError, match=r"k09_gz_lat.exr: channel rgb.G holds 1 NaN/Inf"):
         _recover(cap, tmp_path)
 
 
 def test_cli_error_is_one_line(capture_dir, tmp_path, capsys):
-    rc = main(["recover", "photometric", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
+    rc = main(["recover", "photometric", str(tmp_path / "nope"), "--out", str(tmp_path / "o"), "--geometry", "g"])
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "capture folder not found" in err[0]
@@ -109,7 +128,7 @@ def test_recover_resumes_and_refuses_another_config(capture_dir, tmp_path, capsy
     """A rerun skips finished frames (files untouched), redoes an unfinished one, refuses a different config."""
     out = tmp_path / "rec"
     args = ["recover", "photometric", str(capture_dir), "--out", str(out), "--preset", "photometric_sphere",
-            "--set", "merge.size=64"]
+            "--geometry", "truth", "--set", "layer='rgb'", "--set", "merge.size=64"]
     assert main(args) == 0
     d = out / "frames" / "f0000"
     view = next((d / "views").glob("*.exr"))

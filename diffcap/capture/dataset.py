@@ -18,6 +18,7 @@ from ..core import exr
 from ..core.atomic import clean_temporaries, write_text
 from ..core.config import dump_toml, to_dict
 from ..core.errors import ConfigError, InputError
+from ..core.frames import frame_dir
 from ..core.preview import colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
 from ..core.runfolder import RunFolder, config_matches, progress, sha256_file
 from ..stage.cameras import read_calibration, write_calibration
@@ -28,11 +29,6 @@ from .config import CaptureConfig
 FORMAT = "diffcap.capture/1"
 GT_COMPONENTS = {"alpha": None, "albedo": "RGB", "specular": None, "roughness": None, "normal": "XYZ",
                  "geo_normal": "XYZ", "position": "XYZ", "uv": "UV", "depth": None, "part": None}
-
-
-def frame_dir(root: str | os.PathLike, f: int) -> Path:
-    """``ROOT/frames/fNNNN``."""
-    return Path(root) / "frames" / f"f{int(f):04d}"
 
 
 def select_views(dome, cfg: CaptureConfig):

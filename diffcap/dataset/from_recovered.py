@@ -7,7 +7,11 @@ through :class:`~diffcap.dataset.layout.TrainingSetWriter`:
   ``frames/fNNNN/geometry.exr`` (pose-free geometry map over the face tile), ``fit.json`` (pose);
 - ``stabilized``: ``diffcap recover stabilize`` output: ``frames/fNNNN/maps.exr`` (albedo,
   specular, normal_tangent aligned to the neutral);
-- ``capture``: the capture (docs/CAPTURE_LAYOUT.md) for the machine-vision images.
+- ``capture``: the capture (docs/CAPTURE_LAYOUT.md) for the machine-vision images (``rgb`` layer,
+  through :class:`diffcap.capture.layout.CaptureFolder`: no truth is read).
+
+Topology, UVs and landmarks come from the face template the geometry run fitted (its manifest's
+``template``).
 
 Per frame and per chosen machine-vision camera, the crop is an aligned view of that camera's
 image: a virtual camera at the same centre, rotated to look at the centroid of the fitted mesh's
@@ -27,8 +31,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..capture.layout import CaptureFolder
 from ..core import exr
 from ..core.errors import InputError
+from ..core.frames import frame_dir
+from ..recover import mapfiles
+from ..recover.geometry.run import fitted_template, positions_path, read_fit
 from ..core.runfolder import progress
 from ..core.structures import PBRMaps
 from .layout import CROP_SIZE, GEOMETRY_SIZE, TEXTURE_SIZE, Camera, TrainingSetWriter
@@ -67,9 +75,8 @@ def _resize(a: np.ndarray, size: int) -> np.ndarray:
 
 
 def _read_stab(root: Path, f: int):
-    p = root / "frames" / f"f{f:04d}" / "maps.exr"
-    L = exr.read_layers(p, {"albedo": "RGB", "specular": None, "normal_tangent": "XYZ"})
-    return L["albedo"], L["specular"][..., 0], L["normal_tangent"]
+    L = mapfiles.read_maps(root, f)
+    return L["albedo"], L["specular"], L["normal_tangent"]
 
 
 def _segments(frames: list[int], seg_len: int) -> list[tuple[str, list[int]]]:
@@ -81,7 +88,6 @@ def build_from_recovered(geometry_dir, stabilized_dir, capture_dir, out, cfg: Re
     """Write a ``source="recovered"`` training set; returns index.json's path."""
     from ..performer.facemodel import load_face_model
     from ..recover.geometry.run import foreground_mask
-    from ..recover.photometric.pipeline import CaptureFolder
     from . import crops as crops_mod
 
     gdir, sdir = Path(geometry_dir), Path(stabilized_dir)
@@ -90,7 +96,7 @@ def build_from_recovered(geometry_dir, stabilized_dir, capture_dir, out, cfg: Re
     if not gm_path.is_file():
         raise InputError(f"{gdir}: not a 'recover geometry' output (no metrics.json)")
     gmeta = json.loads(gm_path.read_text())
-    have = [f for f in gmeta["frames"] if (sdir / "frames" / f"f{f:04d}" / "maps.exr").is_file()]
+    have = [f for f in gmeta["frames"] if mapfiles.maps_path(sdir, f).is_file()]
     frames = list(frames) if frames is not None else have
     missing = [f for f in frames if f not in have]
     if missing:
@@ -101,15 +107,11 @@ def build_from_recovered(geometry_dir, stabilized_dir, capture_dir, out, cfg: Re
                          f"(lower segment_length, now {cfg.segment_length})")
     n_test = max(1, int(round(cfg.test_fraction * len(segs))))
     test = [name for name, _ in segs[-n_test:]]
-    cams = {c.name: c for c in cap.cameras.values() if c.kind == "machine_vision"}
+    cams = {c.name: c for c in cap.mv}
     bad = [v for v in cfg.views if v not in cams]
     if bad:
         raise InputError(f"{capture_dir}: machine-vision camera(s) {bad} not in the capture (has {sorted(cams)})")
-    try:
-        run = cap.performer()
-        model = load_face_model(run.model_path)
-    except (InputError, KeyError, OSError):
-        model = load_face_model(None)
+    model = load_face_model(fitted_template(gdir))
     from ..recover.geometry.pipeline import uv_box
     from ..recover.geometry.pose import model_vertex_sets
 
@@ -123,25 +125,24 @@ def build_from_recovered(geometry_dir, stabilized_dir, capture_dir, out, cfg: Re
     if nf not in have:
         raise InputError(f"the neutral frame {nf} lacks stabilized textures")
     na, ns, nn = _read_stab(sdir, nf)
-    neutral_pos = np.load(gdir / f"f{nf:04d}.npz")["positions"]
-    fit0 = json.loads((gdir / "frames" / f"f{nf:04d}" / "fit.json").read_text())
+    neutral_pos = np.load(positions_path(gdir, nf))["positions"]
+    fit0 = read_fit(gdir, nf)
     R0, t0 = np.asarray(fit0["R"]), np.asarray(fit0["t"])
-    ngeo = exr.read_layers(gdir / "frames" / f"f{nf:04d}" / "geometry.exr", {"P": "XYZ", "mask": None})
+    ngeo = exr.read_layers(frame_dir(gdir, nf) / "geometry.exr", {"P": "XYZ", "mask": None})
     template = model.neutral_mesh().with_positions(((neutral_pos - t0) @ R0).astype(np.float32))
     w.set_neutral(PBRMaps(na, ns, np.full(ns.shape, cfg.roughness, np.float32), nn), template,
                   _resize(ngeo["P"], GEOMETRY_SIZE), (_resize(ngeo["mask"][..., 0], GEOMETRY_SIZE) > 0.999).astype(np.float32))
     fps = float(cap.dome.config.timing.machine_vision_hz)
     for name, ids in progress(segs, desc="dataset from recovered (segments)"):
         for f in ids:
-            pos = np.load(gdir / f"f{f:04d}.npz")["positions"]
-            fit = json.loads((gdir / "frames" / f"f{f:04d}" / "fit.json").read_text())
-            geo = exr.read_layers(gdir / "frames" / f"f{f:04d}" / "geometry.exr", {"P": "XYZ", "mask": None})
+            pos = np.load(positions_path(gdir, f))["positions"]
+            fit = read_fit(gdir, f)
+            geo = exr.read_layers(frame_dir(gdir, f) / "geometry.exr", {"P": "XYZ", "mask": None})
             gmask = (_resize(geo["mask"][..., 0], GEOMETRY_SIZE) > 0.999).astype(np.float32)
             crops, masks, ccams = {}, {}, {}
             for v, cname in zip(views, cfg.views):
                 cam = cams[cname]
-                p = cap.frame_dir(f) / "mv" / f"{cname}.exr"
-                img = exr.read_layers(p, {"rgb": "RGB"}, shape=(cam.height, cam.width))["rgb"]
+                img = cap.mv_image(f, cam)
                 cc = crops_mod.aligned_crop_camera(cam.center, pos[lm], cfg.crop_extent, CROP_SIZE)
                 m = crop_image(foreground_mask(img, cfg.mask_level)[..., None], cam, cc)
                 m = m[..., 0] if m.ndim == 3 else m

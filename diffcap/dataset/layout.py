@@ -20,6 +20,7 @@ import numpy as np
 from ..core import exr
 from ..core.atomic import write_text
 from ..core.errors import InputError
+from ..core.frames import frame_rel
 from ..core.structures import Mesh, PBRMaps
 
 FORMAT = "diffcap.training_set"
@@ -103,10 +104,6 @@ class FrameRecord:
 def texture_stack(albedo: np.ndarray, normal: np.ndarray, specular: np.ndarray) -> np.ndarray:
     """(H, W, 3), (H, W, 3), (H, W) -> float32 (H, W, 7) stack: albedo 3, normal 3, specular 1."""
     return np.concatenate([albedo, normal, specular[..., None]], axis=-1).astype(np.float32)
-
-
-def frame_dir(fid: int) -> str:
-    return f"frames/{int(fid):06d}"
 
 
 def _json_dump(path: Path, obj) -> None:
@@ -211,7 +208,7 @@ class TrainingSetWriter:
         missing = [v for v in self.views if v not in crops or v not in masks]
         if missing:
             raise InputError(f"frame {fid}: no crop/mask for view(s) {', '.join(missing)}")
-        d = self.out / frame_dir(fid)
+        d = self.out / frame_rel(fid)
         s, g, tx = self.crop_size, self.geometry_size, self.texture_size
         for v in self.views:
             rgb = _check_image(f"frame {fid} view {v} crop", crops[v], (s, s, 3))
@@ -328,7 +325,7 @@ class TrainingSet:
         if self.index.get("lights"):
             need.append(self.root / "lights.json")
         for f in self.frames:
-            d = self.root / frame_dir(f.id)
+            d = self.root / frame_rel(f.id)
             need += [d / f"view_{v}.exr" for v in self.views]
             need += [d / "geometry.exr", d / "textures.exr", d / "pose.json"]
             if self._cams[f.id]:
@@ -353,7 +350,7 @@ class TrainingSet:
         if view not in self.views:
             raise InputError(f"training set {self.root}: no view {view!r} (views: {self.views})")
         s = self.crop_size
-        p = self.root / frame_dir(fid) / f"view_{view}.exr"
+        p = self.root / frame_rel(fid) / f"view_{view}.exr"
         L = exr.read_layers(p, {"rgb": "RGB", "mask": None}, shape=(s, s))
         return L["rgb"], L["mask"][..., 0]
 
@@ -361,13 +358,13 @@ class TrainingSet:
         """(positions float32 (G, G, 3) head-frame metres, mask float32 (G, G)) of one frame."""
         self.frame(fid)
         g = self.geometry_size
-        L = exr.read_layers(self.root / frame_dir(fid) / "geometry.exr", {"P": "XYZ", "mask": None}, shape=(g, g))
+        L = exr.read_layers(self.root / frame_rel(fid) / "geometry.exr", {"P": "XYZ", "mask": None}, shape=(g, g))
         return L["P"], L["mask"][..., 0]
 
     def pose(self, fid: int) -> tuple[np.ndarray, np.ndarray]:
         """Head pose (R float64 (3, 3), t float64 (3,)): ``X_world = R @ X_head + t``."""
         self.frame(fid)
-        p = self.root / frame_dir(fid) / "pose.json"
+        p = self.root / frame_rel(fid) / "pose.json"
         d = _read_json(p)
         R, t = np.asarray(d.get("R"), np.float64), np.asarray(d.get("t"), np.float64)
         if R.shape != (3, 3) or t.shape != (3,):
@@ -378,7 +375,7 @@ class TrainingSet:
         """Stabilized texture stack float32 (T, T, 7): albedo 3, normal 3, specular 1."""
         self.frame(fid)
         tx = self.texture_size
-        L = exr.read_layers(self.root / frame_dir(fid) / "textures.exr",
+        L = exr.read_layers(self.root / frame_rel(fid) / "textures.exr",
                             {"albedo": "RGB", "normal": "XYZ", "specular": None}, shape=(tx, tx))
         return np.concatenate([L["albedo"], L["normal"], L["specular"]], axis=-1)
 
@@ -387,7 +384,7 @@ class TrainingSet:
         self.frame(fid)
         if not self._cams[fid]:
             return None
-        p = self.root / frame_dir(fid) / "cameras.json"
+        p = self.root / frame_rel(fid) / "cameras.json"
         d = _read_json(p)
         missing = [v for v in self.views if v not in d]
         if missing:

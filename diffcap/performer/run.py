@@ -8,11 +8,11 @@ Layout (docs/PERFORMER_LAYOUT.md)::
     neutral/mesh.ply                neutral mesh of the identity (un-posed; split at UV seams, "vid")
     neutral/maps.exr                neutral PBR maps (half): albedo.RGB, specular, roughness, normal.XYZ
     neutral/geometry.exr            neutral geometry map: P.XYZ (float32, metres), mask
-    frames/NNNNNN/mesh.ply          posed world mesh at the frame time
-    frames/NNNNNN/geometry.exr      geometry map of the UN-posed (head-local) surface
-    frames/NNNNNN/maps.exr          the frame's dynamic PBR maps (half)
-    frames/NNNNNN/wrinkles.exr      height (mm), compression, blood_delta (half)
-    frames/NNNNNN/frame.json        time, weights (by name), pose R, t, angles
+    frames/fNNNN/mesh.ply           posed world mesh at the frame time
+    frames/fNNNN/geometry.exr       geometry map of the UN-posed (head-local) surface
+    frames/fNNNN/maps.exr           the frame's dynamic PBR maps (half)
+    frames/fNNNN/wrinkles.exr       height (mm), compression, blood_delta (half)
+    frames/fNNNN/frame.json         time, weights (by name), pose R, t, angles
     previews/frames.png, previews/textures.png, previews/wrinkles.png
 """
 from __future__ import annotations
@@ -27,16 +27,13 @@ import numpy as np
 from ..core import exr
 from ..core.atomic import atomic_path, write_text
 from ..core.errors import InputError
+from ..core.frames import frame_dir
 from ..core.structures import Mesh, PBRMaps
 from .facemodel import FaceModel, load_face_model, model_key
 from .performance import Performance
 
 FORMAT = "diffcap.performer/1"
 MAP_LAYERS = {"albedo": "RGB", "specular": None, "roughness": None, "normal": "XYZ"}
-
-
-def frame_dir(root: str | os.PathLike, f: int) -> Path:
-    return Path(root) / "frames" / f"{int(f):06d}"
 
 
 def write_maps(path: str | os.PathLike, maps: PBRMaps, half: bool = True) -> None:

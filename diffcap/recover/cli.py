@@ -22,25 +22,47 @@ def load_eval_preset(preset: str, overrides=()):
     return from_dict(PhotometricConfig, data, where=where), vdata
 
 
+def geometry_arg(capture, geometry: str):
+    """``--geometry``: a folder, or ``truth`` -> the performer's meshes (the one place recovery may
+    open the truth, by name; the run's manifest then says so first)."""
+    if geometry == "truth":
+        from ..capture.truth import TruthGeometry
+
+        return TruthGeometry(capture)
+    return geometry
+
+
 def _photometric(args) -> int:
     from .photometric.pipeline import run_photometric
 
     cfg, _ = load_eval_preset(args.preset, args.set)
     t0 = time.perf_counter()
-    run = run_photometric(args.capture, args.out, cfg, parse_frames(args.frames), args.geometry, preset=str(args.preset))
+    geometry = geometry_arg(args.capture, args.geometry)
+    run = run_photometric(args.capture, args.out, cfg, parse_frames(args.frames), geometry, preset=str(args.preset),
+                          template=args.template)
+    if geometry is not args.geometry:
+        print(f"NOTE: {geometry.label}")
     print(f"wrote {run.path} ({time.perf_counter() - t0:.1f} s)")
     return 0
 
 
 def register(groups) -> None:
     rc = groups["recover"]
-    p = rc.add_parser("photometric", help="polarized gradient illumination -> albedo, specular, normal UV maps per frame")
+    p = rc.add_parser("photometric", help="polarized gradient illumination -> albedo, specular, normal UV maps per frame",
+                      description="Reads the capture's calibration.yml, schedule.json, dome.toml and the 'rgb' layer "
+                                  "of frames/fNNNN/hs/<camera>/*.exr, and the meshes of --geometry (topology and "
+                                  "UVs from the face template they were fitted with, or --template). Nothing "
+                                  "else: not performer.json, the truth layers or gt/ (docs/CAPTURE_LAYOUT.md).")
     p.add_argument("capture", help="capture folder (diffcap synth capture, or your own in the same layout)")
     p.add_argument("--out", required=True, help="output folder; rerun into it with the same config to resume "
                                                  "(complete frames are skipped)")
     p.add_argument("--preset", default=DEFAULT_PRESET, help=f"eval/ preset or .toml (default {DEFAULT_PRESET})")
     add_frames(p)
-    p.add_argument("--geometry", default=None, help="folder of recovered meshes (fNNNN.ply); default ground truth")
+    p.add_argument("--geometry", required=True, metavar="DIR|truth",
+                   help="output of 'diffcap recover geometry' (fNNNN.npz; or fNNNN.ply in template vertex order); "
+                        "'truth': the performer's ground-truth meshes, for validation only (the manifest says so)")
+    p.add_argument("--template", default=None, help="face template for topology/UVs: ICT-FaceKit folder or 'builtin' "
+                                                    "(default: the one the geometry run fitted)")
     add_set(p)
     p.set_defaults(func=_photometric)
 

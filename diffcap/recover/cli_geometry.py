@@ -4,6 +4,7 @@ Registered by :mod:`diffcap.recover.cli` beside the photometric command.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -25,13 +26,14 @@ def _geometry(args) -> int:
     from .geometry.run import GeometryRunConfig, run_geometry
 
     cfg = load_run_preset(GeometryRunConfig, args.preset, args.set)
+    if args.template:
+        cfg = dataclasses.replace(cfg, model=str(args.template))
     t0 = time.perf_counter()
     run, results, m = run_geometry(args.capture, args.out, cfg, parse_frames(args.frames), preset=str(args.preset))
-    for r in m.get("vertex_error", []):
-        print(f"frame {r['frame']}: face-region vertex error mean {r['mean_mm']:.2f} mm, p95 {r['p95_mm']:.2f} mm")
-    for r in m.get("pose_error", []):
-        print(f"frame {r['frame']}: pose error {r['rot_err_deg']:.3f} deg, {r['trans_err_mm']:.2f} mm")
-    print(f"wrote {run.path} ({len(results)} frames, {time.perf_counter() - t0:.1f} s)")
+    for f, rms in zip(m["frames"], m["fit_rms_mm"]):
+        print(f"frame {f}: template fit RMS {rms:.2f} mm")
+    print(f"wrote {run.path} ({len(results)} frames, {time.perf_counter() - t0:.1f} s); errors vs truth: "
+          f"diffcap validate CAPTURE --geometry-run {run.path} --out DIR")
     return 0
 
 
@@ -50,15 +52,21 @@ def _stabilize(args) -> int:
 
 def register(groups) -> None:
     rc = groups["recover"]
-    p = rc.add_parser("geometry", help="machine-vision MVS -> fitted template meshes, head poses, geometry maps")
+    p = rc.add_parser("geometry", help="machine-vision MVS -> fitted template meshes, head poses, geometry maps",
+                      description="Reads the capture's calibration.yml, dome.toml and the 'rgb' layer of "
+                                  "frames/fNNNN/mv/<camera>.exr, and the face template (--template). Nothing else.")
     p.add_argument("capture", help="capture folder (docs/CAPTURE_LAYOUT.md)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--preset", default=GEOMETRY_PRESET, help=f"eval/ preset or .toml (default {GEOMETRY_PRESET})")
+    p.add_argument("--template", default=None, help="face template to fit: ICT-FaceKit folder or 'builtin' "
+                                                    "(default: the preset's model, else the default ICT folder)")
     add_frames(p)
     add_set(p)
     p.set_defaults(func=_geometry)
 
-    s = rc.add_parser("stabilize", help="texture stabilization network Phi (Sec. 4.2): train or load, then warp every frame")
+    s = rc.add_parser("stabilize", help="texture stabilization network Phi (Sec. 4.2): train or load, then warp every frame",
+                      description="Reads frames/fNNNN/maps.exr (albedo, specular, normal_tangent, weight) of a "
+                                  "'recover photometric' run. Nothing else.")
     s.add_argument("recovered", help="output folder of 'diffcap recover photometric'")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--preset", default=STABILIZE_PRESET, help=f"eval/ preset or .toml (default {STABILIZE_PRESET})")

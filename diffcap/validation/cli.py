@@ -1,5 +1,14 @@
-"""``diffcap validate CAPTURE --out DIR``: recovery error against the rendered truth (reads the
-capture's truth layers and the performer run; nothing in the recovery chain imports this package)."""
+"""``diffcap validate CAPTURE --out DIR``: recovery errors against the rendered truth (reads the
+capture's truth layers and the performer run through :mod:`diffcap.capture.truth`; nothing in the
+recovery chain imports this package).
+
+What is measured depends on the options (any combination):
+
+- ``--recovered DIR``: a ``recover photometric`` run (metrics.json, report.md, figures/);
+- ``--geometry DIR|truth``: run photometric recovery on that geometry into ``OUT/recovered`` first,
+  then measure it (``truth``: the performer's meshes; the report's first line says so);
+- ``--geometry-run DIR``: a ``recover geometry`` run (geometry_metrics.json, figures/geometry_error.png).
+"""
 from __future__ import annotations
 
 import time
@@ -7,10 +16,12 @@ from pathlib import Path
 
 from ..core.cliargs import add_frames, add_set, parse_frames
 from ..core.config import from_dict
-from ..recover.cli import DEFAULT_PRESET, load_eval_preset
+from ..core.errors import InputError
+from ..recover.cli import DEFAULT_PRESET, geometry_arg, load_eval_preset
 
 
-def _validate(args) -> int:
+def _photometric(args, out: Path, frames) -> None:
+    from ..capture.truth import CaptureTruth
     from ..core.config import to_dict
     from ..core.runfolder import RunFolder
     from ..recover.photometric.pipeline import run_photometric
@@ -18,18 +29,18 @@ def _validate(args) -> int:
 
     cfg, vdata = load_eval_preset(args.preset, args.set)
     vcfg = from_dict(ValidateConfig, vdata, where=f"eval/{Path(str(args.preset)).stem}.validate")
-    out = Path(args.out)
-    frames = parse_frames(args.frames)
     rec = args.recovered
     if rec is None:
         rec = out / "recovered"
-        run_photometric(args.capture, rec, cfg, frames, args.geometry, preset=str(args.preset))
+        run_photometric(CaptureTruth(args.capture), rec, cfg, frames, geometry_arg(args.capture, args.geometry),
+                        preset=str(args.preset), template=args.template)
     run = RunFolder(out, "validate", {"photometric": to_dict(cfg), "validate": to_dict(vcfg)},
                     extra={"capture": str(Path(args.capture).resolve()), "recovered": str(Path(rec).resolve()),
                            "preset": str(args.preset)})
     t0 = time.perf_counter()
     m = validate(args.capture, rec, out, cfg, vcfg, frames, run_sweeps=not args.no_sweeps)
     run.finish()
+    print(f"geometry: {m['geometry']}")
     for f, fm in m["frames"].items():
         for c, e in fm["cameras"].items():
             print(f"frame {f} {c}: diffuse normal {e['diffuse_normal_g_deg']['mean']:.2f} deg, specular normal "
@@ -37,18 +48,49 @@ def _validate(args) -> int:
         print(f"frame {f} merged: tangent normal {fm['merged']['normal_tangent_deg']['mean']:.2f} deg, "
               f"albedo |rel| G {fm['merged']['albedo_rel']['G']['mean']:.3f}")
     print(f"wrote {out / 'report.md'} ({time.perf_counter() - t0:.1f} s)")
+
+
+def _geometry(args, out: Path) -> None:
+    from ..core.runfolder import RunFolder
+    from .geometry import validate_geometry
+
+    run = RunFolder(out / "geometry", "validate.geometry", {"geometry_run": str(Path(args.geometry_run).resolve())},
+                    extra={"capture": str(Path(args.capture).resolve())})
+    m = validate_geometry(args.capture, args.geometry_run, out / "geometry")
+    run.finish()
+    for r, p in zip(m["vertex_error"], m["pose_error"]):
+        print(f"frame {r['frame']}: face-region vertex error mean {r['mean_mm']:.2f} mm, p95 {r['p95_mm']:.2f} mm; "
+              f"pose error {p['rot_err_deg']:.3f} deg, {p['trans_err_mm']:.2f} mm")
+    print(f"wrote {out / 'geometry' / 'geometry_metrics.json'}")
+
+
+def _validate(args) -> int:
+    if args.recovered is None and args.geometry is None and args.geometry_run is None:
+        raise InputError("nothing to validate: give --recovered DIR, --geometry DIR|truth (recover, then measure) "
+                         "and/or --geometry-run DIR")
+    if args.recovered is not None and args.geometry is not None:
+        raise InputError("--recovered measures an existing run; --geometry runs a new one: give one of them")
+    out = Path(args.out)
+    frames = parse_frames(args.frames)
+    if args.geometry_run is not None:
+        _geometry(args, out)
+    if args.recovered is not None or args.geometry is not None:
+        _photometric(args, out, frames)
     return 0
 
 
 def register(groups) -> None:
-    v = groups["_top"].add_parser("validate", help="recovery error vs rendered truth: metrics JSON + report with figures")
-    v.add_argument("capture", help="capture folder")
-    v.add_argument("--recovered", default=None, help="output of 'recover photometric' (default: run it into OUT/recovered)")
+    v = groups["_top"].add_parser("validate", help="recovery errors vs rendered truth: metrics JSON + report with figures",
+                                  description=__doc__.split("\n\n")[1])
+    v.add_argument("capture", help="capture folder (with its rendered truth: gt/, truth layers, performer.json)")
+    v.add_argument("--recovered", default=None, help="output of 'recover photometric' to measure")
+    v.add_argument("--geometry", default=None, metavar="DIR|truth",
+                   help="run photometric recovery on this geometry into OUT/recovered, then measure it")
+    v.add_argument("--template", default=None, help="face template for --geometry DIR (as in 'recover photometric')")
+    v.add_argument("--geometry-run", default=None, help="output of 'recover geometry' to measure against the truth")
     v.add_argument("--out", required=True, help="output folder")
     v.add_argument("--preset", default=DEFAULT_PRESET, help=f"eval/ preset or .toml (default {DEFAULT_PRESET})")
     add_frames(v)
-    v.add_argument("--geometry", default=None, help="recovered meshes for the recovery run (default ground truth)")
     v.add_argument("--no-sweeps", action="store_true", help="skip the synthetic sweeps")
     add_set(v)
     v.set_defaults(func=_validate)
-

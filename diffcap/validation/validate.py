@@ -25,10 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..capture.truth import TRUTH_GEOMETRY_NOTE, CaptureTruth
 from ..core.atomic import write_text
+from ..core.frames import frame_name
 from ..core.preview import colormap8, contact_sheet, write_png
+from ..recover import mapfiles
 from ..recover.photometric.normals import angle_deg
-from ..recover.photometric.pipeline import CaptureFolder, PhotometricConfig, read_uv_maps
+from ..recover.photometric.pipeline import PhotometricConfig
 from .sweeps import SweepConfig, _stats, image_errors
 
 
@@ -52,7 +55,7 @@ def _err_map(x, vmax, mask):
     return img
 
 
-def separation_metrics(cap: CaptureFolder, f: int, cam, est: dict, skin: np.ndarray, cfg: PhotometricConfig) -> dict:
+def separation_metrics(cap: CaptureTruth, f: int, cam, est: dict, skin: np.ndarray, cfg: PhotometricConfig) -> dict:
     """Leakage and contamination of one camera (empty dict if the capture has no components)."""
     rc = cfg.recovery
     try:
@@ -203,13 +206,14 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
     from ..core.runfolder import progress
     from ..recover.photometric.uvmerge import texel_layout
 
-    cap = CaptureFolder(capture_dir)
+    cap = CaptureTruth(capture_dir)
     rec = Path(recovered_dir)
     out = Path(out)
     fig_dir = out / "figures"
     frames = list(frames) if frames is not None else cap.frames
     perf = cap.performer()
-    metrics = {"capture": str(cap.root), "recovered": str(rec), "frames": {}, "layer": cfg.layer}
+    metrics = {"capture": str(cap.root), "recovered": str(rec), "frames": {}, "layer": cfg.layer,
+               "geometry": recovered_geometry(rec)}
     hist_n = {"diffuse (G)": [], "specular": []}
     va = []
     layout_mask = None
@@ -218,16 +222,7 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
         fm = {"cameras": {}}
         sheets = []
         for cam in cap.hs:
-            p = rec / "frames" / f"f{f:04d}" / "views" / f"{cam.name}.exr"
-            from ..core import exr
-
-            ch = exr.read_exr(p)
-            est = {}
-            for name in ("albedo", "specular", "normal", "normal_specular", "spec_conf", "diffuse_full",
-                         "specular_full", "mask", "normal_diffuse_r", "normal_diffuse_g", "normal_diffuse_b"):
-                comps = "XYZ" if name.startswith("normal") else ("RGB" if name in ("albedo", "diffuse_full", "specular_full") else None)
-                a = exr.layer(ch, name, comps, source=p)
-                est[name] = a[..., 0] if a.shape[-1] == 1 else a
+            est = mapfiles.read_view(rec, f, cam.name)
             gt = cap.gt(f, cam)
             v = -cam.pixel_rays().astype(np.float32)
             cos = np.einsum("hwi,hwi->hw", gt["normal"], v)
@@ -246,20 +241,19 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
             hist_n["specular"].append(sn[ms])
             va.append((np.degrees(np.arccos(np.clip(cos[ma], -1, 1))), dn[ma], np.abs(rel[..., 1][ma])))
             sheets += [_err_map(dn, 10.0, skin), _err_map(sn, 10.0, ms), _err_map(np.abs(rel[..., 1]), 0.1, ma)]
-        write_png(fig_dir / f"f{f:04d}_image_errors.png", contact_sheet(sheets, cols=3))
+        write_png(fig_dir / f"{frame_name(f)}_image_errors.png", contact_sheet(sheets, cols=3))
         # merged UV maps
-        maps = read_uv_maps(rec / "frames" / f"f{f:04d}" / "maps.exr")
+        maps = mapfiles.read_maps(rec, f, require=mapfiles.UV_LAYERS)
         if layout_mask is None:
             S = maps["albedo"].shape[0]
             lay = texel_layout(perf.mesh_at(cap.frame_time(f)), S, cfg.merge.parts)
             layout_mask = np.zeros(S * S, bool)
             layout_mask[lay.index] = True
             layout_mask = layout_mask.reshape(S, S)
-        info = json.loads((cap.frame_dir(f) / "frame.json").read_text())
-        truth = perf.maps(int(info.get("performer_maps_frame", 0)))
+        truth = cap.maps(f, perf)
         um, uimg = uv_metrics(maps, truth, layout_mask, vcfg)
         fm["merged"] = um
-        write_png(fig_dir / f"f{f:04d}_uv_errors.png", contact_sheet(
+        write_png(fig_dir / f"{frame_name(f)}_uv_errors.png", contact_sheet(
             [_err_map(uimg["normal_deg"], 10.0, uimg["mask"]), _err_map(uimg["albedo_rel"], 0.1, uimg["mask"])], cols=2))
         metrics["frames"][str(f)] = fm
         bar.update(1)
@@ -280,6 +274,14 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
     return metrics
 
 
+def recovered_geometry(rec) -> str:
+    """The geometry a ``recover photometric`` run used (its manifest's ``geometry``)."""
+    try:
+        return json.loads((Path(rec) / "manifest.json").read_text()).get("geometry", "")
+    except (OSError, ValueError):
+        return ""
+
+
 def _json_default(o):
     if isinstance(o, (np.floating, np.integer)):
         return o.item()
@@ -292,8 +294,11 @@ def _f(x, nd=2):
 
 def report_markdown(metrics: dict, frames, cams, figs) -> str:
     """The human-readable report: tables per frame/camera, merged, view angle, sweeps, causes."""
-    L = ["# Photometric recovery vs rendered truth", "",
-         f"Capture `{metrics['capture']}`, recovered `{metrics['recovered']}`, subframe layer `{metrics['layer']}`.", ""]
+    geo = metrics.get("geometry", "")
+    L = ([f"**{TRUTH_GEOMETRY_NOTE}**", ""] if geo == TRUTH_GEOMETRY_NOTE else []) + [
+         "# Photometric recovery vs rendered truth", "",
+         f"Capture `{metrics['capture']}`, recovered `{metrics['recovered']}`, subframe layer `{metrics['layer']}`, "
+         f"geometry: {geo or 'unknown'}.", ""]
     for f in frames:
         fm = metrics["frames"][str(f)]
         L += [f"## Frame {f}", "", "| camera | diffuse n (G) mean/med/p95 deg | specular n mean/med/p95 (trusted %) | "
@@ -314,9 +319,9 @@ def report_markdown(metrics: dict, frames, cams, figs) -> str:
               f"{_f(m['normal_tangent_deg']['p95'])} deg; albedo |rel| R/G/B {_f(m['albedo_rel']['R']['mean'], 3)}/"
               f"{_f(m['albedo_rel']['G']['mean'], 3)}/{_f(m['albedo_rel']['B']['mean'], 3)}; specular |rel| "
               f"{_f(m['specular_rel']['mean'], 3)} (bias {_f(m['specular_rel']['bias'], 3)}).", "",
-              f"![image errors](figures/f{f:04d}_image_errors.png)", "",
+              f"![image errors](figures/{frame_name(f)}_image_errors.png)", "",
               "Per camera (rows): diffuse-normal error (0-10 deg), specular-normal error (0-10 deg), albedo |rel| (0-0.1).", "",
-              f"![uv errors](figures/f{f:04d}_uv_errors.png)", "", "UV: tangent-normal error (0-10 deg), albedo |rel| (0-0.1).", ""]
+              f"![uv errors](figures/{frame_name(f)}_uv_errors.png)", "", "UV: tangent-normal error (0-10 deg), albedo |rel| (0-0.1).", ""]
     if metrics.get("view_angle"):
         L += ["## Error vs view angle (all cameras)", "", "| angle (deg) | pixels | diffuse n mean (deg) | albedo |rel| |", "|---|---|---|---|"]
         for r in metrics["view_angle"]:

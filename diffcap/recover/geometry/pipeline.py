@@ -193,17 +193,6 @@ def error_table(results: list[FrameGeometry], truth: dict[int, np.ndarray], mode
 
 
 def pose_errors(results: list[FrameGeometry], truth_pose: dict[int, tuple], neutral_pose) -> list[dict]:
-    """Rotation (degrees) and translation (mm) errors of the recovered poses, where the truth pose of
-    frame f relative to the neutral frame is ``P_f P_neutral^-1`` from absolute poses (R, t)."""
-    R0, t0 = (np.asarray(neutral_pose[0], np.float64), np.asarray(neutral_pose[1], np.float64))
-    rows = []
-    for r in results:
-        if r.frame not in truth_pose:
-            continue
-        Rf, tf = (np.asarray(a, np.float64) for a in truth_pose[r.frame])
-        Rrel = Rf @ R0.T
-        trel = tf - Rrel @ t0
-        rows.append({"frame": r.frame, "rot_err_deg": pose_mod.rotation_angle_deg(Rrel, r.R),
-                     "trans_err_mm": float(np.linalg.norm(trel - r.t) * 1e3),
-                     "rot_true_deg": pose_mod.rotation_angle_deg(np.eye(3), Rrel)})
-    return rows
+    """Rotation (degrees) and translation (mm) errors of the recovered poses (:func:`pose.pose_error`)."""
+    return [{"frame": r.frame, **pose_mod.pose_error(r.R, r.t, truth_pose[r.frame], neutral_pose)}
+            for r in results if r.frame in truth_pose]

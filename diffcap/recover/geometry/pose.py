@@ -94,3 +94,16 @@ def rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     s = 0.5 * np.linalg.norm([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
     c = 0.5 * (np.trace(M) - 1.0)
     return float(np.degrees(np.arctan2(s, c)))
+
+
+def pose_error(R_est, t_est, pose, neutral_pose) -> dict:
+    """Rotation (deg) and translation (mm) error of a recovered pose ``x = R_est x_neutral + t_est``
+    relative to the neutral frame; the true relative pose is ``P_f P_neutral^-1`` of the absolute
+    poses ``pose``, ``neutral_pose`` (R (3, 3), t (3,) metres)."""
+    R0, t0 = (np.asarray(a, np.float64) for a in neutral_pose)
+    Rf, tf = (np.asarray(a, np.float64) for a in pose)
+    Rrel = Rf @ R0.T
+    trel = tf - Rrel @ t0
+    return {"rot_err_deg": rotation_angle_deg(Rrel, np.asarray(R_est, np.float64)),
+            "trans_err_mm": float(np.linalg.norm(trel - np.asarray(t_est, np.float64)) * 1e3),
+            "rot_true_deg": rotation_angle_deg(np.eye(3), Rrel)}

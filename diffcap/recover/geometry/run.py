@@ -1,21 +1,24 @@
 """``diffcap recover geometry CAPTURE --out DIR``: a capture folder -> per-frame fitted meshes,
-head poses, geometry maps, and (when the capture names its performer run) errors vs the truth.
+head poses and geometry maps (errors vs the truth: ``diffcap validate --geometry-run DIR``).
 
-Input: the capture layout of docs/CAPTURE_LAYOUT.md (``calibration.yml``, ``frames/fNNNN/mv/mvXX.exr``
-layer ``rgb``). Foreground masks are not part of a capture: the background of the dome is black,
+Input: the recorded part of the capture (:class:`diffcap.capture.layout.CaptureFolder`:
+``calibration.yml``, ``dome.toml``, ``frames/fNNNN/mv/mvXX.exr`` layer ``rgb``) and the face
+template fitted to it (``model``: an ICT-FaceKit folder or ``builtin``; ``--template``). The neutral
+frame is ``neutral_frame`` (the capture script opens with a neutral face at frame 0);
+``neutral_expression`` says whether the performer held a neutral face there. Foreground masks are not part of a capture: the background of the dome is black,
 so a pixel is foreground when its luminance exceeds ``mask_level`` times the 99th percentile
 (morphologically opened and closed, soft edge by a 1-pixel blur).
 
 Output::
 
-    DIR/config.toml, manifest.json     run folder (resolved GeometryConfig, versions, checksums)
+    DIR/config.toml, manifest.json     run folder (resolved GeometryConfig, versions, checksums;
+                                       manifest ``template``: the face model fitted)
     DIR/fNNNN.npz                      positions float32 (N, 3) world metres, template vertex order
                                        (``recover photometric --geometry DIR`` reads these)
     DIR/frames/fNNNN/geometry.exr      P.XYZ pose-free geometry map (metres), mask
     DIR/frames/fNNNN/fit.json          pose R, t (vs the neutral frame), identity, weights, fit RMS, points
-    DIR/metrics.json                   per-frame face-region vertex error (mm, mean/p95/max) and pose
-                                       error (deg, mm) vs the performer's truth, when available
-    DIR/previews/geometry.png          geometry-map normals per frame; previews/error_curve.png
+    DIR/metrics.json                   frames, neutral frame, views, image size, template, fit RMS
+    DIR/previews/geometry.png          geometry-map normals per frame
 """
 from __future__ import annotations
 
@@ -26,12 +29,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ...capture.layout import CaptureFolder
 from ...core import exr
 from ...core.atomic import write_text
 from ...core.errors import InputError
+from ...core.frames import frame_dir, frame_name
 from ...core.preview import contact_sheet, normals_to_rgb8, write_png
 from ...core.runfolder import RunFolder
-from .pipeline import FrameGeometry, GeometryConfig, error_table, pose_errors, recover_sequence, select_cameras
+from .pipeline import FrameGeometry, GeometryConfig, recover_sequence, select_cameras
 
 
 @dataclass(frozen=True)
@@ -43,7 +48,13 @@ class GeometryRunConfig:
     mask_level: float = 0.03
     """Foreground = luminance above this fraction of the image's 99th percentile."""
     model: str = ""
-    """Face model path (empty: the performer run's model, else the default ICT folder)."""
+    """Face template: an ICT-FaceKit folder or 'builtin' (empty: the default ICT folder, see
+    diffcap.performer.facemodel.resolve_model_path)."""
+    neutral_frame: int = 0
+    """Capture frame fitted first as the neutral; the capture script opens with the neutral face at
+    frame 0. When it is not among the frames recovered, the first one is used (and its expression fitted)."""
+    neutral_expression: bool = True
+    """``neutral_frame`` shows a neutral expression (identity solved with zero expression weights)."""
 
 
 def foreground_mask(img: np.ndarray, level: float = 0.03) -> np.ndarray:
@@ -58,13 +69,7 @@ def foreground_mask(img: np.ndarray, level: float = 0.03) -> np.ndarray:
 
 def read_mv_frame(capture, f: int, cameras, level: float) -> tuple[np.ndarray, np.ndarray]:
     """(images float32 (V, H, W, 3), masks float32 (V, H, W)) of one frame's machine-vision views."""
-    imgs = []
-    for cam in cameras:
-        p = capture.frame_dir(f) / "mv" / f"{cam.name}.exr"
-        if not p.is_file():
-            raise InputError(f"{p}: missing machine-vision image of camera {cam.name}, frame {f}")
-        imgs.append(exr.read_layers(p, {"rgb": "RGB"}, shape=(cam.height, cam.width))["rgb"])
-    imgs = np.stack(imgs).astype(np.float32)
+    imgs = np.stack([capture.mv_image(f, cam) for cam in cameras]).astype(np.float32)
     return imgs, np.stack([foreground_mask(i, level) for i in imgs])
 
 
@@ -76,14 +81,37 @@ def _resample(imgs: np.ndarray, masks: np.ndarray, cams) -> tuple[np.ndarray, np
             np.stack([cv2.resize(m, size, interpolation=cv2.INTER_AREA) for m in masks]))
 
 
+def positions_path(out, f: int) -> Path:
+    """``OUT/fNNNN.npz``: frame f's fitted positions (template vertex order, world metres)."""
+    return Path(out) / f"{frame_name(f)}.npz"
+
+
+def read_fit(out, f: int) -> dict:
+    """Frame f's ``frames/fNNNN/fit.json`` (pose R, t vs the neutral frame, identity, weights, fit RMS)."""
+    p = frame_dir(out, f) / "fit.json"
+    try:
+        return json.loads(p.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{p}: missing or unreadable ({exc})") from None
+
+
+def fitted_template(out) -> str | None:
+    """The face template a ``recover geometry`` run fitted (its manifest's ``template``), or None
+    for a folder without one (meshes from elsewhere: the default template)."""
+    try:
+        return json.loads((Path(out) / "manifest.json").read_text()).get("template") or None
+    except (OSError, ValueError):
+        return None
+
+
 def write_frame(out: Path, r: FrameGeometry) -> None:
     """A frame's npz, geometry map and fit record."""
     from ...core.atomic import atomic_path
 
-    with atomic_path(out / f"f{r.frame:04d}.npz") as tmp:
+    with atomic_path(positions_path(out, r.frame)) as tmp:
         with open(tmp, "wb") as fh:
             np.savez(fh, positions=r.mesh.positions.astype(np.float32))
-    d = out / "frames" / f"f{r.frame:04d}"
+    d = frame_dir(out, r.frame)
     exr.write_exr(d / "geometry.exr", {"P": r.geometry, "mask": r.geometry_mask.astype(np.float32)},
                   components={"P": "XYZ"}, metadata={"frame": r.frame})
     write_text(d / "fit.json", json.dumps({
@@ -103,33 +131,9 @@ def geometry_preview(results: list[FrameGeometry]) -> np.ndarray:
     return contact_sheet(tiles, cols=min(6, len(tiles)))
 
 
-def error_curve_png(path: Path, rows: list[dict]) -> None:
-    """Per-frame mean and p95 vertex error (mm) as a PNG line plot."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ...core.atomic import atomic_path
-
-    fr = [r["frame"] for r in rows]
-    fig, ax = plt.subplots(figsize=(5, 3), dpi=100)
-    ax.plot(fr, [r["mean_mm"] for r in rows], "o-", label="mean")
-    ax.plot(fr, [r["p95_mm"] for r in rows], "s--", label="95th pct")
-    ax.set_xlabel("frame")
-    ax.set_ylabel("face-region vertex error (mm)")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp)
-    plt.close(fig)
-
-
 def run_geometry(capture_dir, out, cfg: GeometryRunConfig = GeometryRunConfig(), frames=None, preset: str = ""):
     """Recover every requested frame of a capture; returns (RunFolder, results, metrics dict)."""
-    from ...performer.facemodel import load_face_model
-    from ..photometric.pipeline import CaptureFolder
+    from ...performer.facemodel import load_face_model, resolve_model_path
 
     cap = CaptureFolder(capture_dir)
     frames = list(frames) if frames is not None else list(cap.frames)
@@ -138,24 +142,20 @@ def run_geometry(capture_dir, out, cfg: GeometryRunConfig = GeometryRunConfig(),
     missing = [f for f in frames if f not in cap.frames]
     if missing:
         raise InputError(f"{capture_dir}: frame(s) {missing} not in the capture (has {cap.frames})")
-    mv = [c for c in cap.cameras.values() if c.kind == "machine_vision"]
+    mv = cap.mv
     if len(mv) < 2:
         raise InputError(f"{capture_dir}: {len(mv)} machine-vision camera(s); multi-view stereo needs >= 2")
     g = cfg.geometry
     cams = select_cameras(mv, list(g.views), g.image_scale)
-    run_perf = None
-    try:
-        run_perf = cap.performer()
-    except (InputError, KeyError, OSError):
-        run_perf = None
-    model = load_face_model(cfg.model or (run_perf.model_path if run_perf is not None else None))
-    neutral = frames[0]
-    truly_neutral = False
-    if run_perf is not None and run_perf.neutral_frame in frames:
-        neutral, truly_neutral = run_perf.neutral_frame, True
+    template = resolve_model_path(cfg.model or None)
+    model = load_face_model(template)
+    neutral, truly_neutral = cfg.neutral_frame, cfg.neutral_expression
+    if neutral not in frames:
+        neutral, truly_neutral = frames[0], False
     run = RunFolder(out, "recover.geometry", cfg, seed=0,
                     inputs={"calibration": cap.root / "calibration.yml"},
-                    extra={"capture": str(Path(capture_dir).resolve()), "preset": preset, "frames": frames})
+                    extra={"capture": str(Path(capture_dir).resolve()), "preset": preset, "frames": frames,
+                           "template": str(template)})
     outp = Path(out)
     by_name = {c.name: c for c in mv}
     src = [by_name[c.name] for c in cams]
@@ -168,16 +168,8 @@ def run_geometry(capture_dir, out, cfg: GeometryRunConfig = GeometryRunConfig(),
                                on_frame=lambda r: write_frame(outp, r))
     write_png(outp / "previews" / "geometry.png", geometry_preview(results))
     metrics: dict = {"frames": frames, "neutral_frame": neutral, "neutral_is_neutral": truly_neutral,
-                     "views": [c.name for c in cams], "image_size": [cams[0].width, cams[0].height]}
-    if run_perf is not None:
-        truth = {f: run_perf.mesh_at(cap.frame_time(f)).positions for f in frames}
-        rows = error_table(results, truth, model)
-        poses = {f: run_perf.performance.pose_at(cap.frame_time(f)) for f in frames}
-        metrics["vertex_error"] = rows
-        metrics["pose_error"] = pose_errors(results, poses, poses[neutral])
-        metrics["summary"] = {"mean_mm": float(np.mean([r["mean_mm"] for r in rows])),
-                              "p95_mm": float(np.mean([r["p95_mm"] for r in rows]))}
-        error_curve_png(outp / "previews" / "error_curve.png", rows)
+                     "views": [c.name for c in cams], "image_size": [cams[0].width, cams[0].height],
+                     "template": str(template), "fit_rms_mm": [float(r.fit.rms * 1e3) for r in results]}
     write_text(outp / "metrics.json", json.dumps(metrics, indent=1))
     run.finish()
     return run, results, metrics

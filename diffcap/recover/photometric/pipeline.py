@@ -1,22 +1,21 @@
 """The photometric pipeline: a capture folder -> per-frame UV maps (and per-camera image maps).
 
-Input: a capture written by ``diffcap synth capture`` (diffcap/capture/dataset.py layout:
-``calibration.yml``, ``schedule.json``, ``dome.toml``, ``performer.json``,
-``frames/fNNNN/hs/<camera>/<subframe>.exr``, ``frames/fNNNN/gt/<camera>.exr``) or a user's own
-captures in the same layout. Geometry: the performer's ground-truth mesh at the machine-vision
-slot of each frame (``performer.json`` names the performer run), or a folder of recovered
-meshes (``geometry/fNNNN.ply``-style, see :func:`load_geometry`).
+Reads only what a real stage records (:class:`diffcap.capture.layout.CaptureFolder`):
+``calibration.yml``, ``schedule.json``, ``dome.toml`` and the ``rgb`` layer of
+``frames/fNNNN/hs/<camera>/<subframe>.exr``, plus the frame's geometry: the meshes ``diffcap recover
+geometry`` fitted (``--geometry DIR``; topology and UVs from the face template they were fitted
+with, or ``--template``). Ground-truth geometry only through the explicit switch ``--geometry
+truth`` (:class:`diffcap.capture.truth.TruthGeometry`); the run's manifest then starts with
+:data:`diffcap.capture.truth.TRUTH_GEOMETRY_NOTE`. The ``layer`` option reads rendered truth when it is
+not ``rgb``: only ``diffcap validate`` passes such a capture reader.
 
-Output (``diffcap recover photometric CAPTURE --out DIR``)::
+Output (``diffcap recover photometric CAPTURE --geometry DIR --out OUT``; files:
+:mod:`diffcap.recover.mapfiles`)::
 
-    DIR/config.toml, manifest.json      the run folder (resolved config, versions, checksums)
-    DIR/frames/fNNNN/maps.exr           albedo.R/G/B, specular, normal.X/Y/Z (object space),
-                                        normal_tangent.X/Y/Z (Mitsuba normalmap, OpenGL Y+),
-                                        normal_specular.X/Y/Z, normal_diffuse_r/g/b.X/Y/Z, weight, views
-    DIR/frames/fNNNN/views/<cam>.exr    image-space estimates of each high-speed camera:
-                                        albedo, specular, normal_diffuse_r/g/b, normal_specular,
-                                        normal, spec_conf, diffuse_full, specular_full, mask
-    DIR/previews/fNNNN.png              albedo | specular | object normal | tangent normal
+    OUT/config.toml, manifest.json      the run folder (resolved config, versions, checksums)
+    OUT/frames/fNNNN/maps.exr           merged UV maps (layers in diffcap.recover.mapfiles)
+    OUT/frames/fNNNN/views/<cam>.exr    image-space estimates of each high-speed camera
+    OUT/previews/fNNNN.png              albedo | specular | object normal | tangent normal
 """
 from __future__ import annotations
 
@@ -27,15 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ...core import exr
+from ...capture.layout import RECORDED, CaptureFolder
 from ...core.errors import ConfigError, InputError
-from ...core.preview import auto_exposure, colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
-from ...stage.cameras import read_calibration
-from ...stage.schedule import subframes
+from ...core.frames import frame_dir, frame_name
+from ...core.preview import colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
+from .. import mapfiles
 from . import flow as flw
 from .samples import Context, RecoveryConfig, analyzer_axes, recover_samples
 from .uvmerge import MergeConfig, UVMaps, depth_view, merge_uv, texel_layout, use_fused
-from .views import ViewCapture, check_view
 
 
 @dataclass(frozen=True)
@@ -58,8 +56,9 @@ class PhotometricConfig:
 
     description: str = ""
     """one line saying what the preset is for"""
-    layer: str = "rgb"
-    """image layer of the subframe EXRs: 'rgb' (what the camera recorded) or 'radiance' (noise-free)"""
+    layer: str = RECORDED
+    """image layer of the subframe EXRs: 'rgb' (what the camera recorded); 'radiance' (noise-free,
+    rendered truth) only in validation (``diffcap validate``), never ``recover photometric``"""
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     """the per-sample math"""
     merge: MergeConfig = field(default_factory=MergeConfig)
@@ -70,109 +69,27 @@ class PhotometricConfig:
     """also write the per-camera image-space estimates (needed by ``diffcap validate``)"""
 
 
-# ----------------------------------------------------------------------------- reading a capture
-class CaptureFolder:
-    """Read access to a capture folder (layout in the module docstring)."""
+# ----------------------------------------------------------------------------- geometry
+def load_template(spec: str | os.PathLike | None = None):
+    """The face template (topology, UVs, parts) recovery maps onto: the neutral mesh of a face model
+    folder (ICT-FaceKit layout), ``"builtin"``, or None for the default model
+    (:func:`diffcap.performer.facemodel.resolve_model_path`)."""
+    from ...performer.facemodel import load_face_model
 
-    def __init__(self, root: str | os.PathLike):
-        from ...stage.config import DomeConfig
-        from ...stage.dome import Dome
-        from ...stage.schedule import validate_schedule
-        from ...core.config import from_dict, load_toml
-
-        self.root = Path(root)
-        if not self.root.is_dir():
-            raise InputError(f"{self.root}: capture folder not found")
-        self.dome = Dome(from_dict(DomeConfig, load_toml(self.root / "dome.toml"), where=str(self.root / "dome.toml")))
-        validate_schedule(self.dome)
-        self.cameras = {c.name: c for c in read_calibration(self.root / "calibration.yml")}
-        self.hs = [c for c in self.cameras.values() if c.kind == "high_speed"]
-        if not self.hs:
-            raise InputError(f"{self.root / 'calibration.yml'}: no high-speed cameras")
-        try:
-            man = json.loads((self.root / "manifest.json").read_text())
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{self.root / 'manifest.json'}: missing or unreadable ({exc})") from None
-        self.frames = [int(f) for f in man.get("frames", [])]
-        self._check_schedule()
-
-    def _check_schedule(self):
-        p = self.root / "schedule.json"
-        try:
-            sched = json.loads(p.read_text())
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{p}: missing or unreadable ({exc})") from None
-        mine = subframes(self.dome)
-        if len(sched) != len(mine) or any(s["name"] != m.name for s, m in zip(sched, mine)):
-            raise InputError(f"{p}: schedule does not match dome.toml's ({len(sched)} vs {len(mine)} subframes)")
-
-    def frame_dir(self, f: int) -> Path:
-        return self.root / "frames" / f"f{int(f):04d}"
-
-    def subframe(self, f: int, camera, k: int, layer: str = "rgb") -> np.ndarray:
-        """Subframe k of one high-speed camera, float32 (H, W, 3); missing/bad files raise InputError."""
-        s = subframes(self.dome)[k]
-        p = self.frame_dir(f) / "hs" / camera.name / f"{s.name}.exr"
-        if not p.is_file():
-            raise InputError(f"{p}: missing subframe {s.index} ({s.spec.pattern}, {s.spec.group}) of camera {camera.name}")
-        return exr.read_layers(p, {layer: "RGB"}, shape=(camera.height, camera.width))[layer]
-
-    def view(self, f: int, camera, layer: str = "rgb") -> ViewCapture:
-        """All K subframes of one high-speed camera (float32 (K, H, W, 3))."""
-        imgs = [self.subframe(f, camera, k, layer) for k in range(self.dome.subframes_per_frame)]
-        v = ViewCapture(camera, np.stack(imgs).astype(np.float32), source=str(self.frame_dir(f) / "hs" / camera.name))
-        check_view(v, self.dome)
-        return v
-
-    def components(self, f: int, camera, pattern: str, group: str) -> tuple[np.ndarray, np.ndarray]:
-        """(diffuse, specular) float32 (H, W, 3) ground-truth parts of a subframe (capture written with components)."""
-        from .views import slots_of
-
-        k = slots_of(self.dome, pattern, group)[0]
-        s = subframes(self.dome)[k]
-        p = self.frame_dir(f) / "hs" / camera.name / f"{s.name}.exr"
-        L = exr.read_layers(p, {"diffuse": "RGB", "specular": "RGB"})
-        return L["diffuse"], L["specular"]
-
-    def gt(self, f: int, camera) -> dict[str, np.ndarray]:
-        """Ground-truth buffers of one camera (alpha, albedo, specular, normal, position, depth, part ...)."""
-        p = self.frame_dir(f) / "gt" / f"{camera.name}.exr"
-        ch = exr.read_exr(p)
-        out = {}
-        for name, comps in (("alpha", None), ("albedo", "RGB"), ("specular", None), ("roughness", None),
-                            ("normal", "XYZ"), ("geo_normal", "XYZ"), ("position", "XYZ"), ("depth", None), ("part", None)):
-            a = exr.layer(ch, name, comps, source=p)
-            out[name] = a[..., 0] if a.shape[-1] == 1 else a
-        return out
-
-    def performer(self):
-        from ...performer.run import PerformerRun
-
-        p = self.root / "performer.json"
-        try:
-            info = json.loads(p.read_text())
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{p}: missing or unreadable ({exc})") from None
-        return PerformerRun.open(info["performer_dir"])
-
-    def frame_time(self, f: int) -> float:
-        """Time of frame f's machine-vision slot (when its geometry is captured), seconds."""
-        slot = self.dome.config.timing.machine_vision_slot
-        return f * self.dome.frame_period + subframes(self.dome)[slot].time_offset
+    return load_face_model(str(spec) if spec else None).neutral_mesh()
 
 
-def load_geometry(capture: CaptureFolder, f: int, geometry: str | os.PathLike | None, run=None):
-    """The frame's mesh: ground truth from the performer (``geometry=None``) or ``geometry/fNNNN.ply``.
-
-    A recovered mesh must have the performer's topology (same vertex count); its positions
-    replace the ground truth's, UVs and parts are kept.
+def load_geometry(f: int, geometry, template):
+    """Frame f's mesh: the template with the positions ``recover geometry`` fitted (``geometry`` is
+    its output folder: ``fNNNN.npz``, or a ``fNNNN.ply`` / ``frames/fNNNN/mesh.ply`` in template
+    vertex order), or ``geometry(f)`` if ``geometry`` is callable (e.g.
+    :class:`diffcap.capture.truth.TruthGeometry`, ``--geometry truth``).
     """
-    run = run or capture.performer()
-    mesh = run.mesh_at(capture.frame_time(f))
-    if geometry is None:
-        return mesh
+    if callable(geometry):
+        return geometry(f)
     g = Path(geometry)
-    cands = [g / f"f{f:04d}.ply", g / "frames" / f"f{f:04d}" / "mesh.ply", g / f"f{f:04d}.npz"]
+    name = frame_name(f)
+    cands = [g / f"{name}.npz", g / f"{name}.ply", frame_dir(g, f) / "mesh.ply"]
     for p in cands:
         if p.is_file():
             if p.suffix == ".npz":
@@ -184,12 +101,13 @@ def load_geometry(capture: CaptureFolder, f: int, geometry: str | os.PathLike | 
                 pos = np.asarray(tm.vertices)
                 vid = getattr(tm, "metadata", {}).get("_ply_raw", {}).get("vertex", {}).get("data", None)
                 if vid is not None and "vid" in vid.dtype.names:
-                    full = np.zeros_like(mesh.positions)
+                    full = np.zeros_like(template.positions)
                     full[np.asarray(vid["vid"], np.int64)] = pos
                     pos = full
-            if pos.shape != mesh.positions.shape:
-                raise InputError(f"{p}: {pos.shape[0]} vertices, the performer mesh has {mesh.positions.shape[0]}")
-            return mesh.with_positions(np.asarray(pos, np.float32))
+            if pos.shape != template.positions.shape:
+                raise InputError(f"{p}: {pos.shape[0]} vertices, the template has {template.positions.shape[0]} "
+                                 f"(name the template the geometry was fitted with: --template)")
+            return template.with_positions(np.asarray(pos, np.float32))
     raise InputError(f"{g}: no geometry for frame {f} (looked for {', '.join(c.name for c in cands)})")
 
 
@@ -294,14 +212,6 @@ def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.
     return out
 
 
-def image_components():
-    """EXR component names of the image-space and UV layers."""
-    comps = {k: "XYZ" for k in ("normal", "normal_specular", "normal_tangent", "normal_diffuse_r",
-                                 "normal_diffuse_g", "normal_diffuse_b")}
-    comps.update({"albedo": "RGB", "diffuse_full": "RGB", "specular_full": "RGB"})
-    return comps
-
-
 def uv_layers(maps: UVMaps) -> dict[str, np.ndarray]:
     """EXR layers of merged maps (see module docstring)."""
     out = {"albedo": maps.albedo, "specular": maps.specular, "normal": maps.normal,
@@ -309,18 +219,6 @@ def uv_layers(maps: UVMaps) -> dict[str, np.ndarray]:
            "weight": maps.weight, "views": maps.views.astype(np.float32)}
     for c, ch in enumerate("rgb"):
         out[f"normal_diffuse_{ch}"] = np.ascontiguousarray(maps.normal_diffuse[:, :, c])
-    return out
-
-
-def read_uv_maps(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Read a ``maps.exr`` written by :func:`run_photometric` into layer -> array."""
-    ch = exr.read_exr(path)
-    comps = image_components()
-    out = {}
-    for name in ("albedo", "specular", "normal", "normal_tangent", "normal_specular", "weight", "views",
-                 "normal_diffuse_r", "normal_diffuse_g", "normal_diffuse_b"):
-        a = exr.layer(ch, name, comps.get(name), source=path)
-        out[name] = a[..., 0] if a.shape[-1] == 1 else a
     return out
 
 
@@ -333,7 +231,7 @@ def preview_maps(maps: UVMaps) -> np.ndarray:
     return contact_sheet([alb, spec, normals_to_rgb8(maps.normal, m), normals_to_rgb8(maps.normal_tangent, m)], cols=4)
 
 
-def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: Context, layout=None, mesh=None,
+def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: Context, mesh, layout=None,
                   progress=None, on_image=None) -> tuple[UVMaps, dict[str, dict[str, np.ndarray]]]:
     """Recover one frame: (merged UV maps, {camera: image-space maps} if ``cfg.image_maps``).
 
@@ -342,8 +240,6 @@ def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: C
     they exist (e.g. to write them), and they are not kept (the returned dict is then empty).
     """
     images = {}
-    if mesh is None:
-        mesh = load_geometry(capture, f, None)
     if layout is None:
         layout = texel_layout(mesh, cfg.merge.size, cfg.merge.parts)
 
@@ -401,37 +297,51 @@ def surface_image(camera, mesh, backend: str = "auto") -> tuple[np.ndarray, np.n
     return pos.reshape(H, W, 3), mask
 
 
-def write_view(out: Path, f: int, cam: str, im: dict) -> None:
-    """Write one camera's image-space maps, ``frames/fNNNN/views/<cam>.exr``."""
-    exr.write_exr(out / "frames" / f"f{f:04d}" / "views" / f"{cam}.exr", im, components=image_components(),
-                  metadata={"frame": f, "camera": cam})
-
-
 def write_frame(out: Path, f: int, maps: UVMaps, images: dict) -> None:
     """Write a frame's views/<cam>.exr, preview and, last (it marks the frame complete), maps.exr."""
     for cam, im in images.items():
-        write_view(out, f, cam, im)
-    write_png(out / "previews" / f"f{f:04d}.png", preview_maps(maps))
-    exr.write_exr(out / "frames" / f"f{f:04d}" / "maps.exr", uv_layers(maps), components=image_components(),
-                  metadata={"frame": f})
+        mapfiles.write_view(out, f, cam, im)
+    write_png(out / "previews" / f"{frame_name(f)}.png", preview_maps(maps))
+    mapfiles.write_maps(out, f, uv_layers(maps))
 
 
 def frame_done(out: Path, f: int, cameras, image_maps: bool) -> bool:
     """True when a previous run wrote frame ``f`` completely (maps.exr is written last, atomically)."""
-    d = out / "frames" / f"f{f:04d}"
-    return (d / "maps.exr").is_file() and (not image_maps or all((d / "views" / f"{c}.exr").is_file() for c in cameras))
+    return mapfiles.maps_path(out, f).is_file() and (
+        not image_maps or all(mapfiles.view_path(out, f, c).is_file() for c in cameras))
 
 
-def run_photometric(capture_dir, out, cfg: PhotometricConfig, frames=None, geometry=None, preset: str = ""):
+def geometry_label(geometry) -> str:
+    """How a run names its geometry in its manifest (a folder, or the source's ``label``)."""
+    return getattr(geometry, "label", None) or str(Path(geometry).resolve())
+
+
+def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=None, preset: str = "",
+                    template=None):
     """``diffcap recover photometric``: every requested frame, with a progress bar; returns the RunFolder.
+
+    Args:
+        capture: the capture folder, or an opened reader (validation passes a
+            :class:`diffcap.capture.truth.CaptureTruth` to read a truth ``layer``).
+        geometry: a ``recover geometry`` output folder, or a callable frame -> Mesh (see :func:`load_geometry`).
+        template: face model folder or ``"builtin"`` giving topology and UVs (default: the one the
+            geometry run fitted, see :func:`diffcap.recover.geometry.run.fitted_template`).
 
     Resumable: rerun into the same ``out`` with the same config and it skips the frames already
     complete (``maps.exr`` is each frame's last file); a different config is refused.
     """
     from ...core.config import to_dict
     from ...core.runfolder import RunFolder, config_matches, progress
+    from ..geometry.run import fitted_template
 
-    cap = CaptureFolder(capture_dir)
+    cap = capture if isinstance(capture, CaptureFolder) else CaptureFolder(capture)
+    cap.require_hs()
+    if cfg.layer not in cap.layers:
+        raise ConfigError(f"layer = {cfg.layer!r}: recovery reads the recorded layer {RECORDED!r}; the noise-free "
+                          f"truth layers are for 'diffcap validate' only")
+    if geometry is None:
+        raise InputError("no geometry: pass --geometry DIR (a 'diffcap recover geometry' output), or "
+                         "--geometry truth to use the performer's ground-truth meshes (validation only)")
     frames = list(frames) if frames is not None else cap.frames
     bad = [f for f in frames if f not in cap.frames]
     if bad:
@@ -439,21 +349,24 @@ def run_photometric(capture_dir, out, cfg: PhotometricConfig, frames=None, geome
     out = Path(out)
     if out.exists() and not config_matches(out, cfg):
         raise ConfigError(f"{out}: holds a recovery with a different config.toml; use a new --out for this one")
+    tmpl = None if callable(geometry) else load_template(template or fitted_template(geometry))
     cams = [c.name for c in cap.hs]
     todo = [f for f in frames if not frame_done(out, f, cams, cfg.image_maps)]  # resume: finished frames stay
+    label = geometry_label(geometry)
+    extra = {"capture": str(cap.root.resolve()), "frames": frames, "preset": preset, "geometry": label}
+    if callable(geometry):
+        extra["GROUND_TRUTH_USED"] = label  # sorts first in manifest.json
     run = RunFolder(out, "recover.photometric", to_dict(cfg), inputs={"calibration": cap.root / "calibration.yml"},
-                    extra={"capture": str(cap.root.resolve()), "frames": frames, "preset": preset,
-                           "geometry": str(geometry) if geometry else "ground truth (performer)"})
+                    extra=extra)
     ctx = Context.build(cap.dome, cfg.recovery)
-    perf = cap.performer()
     layout = None
     with progress(total=len(todo), desc=f"recover {cap.root.name}", unit="frame") as bar:
         for f in todo:
-            mesh = load_geometry(cap, f, geometry, perf)
+            mesh = load_geometry(f, geometry, tmpl)
             if layout is None:
                 layout = texel_layout(mesh, cfg.merge.size, cfg.merge.parts)
-            maps, _ = recover_frame(cap, f, cfg, ctx, layout=layout, mesh=mesh,
-                                    on_image=lambda cam, im, f=f: write_view(out, f, cam, im))
+            maps, _ = recover_frame(cap, f, cfg, ctx, mesh, layout=layout,
+                                    on_image=lambda cam, im, f=f: mapfiles.write_view(out, f, cam, im))
             write_frame(out, f, maps, {})
             bar.update(1)
     run.finish()

@@ -11,7 +11,9 @@ Output::
     DIR/config.toml, manifest.json         run folder
     DIR/phi.pt                             checkpoint (weights + architecture args)
     DIR/frames/fNNNN/maps.exr              stabilized albedo.RGB, specular, normal_tangent.XYZ, weight
-    DIR/frames/fNNNN/warp.exr              flow.UV (texels at the maps' resolution), wrinkle.RGB (train size)
+                                           (diffcap.recover.mapfiles)
+    DIR/frames/fNNNN/warp.exr              flow.UV (texels at the maps' resolution)
+    DIR/frames/fNNNN/wrinkle.exr           wrinkle.RGB (train size)
     DIR/losses.json                        training history
     DIR/previews/before_after.png          per frame: |T_t - N| before | after (false colour), and albedo
 """
@@ -28,7 +30,9 @@ from ...core import exr
 from ...core.atomic import write_text
 from ...core.errors import InputError
 from ...core.preview import colormap8, contact_sheet, linear_to_srgb8, write_png
+from ...core.frames import frame_dir
 from ...core.runfolder import RunFolder, progress
+from .. import mapfiles
 from . import model as S
 
 
@@ -45,7 +49,7 @@ class StabilizeRunConfig:
 
 
 def _frames_of(root: Path) -> list[int]:
-    fr = sorted(int(p.name[1:]) for p in (root / "frames").glob("f[0-9][0-9][0-9][0-9]") if (p / "maps.exr").is_file())
+    fr = mapfiles.map_frames(root)
     if not fr:
         raise InputError(f"{root}: no frames/fNNNN/maps.exr (run 'diffcap recover photometric' first)")
     return fr
@@ -53,11 +57,9 @@ def _frames_of(root: Path) -> list[int]:
 
 def read_maps(root: Path, f: int) -> dict[str, np.ndarray]:
     """albedo (H, W, 3), specular (H, W), normal_tangent (H, W, 3), weight (H, W) of a recovered frame."""
-    p = root / "frames" / f"f{f:04d}" / "maps.exr"
-    ch = exr.read_exr(p, expect=["albedo", "specular", "normal_tangent"])
-    out = {"albedo": exr.layer(ch, "albedo", "RGB", source=p), "specular": exr.layer(ch, "specular", source=p)[..., 0],
-           "normal_tangent": exr.layer(ch, "normal_tangent", "XYZ", source=p)}
-    out["weight"] = exr.layer(ch, "weight", source=p)[..., 0] if "weight" in ch else np.ones(out["specular"].shape, np.float32)
+    m = mapfiles.read_maps(root, f)
+    out = {k: m[k] for k in ("albedo", "specular", "normal_tangent")}
+    out["weight"] = m["weight"] if "weight" in m else np.ones(out["specular"].shape, np.float32)
     return out
 
 
@@ -117,11 +119,11 @@ def run_stabilize(recovered, out, cfg: StabilizeRunConfig = StabilizeRunConfig()
         w, _, _ = S.apply(flows[k], m["weight"][..., None].repeat(3, -1))
         full_flow = cv2.resize(flows[k], (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR) * np.array(
             [shape[1] / s, shape[0] / s], np.float32)
-        d = outp / "frames" / f"f{f:04d}"
-        exr.write_exr(d / "maps.exr", {"albedo": a, "specular": sp, "normal_tangent": nt, "weight": w[..., 0]},
-                      components={"normal_tangent": "XYZ"}, metadata={"frame": f, "neutral_frame": nf})
+        d = frame_dir(outp, f)
         exr.write_exr(d / "warp.exr", {"flow": full_flow}, components={"flow": "UV"}, metadata={"frame": f})
         exr.write_exr(d / "wrinkle.exr", {"wrinkle": wr[k]}, metadata={"frame": f, "size": s})
+        mapfiles.write_maps(outp, f, {"albedo": a, "specular": sp, "normal_tangent": nt, "weight": w[..., 0]},
+                            neutral_frame=nf)  # last: marks the frame complete
         stab_small.append(_down(a, s))
     stab_small = np.stack(stab_small)
     write_png(outp / "previews" / "before_after.png", before_after_sheet(A, stab_small, N, M))
