@@ -103,3 +103,36 @@ def test_cli_bad_input_is_one_line_and_nonzero(capsys):
     rc = main(["stage", "describe", "no_such_preset"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and err[0].startswith("diffcap: error: preset 'no_such_preset' not found")
+
+
+def test_frame_folder_names(tmp_path):
+    from diffcap.core.frames import frame_dir, frame_name, frame_rel, list_frames, parse_frame_name
+
+    assert frame_name(12) == "f0012" and frame_name(12345) == "f12345" and frame_rel(3) == "frames/f0003"
+    assert frame_dir(tmp_path, 7) == tmp_path / "frames" / "f0007"
+    assert parse_frame_name("f0012") == 12 and parse_frame_name("000012") is None and parse_frame_name("f12") is None
+    for f in (3, 1, 12):
+        frame_dir(tmp_path, f).mkdir(parents=True)
+    (frame_dir(tmp_path, 12) / "maps.exr").write_bytes(b"")
+    (tmp_path / "frames" / "notes").mkdir()
+    assert list_frames(tmp_path) == [1, 3, 12] and list_frames(tmp_path, "maps.exr") == [12]
+    with pytest.raises(ValueError):
+        frame_name(-1)
+
+
+def test_recovered_maps_round_trip(tmp_path):
+    from diffcap.recover import mapfiles
+
+    rng = np.random.default_rng(0)
+    layers = {"albedo": rng.random((8, 8, 3), dtype=np.float32), "specular": rng.random((8, 8), dtype=np.float32),
+              "normal_tangent": rng.random((8, 8, 3), dtype=np.float32)}
+    mapfiles.write_maps(tmp_path, 2, layers, neutral_frame=0)
+    back = mapfiles.read_maps(tmp_path, 2)
+    assert set(back) == set(layers) and all(np.array_equal(back[k], v) for k, v in layers.items())
+    assert mapfiles.map_frames(tmp_path) == [2]
+    with pytest.raises(InputError, match=r"f0002/maps.exr: missing layer\(s\) weight"):
+        mapfiles.read_maps(tmp_path, 2, require=("albedo", "weight"))
+    with pytest.raises(InputError, match="f0003/maps.exr: missing"):
+        mapfiles.read_maps(tmp_path, 3)
+    with pytest.raises(ValueError, match="unknown layer"):
+        mapfiles.write_maps(tmp_path, 2, {"albedo_typo": layers["albedo"]})

@@ -12,6 +12,10 @@ import json
 
 import numpy as np
 import pytest
+
+from diffcap.core.frames import frame_dir
+from diffcap.recover import mapfiles
+from diffcap.recover.geometry.run import positions_path
 from scipy.spatial.transform import Rotation
 
 from diffcap.core.errors import InputError
@@ -163,7 +167,7 @@ def _write_capture(root, scene):
     write_text(root / "manifest.json", json.dumps({"format": "diffcap.capture/1", "frames": [0, 1], "status": "complete"}))
     for f, imgs, _ in scene["frames"]:
         for cam, img in zip(scene["cams"], imgs):
-            exr.write_exr(root / "frames" / f"f{f:04d}" / "mv" / f"{cam.name}.exr", {"rgb": img})
+            exr.write_exr(frame_dir(root, f) / "mv" / f"{cam.name}.exr", {"rgb": img})
 
 
 @pytest.fixture(scope="module")
@@ -187,11 +191,11 @@ def test_geometry_cli_writes_run_folder(cli_runs, scene):
     assert man["status"] == "complete" and "f0001.npz" in man["outputs"]
     assert (g / "config.toml").is_file() and (g / "previews" / "geometry.png").is_file()
     for f in (0, 1):
-        pos = np.load(g / f"f{f:04d}.npz")["positions"]
+        pos = np.load(positions_path(g, f))["positions"]
         # CLI masks come from thresholding the images (no alpha in a capture): same accuracy bound
         e = G.vertex_error(pos, scene["truth"][f], G.face_region(scene["fm"]))
         assert e["mean_mm"] < MEAN_MM, e
-        L = exr.read_layers(g / "frames" / f"f{f:04d}" / "geometry.exr", {"P": "XYZ", "mask": None})
+        L = exr.read_layers(frame_dir(g, f) / "geometry.exr", {"P": "XYZ", "mask": None})
         assert L["P"].shape == (256, 256, 3)
     fit = json.loads((g / "frames" / "f0001" / "fit.json").read_text())
     assert len(fit["weights"]) == scene["fm"].n_expressions
@@ -218,8 +222,7 @@ def test_training_set_from_recovered_has_disjoint_split(cli_runs, scene):
     n = np.zeros(a.shape, np.float32)
     n[..., 2] = 1
     for f in (0, 1):
-        exr.write_exr(stab / "frames" / f"f{f:04d}" / "maps.exr",
-                      {"albedo": a, "specular": a[..., 0], "normal_tangent": n}, components={"normal_tangent": "XYZ"})
+        mapfiles.write_maps(stab, f, {"albedo": a, "specular": a[..., 0], "normal_tangent": n})
     cfg = RecoveredBuildConfig(views=["mv10", "mv11", "mv12"], segment_length=1, test_fraction=0.5)
     idx = build_from_recovered(root / "geo", stab, cli_runs["cap"], root / "ts", cfg)
     ts = TrainingSet.open(idx.parent)

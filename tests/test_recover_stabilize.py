@@ -147,14 +147,14 @@ def test_stabilize_cli(tmp_path):
     from diffcap.core import exr
 
     A, N, D, G, mask = _sequence(frames=4, seed=1)
+    from diffcap.recover import mapfiles
+
     rec = tmp_path / "recovered"
     n = np.zeros(A.shape[1:], np.float32)
     n[..., 2] = 1
     for f in range(4):
         src = N if f == 0 else A[f]  # frame 0 is the neutral
-        exr.write_exr(rec / "frames" / f"f{f:04d}" / "maps.exr",
-                      {"albedo": src, "specular": src[..., 1], "normal_tangent": n, "weight": mask},
-                      components={"normal_tangent": "XYZ"})
+        mapfiles.write_maps(rec, f, {"albedo": src, "specular": src[..., 1], "normal_tangent": n, "weight": mask})
     out = tmp_path / "stab"
     rc = main(["recover", "stabilize", str(rec), "--out", str(out), "--preset", "stabilize_tiny",
                "--set", "net.iterations=40"])

@@ -19,7 +19,6 @@ Output (``diffcap recover photometric CAPTURE --geometry DIR --out OUT``; files:
 """
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
