@@ -59,15 +59,20 @@ SPHERE_ALBEDO = (0.6, 0.45, 0.35)
 
 @pytest.fixture(scope="session")
 def sphere_views(mi_rgb, dome):
-    """(mesh, views): a 0.1 m UV sphere of albedo SPHERE_ALBEDO, roughness 0.1, rendered by
-    diffcap.validation.synthetic from the three high-speed cameras at 1/16 size; views are
-    (camera, cross (7, H, W, 3), parallel (7, H, W, 3))."""
+    """(mesh, views): a 0.1 m UV sphere of albedo SPHERE_ALBEDO, rho_s 1, roughness 0.1, IOR 1.4,
+    rendered by the capture's renderer (diffcap.capture.fast via diffcap.validation.synthetic:
+    disk LEDs behind polarizers, Fresnel coat, the cameras' analyzers; one ray per pixel centre)
+    from the three high-speed cameras at 1/16 size; views are (camera, cross (7, H, W, 3),
+    parallel (7, H, W, 3))."""
+    from diffcap.capture.materials import SurfaceMaterial
+    from diffcap.testing.scenes import uv_sphere
     from diffcap.validation import synthetic as sy
 
-    mesh = sy.uv_sphere(0.1, 48, 96)
+    mesh = uv_sphere(0.1, 48, 96)
+    mat = SurfaceMaterial(albedo=SPHERE_ALBEDO, specular=1.0, roughness=0.1, ior=1.4)
     views = []
     for c in dome.cameras_of("high_speed"):
         c = c.scaled(1 / 16)
-        r = sy.render_view(dome, c, mesh, sy.Material(albedo=SPHERE_ALBEDO, roughness=0.1))
+        r = sy.render_view(dome, c, mesh, mat)
         views.append((c, r["cross"], r["parallel"]))
     return mesh, views

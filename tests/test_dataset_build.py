@@ -79,7 +79,7 @@ def test_crop_renders_are_the_same_bytes_every_run(mi_rgb):
     import hashlib
 
     from diffcap.dataset import crops
-    from diffcap.validation.synthetic import uv_sphere
+    from diffcap.testing.scenes import uv_sphere
 
     P, F, UV, N, _ = uv_sphere(0.1, 96, 192).render_arrays()
     albedo = np.random.default_rng(0).random((32, 32, 3)).astype(np.float32)

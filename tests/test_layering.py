@@ -54,3 +54,24 @@ def test_one_bridge_between_torch_and_mitsuba():
         if "torch" in roots and roots & {"mitsuba", "drjit"}:
             both.append(f.relative_to(PKG).as_posix())
     assert set(both) <= BRIDGE, f"modules importing torch and mitsuba/drjit: {both}"
+
+
+def _modules_importing(prefix: str):
+    for f in PKG.rglob("*.py"):
+        hits = sorted(m for m in _imports(f) if m == prefix or m.startswith(prefix + "."))
+        if hits:
+            yield f.relative_to(PKG), hits
+
+
+def test_only_tests_and_benchmarks_import_the_testing_helpers():
+    bad = [f"{rel}: imports {hits[0]}" for rel, hits in _modules_importing("diffcap.testing")
+           if rel.parts[0] != "testing"]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_chain_never_imports_validation():
+    """Validation compares with truth; recovery, the training set and the asset never see it."""
+    chain = {"recover", "dataset", "asset"}
+    bad = [f"{rel}: imports {hits[0]}" for rel, hits in _modules_importing("diffcap.validation")
+           if rel.parts[0] in chain]
+    assert not bad, "\n".join(bad)

@@ -14,7 +14,10 @@ from diffcap.recover.photometric import samples as core
 from diffcap.recover.photometric import fused
 from diffcap.recover.photometric import normals as nrm
 from diffcap.recover.photometric import uvmerge as um
-from diffcap.validation.sweeps import SYNTH_RECOVERY
+
+PLAIN = core.RecoveryConfig(led_model="point", led_transmission=1.0, diffuse_fresnel=False)
+"""the other code path of the kernels (point-LED tables, no group ratio, no exit Fresnel); only
+fused-vs-numpy agreement is checked with it, never accuracy (the renders have disk LEDs)"""
 
 
 def _both(views, mesh, ctx, size=128, **kw):
@@ -45,14 +48,14 @@ def _assert_close(a: um.UVMaps, b: um.UVMaps, max_deg: float, rel: float):
         assert not np.any(getattr(b, f)[np.linalg.norm(a.normal_tangent, axis=-1) < 0.5])
 
 
-@pytest.mark.parametrize("recovery", ["synthetic", "default"])
+@pytest.mark.parametrize("recovery", ["plain", "default"])
 def test_fused_matches_numpy_on_sphere(sphere_views, dome, recovery):
     """Three high-speed views of a rendered sphere; 'default' adds the group ratio and the analyzer's exit Fresnel."""
     mesh, views = sphere_views
-    rc = SYNTH_RECOVERY if recovery == "synthetic" else core.RecoveryConfig()
+    rc = PLAIN if recovery == "plain" else core.RecoveryConfig()
     a, b = _both(views, mesh, core.Context.build(dome, rc))
     _assert_close(a, b, max_deg=0.2, rel=2e-3)
-    if recovery == "synthetic":  # and the fused maps meet the recovery target themselves
+    if recovery == "default":  # and the fused maps meet the recovery target themselves (numpy: 0.25 deg)
         lay = um.texel_layout(mesh, 128)
         surf = um.texel_surface(mesh, lay)
         ok = b.weight.reshape(-1)[lay.index] > 0
@@ -116,17 +119,17 @@ def test_fused_rejects_mismatched_stacks(sphere_views, dome):
     cam, cross, par = views[0]
     lay = um.texel_layout(mesh, 64)
     with pytest.raises(ValueError, match=cam.name):
-        um.merge_uv([(cam, cross[:, :-1], par[:, :-1])], mesh, lay, core.Context.build(dome, SYNTH_RECOVERY),
+        um.merge_uv([(cam, cross[:, :-1], par[:, :-1])], mesh, lay, core.Context.build(dome, PLAIN),
                     um.MergeConfig(size=64, backend="drjit"))
 
 
-@pytest.mark.parametrize("recovery", ["synthetic", "default"])
+@pytest.mark.parametrize("recovery", ["plain", "default"])
 def test_fused_image_recovery_matches_numpy(sphere_views, dome, recovery):
     """Per-camera (image-space) recovery: same pixels, maps within the tables' interpolation difference."""
     from diffcap.recover.photometric.pipeline import recover_image, surface_image
 
     mesh, views = sphere_views
-    rc = SYNTH_RECOVERY if recovery == "synthetic" else core.RecoveryConfig()
+    rc = PLAIN if recovery == "plain" else core.RecoveryConfig()
     ctx = core.Context.build(dome, rc)
     cam, cross, par = views[1]
     pos, mask = surface_image(cam, mesh)

@@ -1,5 +1,6 @@
 """Optical-flow alignment of the subframes (tracking-frame flow, interpolated in time) on a
-moving textured sphere rendered subframe by subframe: it must reduce the recovery error."""
+moving textured sphere rendered subframe by subframe by the capture's renderer: it must reduce
+the recovery error."""
 from __future__ import annotations
 
 import numpy as np
@@ -27,8 +28,8 @@ def test_flow_alignment_reduces_error(mi_rgb):
 
     dome = load_dome("fastage_small")
     cam = dome.cameras_of("high_speed")[0].scaled(1 / 32)
-    mat = sy.Material(albedo=sw.noise_texture(), roughness=0.2)
-    r = sw.render_moving(dome, cam, mat, (0.3, 0.0, 0.0))  # 0.3 m/s: 12.5 mm over the interval
+    mat = sw.sphere_material(albedo=sw.noise_texture(), roughness=0.2)
+    r = sy.render_moving(dome, cam, mat, (0.3, 0.0, 0.0))  # 0.3 m/s: 12.5 mm over the interval
     e_none = sw.motion_errors(dome, cam, r, mat, "none")
     e_dis = sw.motion_errors(dome, cam, r, mat, "dis")
     dn, dd = e_none["diffuse_normal_g_deg"]["mean"], e_dis["diffuse_normal_g_deg"]["mean"]

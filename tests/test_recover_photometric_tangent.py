@@ -6,7 +6,7 @@ import numpy as np
 
 from diffcap.performer.raster import dilate
 from diffcap.recover.photometric import normals as nrm
-from diffcap.validation import synthetic as sy
+from diffcap.testing import scenes
 from diffcap.recover.photometric import tangent as tan
 from diffcap.recover.photometric import uvmerge as um
 
@@ -26,7 +26,7 @@ def test_rerender_with_baked_map_reproduces_normals(mi_rgb):
 
     dome = load_dome("fastage")
     cam = dome.cameras_of("high_speed")[0].scaled(1 / 16)
-    mesh = sy.uv_sphere(0.1, 48, 96)
+    mesh = scenes.uv_sphere(0.1, 48, 96)
     S = 512
     lay = um.texel_layout(mesh, S)
     surf = um.texel_surface(mesh, lay)
@@ -48,7 +48,7 @@ def test_rerender_with_baked_map_reproduces_normals(mi_rgb):
     bsdf = {"type": "normalmap", "normalmap": {"type": "bitmap", "bitmap": mi_rgb.Bitmap(rgb), "raw": True,
                                                 "filter_type": "bilinear"},
             "bsdf": {"type": "diffuse"}}
-    b = sy.render_buffers(cam, {"obj": sy.mitsuba_mesh(mesh, "obj", bsdf)})
+    b = scenes.aov_buffers(cam, {"obj": scenes.mitsuba_mesh(mesh, "obj", bsdf)})
     mask = b["mask"] > 0.5
     uv = b["uv"][mask]
     from diffcap.performer.raster import uv_to_pixel

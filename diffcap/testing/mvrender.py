@@ -46,11 +46,11 @@ def mitsuba_mesh(mesh: Mesh, albedo: np.ndarray, parts: Sequence[str] | None = (
         mesh: the mesh (world metres); parts: render parts to keep (None: every face).
         albedo: float32 (H, W, 3) linear RGB UV image, row 0 at v = 1.
     """
-    from ..stage.scene import diffuse_texture_bsdf, mesh_object
+    from ..stage.scene import diffuse_texture_bsdf
+    from .scenes import mitsuba_mesh as bsdf_mesh
 
     keep = [p for p in (parts or ()) if p in mesh.parts] or None
-    P, F, UV, N, _ = mesh.render_arrays(keep)
-    return mesh_object(name, P, F, UV, N, diffuse_texture_bsdf(albedo))
+    return bsdf_mesh(mesh, name, diffuse_texture_bsdf(albedo), keep)
 
 
 def render_views(mesh: Mesh, albedo: np.ndarray, cameras, *, spp: int = 16, radiance: float = 1.0,

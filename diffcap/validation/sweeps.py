@@ -1,8 +1,9 @@
-"""Sweeps that explain the recovery errors, on small noise-free sphere renders (``synthetic``).
+"""Sweeps that explain the recovery errors, on small sphere renders (:mod:`.synthetic`).
 
-Each sweep renders a sphere of known albedo/specular in the dome (point LEDs, the cross/parallel
-analyzer model of :func:`synthetic.compose`), recovers it in image space with the exact surface
-points and reports the errors against the rendered truth:
+Each sweep renders a sphere of known albedo/specular in the dome with the capture's renderer
+(disk LEDs behind polarizers, Fresnel coat, the camera's analyzer; one ray per pixel centre),
+recovers it in image space with the default recovery settings and the exact surface points, and
+reports the errors against the rendered truth:
 
 - ``roughness``: specular-normal error and specular-intensity bias vs the GGX alpha (the
   reference lobe of the intensity normalization stays at ``alpha_ref``);
@@ -21,12 +22,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import synthetic as sy
+from ..capture.materials import SurfaceMaterial
 from ..recover.photometric.samples import Context, RecoveryConfig
 from ..recover.photometric.normals import angle_deg
 from ..recover.photometric.pipeline import recover_image
 
-SYNTH_RECOVERY = RecoveryConfig(led_model="point", led_transmission=1.0, diffuse_fresnel=False)
-"""recovery settings matching ``synthetic``'s renders (point LEDs, no LED polarizer loss, Lambertian diffuse)"""
+
+def sphere_material(albedo=(0.6, 0.45, 0.35), specular: float = 1.0, roughness: float = 0.15) -> SurfaceMaterial:
+    """The sweeps' sphere: a skin-coloured albedo, rho_s = 1, IOR 1.4 (the recovery's reference lobe)."""
+    return SurfaceMaterial(albedo=albedo, specular=specular, roughness=roughness, ior=1.4)
 
 
 @dataclass(frozen=True)
@@ -49,7 +53,7 @@ class SweepConfig:
     """dome preset of the sweeps"""
 
 
-def sphere_errors(dome, camera, mat: sy.Material, cfg: RecoveryConfig = SYNTH_RECOVERY, radius: float = 0.1,
+def sphere_errors(dome, camera, mat: SurfaceMaterial, cfg: RecoveryConfig = RecoveryConfig(), radius: float = 0.1,
                   rendered=None) -> dict[str, float]:
     """Render (or reuse ``rendered``) a static sphere, recover it, return error statistics."""
     r = rendered if rendered is not None else sy.render_view(dome, camera, radius, mat)
@@ -91,7 +95,7 @@ def roughness_sweep(dome, camera, alphas) -> list[dict]:
     """Errors vs GGX alpha (albedo 0.5 grey-ish sphere, rho_s = 1)."""
     rows = []
     for a in alphas:
-        e = sphere_errors(dome, camera, sy.Material(roughness=float(a)))
+        e = sphere_errors(dome, camera, sphere_material(roughness=float(a)))
         rows.append({"alpha": float(a), **e})
     return rows
 
@@ -104,10 +108,10 @@ def radius_sweep(dome_preset: str, camera_scale: float, radii) -> list[dict]:
     for R in radii:
         dome = load_dome(dome_preset, {"lights": {"radius": float(R)}})
         cam = dome.cameras_of("high_speed")[0].scaled(camera_scale)
-        mat = sy.Material(roughness=0.15)
+        mat = sphere_material(roughness=0.15)
         r = sy.render_view(dome, cam, 0.1, mat)
         for nf in (True, False):
-            e = sphere_errors(dome, cam, mat, replace(SYNTH_RECOVERY, near_field=nf), rendered=r)
+            e = sphere_errors(dome, cam, mat, replace(RecoveryConfig(), near_field=nf), rendered=r)
             rows.append({"radius_m": float(R), "near_field": nf, **e})
     return rows
 
@@ -122,35 +126,7 @@ def noise_texture(size: int = 256, seed: int = 0) -> np.ndarray:
     return np.clip(0.25 + 0.5 * t, 0.05, 0.95).astype(np.float32)
 
 
-def render_moving(dome, camera, mat: sy.Material, velocity, radius: float = 0.1) -> dict:
-    """Every subframe of a sphere moving at ``velocity`` (m/s): images (K, H, W, 3) + truth at slot 0's time."""
-    from ..stage.config import SubframeSpec
-    from ..stage.schedule import subframes
-
-    subs = subframes(dome)
-    ref_t = subs[dome.config.timing.machine_vision_slot].time_offset
-    dif, spe = sy.bsdf_dicts(mat)
-    sh = lambda b: {"obj": {"type": "sphere", "radius": radius, "center": [0.0, 0.0, 0.0], "bsdf": b}}
-    scenes = [sy.PatternScene(dome, camera, sh(dif))] + ([sy.PatternScene(dome, camera, sh(spe))] if mat.specular > 0 else [])
-    v = np.asarray(velocity, np.float64)
-    cg, pg = "lat", "lon"
-    imgs = []
-    for s in subs:
-        groups = [s.spec.group] if s.spec.group != "both" else [cg, pg]
-        # weights: diffuse of every lit group through the analyzer (t_depol), specular of the parallel group
-        Wd = sy.pattern_weights(dome, [SubframeSpec(s.spec.pattern, g) for g in groups]).sum(0, keepdims=True)
-        Ws = sy.pattern_weights(dome, [SubframeSpec(s.spec.pattern, pg)]) if pg in groups else 0.0 * Wd
-        img = 0.0
-        for sc, Wk, f in zip(scenes, (Wd, Ws), (0.5, 1.0)):
-            sc.render(Wk[:1] * 0) if sc._scene is None else None
-            sc.translate(v * (s.time_offset - ref_t))
-            img = img + f * sc.render(Wk)[0]
-        imgs.append(np.asarray(img, np.float32))
-    truth = sy.render_buffers(camera, {"obj": {"type": "sphere", "radius": radius, "center": [0.0, 0.0, 0.0], "bsdf": dif}})
-    return {"images": np.stack(imgs), **truth}
-
-
-def motion_errors(dome, camera, rendered: dict, mat: sy.Material, method: str) -> dict:
+def motion_errors(dome, camera, rendered: dict, mat: SurfaceMaterial, method: str) -> dict:
     """Image-space errors of a moving render after alignment ``method``."""
     import cv2
 
@@ -159,7 +135,7 @@ def motion_errors(dome, camera, rendered: dict, mat: sy.Material, method: str) -
 
     imgs = align_subframes(rendered["images"], dome, method)
     cross, par = pattern_stacks(imgs, dome)
-    ctx = Context.build(dome, SYNTH_RECOVERY)
+    ctx = Context.build(dome, RecoveryConfig())
     mask = rendered["mask"] > 0.5
     inner = cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     est = recover_image(camera, cross, par, rendered["position"], mask, ctx)
@@ -169,10 +145,10 @@ def motion_errors(dome, camera, rendered: dict, mat: sy.Material, method: str) -
 
 def motion_sweep(dome, camera, speeds, methods) -> list[dict]:
     """Errors vs head speed with each alignment method (textured sphere, rho_s = 1, alpha 0.2)."""
-    mat = sy.Material(albedo=noise_texture(), roughness=0.2)
+    mat = sphere_material(albedo=noise_texture(), roughness=0.2)
     rows = []
     for sp in speeds:
-        r = render_moving(dome, camera, mat, (float(sp), 0.0, 0.0))
+        r = sy.render_moving(dome, camera, mat, (float(sp), 0.0, 0.0))
         for m in methods:
             rows.append({"speed_m_s": float(sp), "flow": m, **motion_errors(dome, camera, r, mat, m)})
     return rows
