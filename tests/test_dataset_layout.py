@@ -24,7 +24,7 @@ def _write(tmp_path, n=4, views=("a", "b")):
         R, t = run.pose(f)
         tex = (rng.uniform(0, 1, (16, 16, 3)).astype(np.float32), np.tile(np.float32([0, 0, 1]), (16, 16, 1)),
                rng.uniform(0, 1, (16, 16)).astype(np.float32))
-        cam = Camera(np.diag([20.0, 20.0, 1.0]), R, t, 16, 16)
+        cam = Camera.pinhole(np.diag([20.0, 20.0, 1.0]), R, t, 16, 16)
         w.add_frame(f, f / 24, f"s{f // 2}", crops=crops, masks=masks, geometry=G, geometry_mask=Gm, R=R, t=t,
                     textures=tex, cameras={v: cam for v in views})
         truth[f] = (crops, masks, G, R, t, tex)

@@ -28,14 +28,17 @@ from ..capture.content import SceneContent, ShapeSpec
 from ..capture.materials import SurfaceMaterial
 from ..core.structures import vertex_normals
 from ..dataset import crops
-from ..dataset.layout import Camera, PointLight
+from ..dataset.layout import PointLight
+from ..stage.cameras import Camera
 from . import renderer as asset_renderer
 
 
 def _set_camera(params, cam: Camera, size: tuple[int, int], spp: int) -> None:
     if (cam.height, cam.width) != size:
         raise ValueError(f"camera is {cam.width}x{cam.height}, renderer was built for {size[1]}x{size[0]}")
-    d = crops.sensor_dict(cam, spp)
+    from ..stage.scene import sensor_dict
+
+    d = sensor_dict(cam, spp=spp, near_clip=crops.CROP_NEAR_CLIP)
     params["sensor.to_world"] = d["to_world"]
     params["sensor.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * cam.width / cam.K[0, 0])))
     params.update()

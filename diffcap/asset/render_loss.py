@@ -14,7 +14,7 @@ import torch.nn.functional as F
 
 from ..core.errors import InputError
 from ..dataset import crops
-from ..dataset.layout import Camera
+from ..stage.cameras import Camera
 from .renderer import faces_in_box
 
 
@@ -33,13 +33,7 @@ def sample_vertices(gmap: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
 
 def scale_camera(cam: Camera, size: int) -> Camera:
     """The same camera for a ``size`` x ``size`` image (pixel-centre convention kept)."""
-    s = size / cam.width
-    K = cam.K.copy()
-    K[0, 0] *= s
-    K[1, 1] *= s
-    K[0, 2] = (K[0, 2] + 0.5) * s - 0.5
-    K[1, 2] = (K[1, 2] + 0.5) * s - 0.5
-    return Camera(K, cam.R, cam.t, size, size)
+    return cam.scaled(size / cam.width)
 
 
 class RenderLoss:

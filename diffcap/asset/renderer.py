@@ -33,8 +33,8 @@ the coat reflects the LED light as if unpolarized (the mean of the s and p Fresn
 The capture's fast renderer follows the polarization; for a camera without analyzer under both
 polarization groups the two agree up to that difference (tests/test_evaluation_renderer.py).
 
-Views: any :class:`diffcap.stage.cameras.Camera` (the capture's cameras) or
-:class:`diffcap.dataset.layout.Camera` (crop and novel views, :func:`orbit_camera`).
+Views: any :class:`diffcap.stage.cameras.Camera`: the capture's cameras, or virtual ones
+(:meth:`~diffcap.stage.cameras.Camera.pinhole`: crop and novel views, :func:`orbit_camera`).
 Images are linear radiance, W/(sr m^2) per RGB channel; emitters are hidden (black background).
 """
 from __future__ import annotations
@@ -51,7 +51,7 @@ from ..core import exr
 from ..core.errors import InputError
 from ..core.structures import Mesh, PBRMaps, vertex_normals
 from ..dataset import crops
-from ..dataset.layout import Camera as CropCamera
+from ..stage.cameras import Camera
 
 POLARIZER_TRANSMISSION = 0.5
 """Fraction of an unpolarized LED's power an ideal linear polarizer passes."""
@@ -216,18 +216,15 @@ def light_entries(light: LightSpec, dome=None) -> dict:
 
 
 def sensor_entry(camera, spp: int, seed: int = 0) -> dict:
-    """A Mitsuba sensor (RGBA film, box filter) for a stage or a crop camera."""
-    if isinstance(camera, CropCamera):
-        d = crops.sensor_dict(camera, spp, rgba=True)
-        d["sampler"]["seed"] = int(seed)
-        return d
+    """A Mitsuba sensor (RGBA film, box filter) for a stage or a virtual (crop, novel-view) camera."""
     from ..stage.scene import sensor_dict
 
-    return sensor_dict(camera, spp=spp, seed=seed, film={"pixel_format": "rgba"})
+    near = {"near_clip": crops.CROP_NEAR_CLIP} if camera.kind == "virtual" else {}
+    return sensor_dict(camera, spp=spp, seed=seed, film={"pixel_format": "rgba"}, **near)
 
 
 def orbit_camera(target, distance: float, azimuth_deg: float, elevation_deg: float, fov_deg: float,
-                 size: int) -> CropCamera:
+                 size: int) -> Camera:
     """A novel view: a square camera on a sphere around ``target`` (azimuth about +y, 0 = +z)."""
     a, e = np.radians(azimuth_deg), np.radians(elevation_deg)
     tgt = np.asarray(target, np.float64)

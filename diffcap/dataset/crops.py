@@ -13,8 +13,11 @@ from typing import Sequence
 
 import numpy as np
 
-from .layout import Camera, PointLight
+from ..stage.cameras import Camera
+from .layout import PointLight
 
+CROP_NEAR_CLIP = 0.01
+"""near clip plane of crop and novel-view cameras, metres"""
 DEFAULT_LIGHTS = (PointLight((0.35, 0.3, 0.6), (0.5, 0.5, 0.5)), PointLight((-0.45, 0.1, 0.5), (0.3, 0.3, 0.3)))
 
 
@@ -31,7 +34,7 @@ def look_at_camera(centre: np.ndarray, target: np.ndarray, fov_deg: float, size:
     R = np.stack([x, y, z])
     f = 0.5 * size / np.tan(np.radians(fov_deg) / 2)
     K = np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1.0]])
-    return Camera(K, R, -R @ c, size, size)
+    return Camera.pinhole(K, R, -R @ c, size, size)
 
 
 def aligned_crop_camera(cam_centre: np.ndarray, landmarks: np.ndarray, extent: float, size: int) -> Camera:
@@ -49,22 +52,6 @@ def aligned_crop_camera(cam_centre: np.ndarray, landmarks: np.ndarray, extent: f
     dist = np.linalg.norm(centroid - np.asarray(cam_centre, np.float64))
     fov = 2 * np.degrees(np.arctan(0.5 * extent / dist))
     return look_at_camera(cam_centre, centroid, fov, size)
-
-
-def sensor_dict(cam: Camera, spp: int = 16, rgba: bool = False) -> dict:
-    """Mitsuba perspective sensor for an OpenCV camera (square pixels, centred principal point)."""
-    import mitsuba as mi
-
-    c = cam.centre
-    M = np.eye(4)
-    M[:3, :3] = cam.R.T @ np.diag([-1.0, -1.0, 1.0])
-    M[:3, 3] = c
-    fov = 2 * np.degrees(np.arctan(0.5 * cam.height / cam.K[1, 1]))
-    return {"type": "perspective", "fov": float(fov), "fov_axis": "y", "near_clip": 0.01, "far_clip": 100.0,
-            "to_world": mi.ScalarTransform4f(M.tolist()),
-            "sampler": {"type": "independent", "sample_count": int(spp)},
-            "film": {"type": "hdrfilm", "width": int(cam.width), "height": int(cam.height),
-                     "pixel_format": "rgba" if rgba else "rgb", "rfilter": {"type": "box"}}}
 
 
 def face_mesh(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: np.ndarray, name: str = "face",
@@ -89,8 +76,11 @@ def face_mesh(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: 
 def scene_dict(mesh, cam: Camera, lights: Sequence[PointLight], spp: int = 16, rgba: bool = False,
                integrator: dict | None = None) -> dict:
     """Scene dict: ``mesh`` (from :func:`face_mesh`) under point ``lights`` seen by ``cam``."""
+    from ..stage.scene import sensor_dict
+
     d = {"type": "scene", "integrator": integrator or {"type": "direct", "hide_emitters": True},
-         "sensor": sensor_dict(cam, spp, rgba), "face": mesh}
+         "sensor": sensor_dict(cam, spp=spp, near_clip=CROP_NEAR_CLIP, film={"pixel_format": "rgba" if rgba else "rgb"}),
+         "face": mesh}
     for k, L in enumerate(lights):
         d[f"light{k:02d}"] = {"type": "point", "position": list(map(float, L.position)),
                               "intensity": {"type": "rgb", "value": list(map(float, L.intensity))}}

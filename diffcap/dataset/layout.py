@@ -22,6 +22,7 @@ from ..core.atomic import write_text
 from ..core.errors import InputError
 from ..core.frames import frame_rel
 from ..core.structures import Mesh, PBRMaps
+from ..stage.cameras import Camera
 
 FORMAT = "diffcap.training_set"
 VERSION = 1
@@ -32,48 +33,22 @@ TEXTURE_SIZE = 512
 TEXTURE_CHANNELS = ("albedo.R", "albedo.G", "albedo.B", "normal.X", "normal.Y", "normal.Z", "specular")
 
 
-@dataclass(frozen=True)
-class Camera:
-    """A pinhole camera for one crop (OpenCV convention, docs/NOTATION.md).
+def camera_to_json(cam: Camera) -> dict:
+    """A view's camera record of ``cameras.json`` (docs/TRAINING_SET.md): K, R, t, width, height."""
+    return {"K": np.asarray(cam.K).tolist(), "R": np.asarray(cam.R).tolist(),
+            "t": np.asarray(cam.t).tolist(), "width": int(cam.width), "height": int(cam.height)}
 
-    Fields:
-        K: float64 (3, 3) intrinsics in crop pixels (pixel (0, 0) is the centre of the top-left pixel).
-        R: float64 (3, 3) world-to-camera rotation, ``x_cam = R @ X_world + t``.
-        t: float64 (3,) translation, metres.
-        width, height: crop size in pixels.
-    """
 
-    K: np.ndarray
-    R: np.ndarray
-    t: np.ndarray
-    width: int
-    height: int
-
-    @property
-    def centre(self) -> np.ndarray:
-        """Camera centre in world coordinates, float64 (3,)."""
-        return -self.R.T @ self.t
-
-    def project(self, X: np.ndarray) -> np.ndarray:
-        """World points float (N, 3) -> pixel coordinates float64 (N, 2)."""
-        xc = np.asarray(X, np.float64) @ self.R.T + self.t
-        uv = xc @ self.K.T
-        return uv[:, :2] / uv[:, 2:3]
-
-    def to_json(self) -> dict:
-        return {"K": np.asarray(self.K).tolist(), "R": np.asarray(self.R).tolist(),
-                "t": np.asarray(self.t).tolist(), "width": int(self.width), "height": int(self.height)}
-
-    @staticmethod
-    def from_json(d: Mapping, where: str) -> "Camera":
-        try:
-            K, R, t = (np.asarray(d[k], np.float64) for k in ("K", "R", "t"))
-            cam = Camera(K, R, t, int(d["width"]), int(d["height"]))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"{where}: bad camera record ({exc})") from None
-        if K.shape != (3, 3) or R.shape != (3, 3) or t.shape != (3,):
-            raise InputError(f"{where}: camera K/R/t must be 3x3/3x3/3, got {K.shape}/{R.shape}/{t.shape}")
-        return cam
+def camera_from_json(d: Mapping, where: str, name: str = "view") -> Camera:
+    """The :meth:`Camera.pinhole` of a ``cameras.json`` record; a malformed one raises InputError naming ``where``."""
+    try:
+        K, R, t = (np.asarray(d[k], np.float64) for k in ("K", "R", "t"))
+        w, h = int(d["width"]), int(d["height"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{where}: bad camera record ({exc})") from None
+    if K.shape != (3, 3) or R.shape != (3, 3) or t.shape != (3,):
+        raise InputError(f"{where}: camera K/R/t must be 3x3/3x3/3, got {K.shape}/{R.shape}/{t.shape}")
+    return Camera.pinhole(K, R, t, w, h, name=name)
 
 
 @dataclass(frozen=True)
@@ -229,7 +204,7 @@ class TrainingSetWriter:
             raise InputError(f"frame {fid}: pose R/t must be (3, 3)/(3,), got {R.shape}/{t.shape}")
         _json_dump(d / "pose.json", {"R": R.tolist(), "t": t.tolist()})
         if cameras is not None:
-            _json_dump(d / "cameras.json", {v: cameras[v].to_json() for v in self.views})
+            _json_dump(d / "cameras.json", {v: camera_to_json(cameras[v]) for v in self.views})
         self.frames.append({"id": fid, "time": float(time), "segment": str(segment),
                             "cameras": cameras is not None})
 
@@ -389,7 +364,7 @@ class TrainingSet:
         missing = [v for v in self.views if v not in d]
         if missing:
             raise InputError(f"{p}: no camera for view(s) {missing}")
-        return {v: Camera.from_json(d[v], f"{p} view {v}") for v in self.views}
+        return {v: camera_from_json(d[v], f"{p} view {v}", name=v) for v in self.views}
 
     # -- per-set records -----------------------------------------------------------------------
     def neutral_maps(self) -> PBRMaps:

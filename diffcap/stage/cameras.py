@@ -25,7 +25,7 @@ class Camera:
 
     Fields:
         name: ``mv00``.. for machine-vision, ``hs00``.. for high-speed cameras.
-        kind: ``machine_vision`` or ``high_speed``.
+        kind: ``machine_vision`` or ``high_speed`` (``virtual`` for :meth:`pinhole` cameras).
         width, height: image size, pixels.
         K: float64 (3, 3) intrinsics (pixels).
         dist: float64 (5,) OpenCV distortion (k1, k2, p1, p2, k3).
@@ -49,6 +49,17 @@ class Camera:
     full_well_e: float
     read_noise_e: float
     polarizer_deg: float | None = None
+
+    @staticmethod
+    def pinhole(K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int, height: int, name: str = "view") -> "Camera":
+        """A virtual camera (a training-set crop, a novel view): distortion-free, no sensor, no polarizer.
+
+        ``kind`` is ``"virtual"``; fps, bit depth, exposure and noise are 0 (nothing is recorded with it).
+        """
+        return Camera(name=name, kind="virtual", width=int(width), height=int(height),
+                      K=np.asarray(K, np.float64), dist=np.zeros(5), R=np.asarray(R, np.float64),
+                      t=np.asarray(t, np.float64), fps=0.0, bit_depth=0, exposure_s=0.0, full_well_e=0.0,
+                      read_noise_e=0.0)
 
     @property
     def center(self) -> np.ndarray:
