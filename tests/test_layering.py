@@ -75,3 +75,73 @@ def test_the_chain_never_imports_validation():
     bad = [f"{rel}: imports {hits[0]}" for rel, hits in _modules_importing("diffcap.validation")
            if rel.parts[0] in chain]
     assert not bad, "\n".join(bad)
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(PKG).with_suffix("")
+    parts = ["diffcap", *rel.parts]
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph() -> dict[str, set[str]]:
+    """diffcap module -> the diffcap modules it imports, at module level or inside functions."""
+    files = {_module_name(f): f for f in PKG.rglob("*.py")}
+    graph = {}
+    for name, f in files.items():
+        deps = set()
+        for imp in _imports(f):
+            parts = imp.split(".")
+            # the longest prefix that is a module (``from .x import name`` also lists ``x.name``)
+            for k in range(len(parts), 0, -1):
+                cand = ".".join(parts[:k])
+                if cand in files:
+                    if cand != name:
+                        deps.add(cand)
+                    break
+        graph[name] = deps
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan), each sorted."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+    counter = [0]
+
+    def visit(v):  # recursion depth is bounded by the module count (~150)
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(out)
+
+
+def test_cycle_check_finds_function_level_cycles():
+    g = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": {"e"}}
+    assert import_cycles(g) == [["a", "b", "c"]]
+    assert import_cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_cycles():
+    """No two diffcap modules import each other, directly or through others, even inside functions."""
+    cycles = import_cycles(import_graph())
+    assert not cycles, "import cycles:\n" + "\n".join(" <-> ".join(c) for c in cycles)

@@ -36,6 +36,7 @@ from ...core.structures import Mesh
 from . import albedo as alb
 from . import tangent as tan
 from .samples import PATTERNS, Context
+from .texels import UVMaps, depth_view, dilate_rings
 
 _MAX_INDEX = (1 << 32) - 1
 
@@ -461,7 +462,6 @@ def merge(views, mesh: Mesh, layout, ctx: Context, cfg, depth_views=None, progre
 
     ``timings``: optional dict that receives the seconds of each step (for benchmarks).
     """
-    from .uvmerge import UVMaps, depth_view, dilate_rings
 
     clock = _Clock(timings)
     dr, llvm = _jit()
@@ -471,7 +471,7 @@ def merge(views, mesh: Mesh, layout, ctx: Context, cfg, depth_views=None, progre
     if M * 22 > _MAX_INDEX or S * S * 9 > _MAX_INDEX:
         raise ValueError(f"UV map {S}^2 with {M} texels exceeds the 32-bit index range of the fused merge")
     if depth_views is None:
-        depth_views = [depth_view(v[0], mesh, cfg) for v in views]
+        depth_views = [depth_view(v[0], mesh, cfg, zbuffer=zbuffer) for v in views]
         clock("depth views")
     rec = _Recovery(dr, llvm, ctx)
 
