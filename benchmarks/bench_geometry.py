@@ -16,7 +16,6 @@ import time
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 VIEW_SETS = {
     "8 (row 0 deg)": [f"mv{k:02d}" for k in range(8, 16)],
@@ -36,22 +35,18 @@ def main() -> None:
     from diffcap.performer.facemodel import load_face_model
     from diffcap.recover.geometry import pipeline as G
     from diffcap.testing.mvrender import procedural_albedo, render_views
+    from diffcap.testing.scenes import two_frame_face
     from diffcap.stage.dome import load_dome
 
     fm = load_face_model(None)
-    ident = fm.sample_identity(3)
+    ident, weights, poses = two_frame_face(fm)
     dome = load_dome("fastage")
     mv = dome.cameras_of("machine_vision")
     cams8 = G.select_cameras(mv, [], 1 / 8)
-    w = np.zeros(fm.n_expressions, np.float32)
-    for name, v in (("jawOpen", 0.4), ("mouthSmile_L", 0.6), ("browInnerUp_R", 0.5)):
-        w[fm.expression_index(name)] = v
-    poses = {0: (np.eye(3), np.zeros(3)),
-             1: (Rotation.from_euler("yxz", [8, 4, -3], degrees=True).as_matrix(), np.array([0.004, -0.003, 0.005]))}
     alb = procedural_albedo(1024, 0)
     t0 = time.perf_counter()
     rendered, truth = {}, {}
-    for f, wf in ((0, None), (1, w)):
+    for f, wf in weights.items():
         m = fm.mesh(ident, wf, poses[f])
         truth[f] = m.positions
         rendered[f] = render_views(m, alb, cams8, spp=args.spp, seed=f)

@@ -46,17 +46,9 @@ def sequence(args):
         cut = lambda a: cv2.resize(np.ascontiguousarray(a[r0:r1, c0:c1]), (args.size, args.size), interpolation=cv2.INTER_AREA)  # noqa: E731
         N, G = cut(N), np.stack([cut(g) for g in G])
     else:
-        from diffcap.testing.mvrender import procedural_albedo
+        from diffcap.testing.scenes import aligned_albedo_sequence
 
-        s = args.size
-        N = cv2.resize(procedural_albedo(2 * s, 5), (s, s), interpolation=cv2.INTER_AREA)
-        yy, xx = np.mgrid[0:s, 0:s] / s
-        G = []
-        for t in range(args.frames):
-            a = 0.5 + 0.5 * np.sin(t / 2)
-            wr = 1 - 0.3 * a * np.exp(-((xx - 0.5) ** 2 + (yy - 0.3) ** 2) / 0.02) * (0.5 + 0.5 * np.cos(40 * yy))
-            G.append((N * wr[..., None]).astype(np.float32))
-        G = np.stack(G)
+        N, G = aligned_albedo_sequence(args.size, args.frames)
     D = np.stack([S.smooth_drift(args.size, args.drift, seed=t) for t in range(len(G))])
     A = np.stack([S.warp_np(g, d) for g, d in zip(G, D)])
     mask = np.zeros((args.size, args.size), np.float32)

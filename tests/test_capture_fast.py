@@ -335,3 +335,46 @@ def test_component_buffers_match_separate_reference_renders(dome):
         fast = luminance(res[comp][k])
         assert abs(fast[m].sum() / ref[m].sum() - 1) < 0.015, comp
     mitsuba_env.init("rgb")
+
+
+def test_pixel_centres_and_point_leds(dome):
+    """The validation options: one ray through each pixel centre, and isotropic point LEDs (the
+    disk LED's image divided by its emission cosine toward the point)."""
+    mitsuba_env.init("rgb")
+    from diffcap.capture.fast import FastRenderer
+
+    cam = dome.camera("hs00").scaled(48 / 4096)
+    spec = SubframeSpec("olat:5", "lon")
+    out = {}
+    for model in ("disk", "point"):
+        r = FastRenderer(dome, cam, sphere_content(GREY, radius=0.1), spp=1, pixel_centres=True, led_model=model)
+        out[model] = r.render([spec], gt=True)
+    gt = out["disk"]["gt"]
+    hit = gt["alpha"] == 1.0
+    # pixel centres: the hit lies on the sphere, on the ray through the pixel centre
+    P = gt["position"][hit].astype(np.float64)
+    d = (P - cam.center) / np.linalg.norm(P - cam.center, axis=1, keepdims=True)
+    assert hit.sum() > 300
+    np.testing.assert_allclose(np.linalg.norm(P, axis=1), 0.1, atol=2e-6)
+    assert np.degrees(np.arccos(np.clip(np.einsum("mi,mi->m", d, cam.pixel_rays()[hit]), -1, 1))).max() < 0.01
+    # point / disk: a mean of 1 / cos(emission angle) over the unit's lit LEDs, weighted by their
+    # disk contributions, so between the smallest and the largest 1 / cos_l, pixel by pixel
+    from diffcap.stage.schedule import led_intensities
+
+    k = (spec.pattern, spec.group)
+    leds = np.nonzero(led_intensities(dome, spec))[0]
+    inv_cos = []
+    for j in leds:
+        l = dome.led_pos[j][None, :] - P
+        l /= np.linalg.norm(l, axis=1, keepdims=True)
+        inv_cos.append(1.0 / (-l @ dome.led_normal[j]))
+    lo, hi = np.min(inv_cos, axis=0), np.max(inv_cos, axis=0)
+    for part in ("diffuse", "specular"):
+        a, b = out["disk"][part][k][hit][:, 1], out["point"][part][k][hit][:, 1]
+        lit = a > 1e-3 * a.max()
+        assert lit.sum() > 50, part
+        ratio = b[lit] / a[lit]
+        assert np.all(ratio >= lo[lit] * (1 - 1e-5)) and np.all(ratio <= hi[lit] * (1 + 1e-5)), part
+        assert ratio.min() > 1 + 1e-4  # cos_l < 1 (measured 1.0004-1.002 here), 10x the bounds' tolerance
+    with pytest.raises(ValueError, match="led_model"):
+        FastRenderer(dome, cam, sphere_content(GREY), led_model="spot")

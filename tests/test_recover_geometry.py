@@ -32,19 +32,14 @@ def scene(mi_rgb):
     from diffcap.performer.facemodel import load_face_model
     from diffcap.recover.geometry import pipeline as G
     from diffcap.testing.mvrender import procedural_albedo, render_views
+    from diffcap.testing.scenes import two_frame_face
     from diffcap.stage.dome import load_dome
 
     fm = load_face_model(None)
-    ident = fm.sample_identity(3)
+    ident, weights, poses = two_frame_face(fm)
     dome = load_dome("fastage")
     cams = G.select_cameras(dome.cameras_of("machine_vision"), VIEWS, 1 / 16)
     alb = procedural_albedo(512, 0)
-    w = np.zeros(fm.n_expressions, np.float32)
-    for name, v in (("jawOpen", 0.4), ("mouthSmile_L", 0.6), ("browInnerUp_R", 0.5)):
-        w[fm.expression_index(name)] = v
-    poses = {0: (np.eye(3), np.zeros(3)),
-             1: (Rotation.from_euler("yxz", [8, 4, -3], degrees=True).as_matrix(), np.array([0.004, -0.003, 0.005]))}
-    weights = {0: None, 1: w}
     frames, truth = [], {}
     for f in (0, 1):
         m = fm.mesh(ident, weights[f], poses[f])

@@ -22,22 +22,14 @@ RATIO_GOAL = 3.0
 
 
 def _sequence(size=SIZE, frames=FRAMES, drift=DRIFT, seed=0):
-    from diffcap.testing.mvrender import procedural_albedo
+    from diffcap.testing.scenes import aligned_albedo_sequence
 
-    N = cv2.resize(procedural_albedo(2 * size, 5), (size, size), interpolation=cv2.INTER_AREA)
-    yy, xx = np.mgrid[0:size, 0:size] / size
-    A, D, G = [], [], []
-    for t in range(frames):
-        a = 0.5 + 0.5 * np.sin(t / 2)
-        wr = 1 - 0.3 * a * np.exp(-((xx - 0.5) ** 2 + (yy - 0.3) ** 2) / 0.02) * (0.5 + 0.5 * np.cos(40 * yy))
-        g = (N * wr[..., None]).astype(np.float32)
-        d = S.smooth_drift(size, drift, seed=seed * 100 + t)
-        A.append(S.warp_np(g, d))
-        D.append(d)
-        G.append(g)
+    N, G = aligned_albedo_sequence(size, frames)
+    D = np.stack([S.smooth_drift(size, drift, seed=seed * 100 + t) for t in range(frames)])
+    A = np.stack([S.warp_np(g, d) for g, d in zip(G, D)])
     mask = np.zeros((size, size), np.float32)
     mask[4:-4, 4:-4] = 1
-    return np.stack(A), N.astype(np.float32), np.stack(D), np.stack(G), mask
+    return A, N, D, G, mask
 
 
 @pytest.fixture(scope="module")

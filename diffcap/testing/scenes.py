@@ -94,3 +94,39 @@ def aov_buffers(camera, shape: dict) -> dict[str, np.ndarray]:
     uvo = np.stack([uv[..., 0], 1.0 - uv[..., 1]], -1) * mask[..., None]
     return {"normal": (n * mask[..., None]).astype(np.float32), "position": pos.astype(np.float32),
             "uv": uvo.astype(np.float32), "mask": mask, "albedo": al.astype(np.float32)}
+
+
+def two_frame_face(fm) -> tuple[np.ndarray, dict, dict]:
+    """The geometry tests' and benchmark's performance: identity sample 3 of face model ``fm``,
+    frame 0 neutral at the identity pose, frame 1 with jawOpen 0.4 / mouthSmile_L 0.6 /
+    browInnerUp_R 0.5 rotated by (8, 4, -3) deg (yxz) and moved (4, -3, 5) mm.
+
+    Returns (identity, weights {frame: float32 (E,) or None}, poses {frame: (R (3, 3), t (3,) metres)});
+    frame f's mesh is ``fm.mesh(identity, weights[f], poses[f])``.
+    """
+    from scipy.spatial.transform import Rotation
+
+    ident = fm.sample_identity(3)
+    w = np.zeros(fm.n_expressions, np.float32)
+    for name, v in (("jawOpen", 0.4), ("mouthSmile_L", 0.6), ("browInnerUp_R", 0.5)):
+        w[fm.expression_index(name)] = v
+    poses = {0: (np.eye(3), np.zeros(3)),
+             1: (Rotation.from_euler("yxz", [8, 4, -3], degrees=True).as_matrix(), np.array([0.004, -0.003, 0.005]))}
+    return ident, {0: None, 1: w}, poses
+
+
+def aligned_albedo_sequence(size: int, frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stabilization's truth: a pore-level neutral albedo N float32 (size, size, 3) and aligned
+    frames G_t = N * W_t float32 (frames, size, size, 3), W_t a wrinkle shading that changes with t."""
+    import cv2
+
+    from .mvrender import procedural_albedo
+
+    N = cv2.resize(procedural_albedo(2 * size, 5), (size, size), interpolation=cv2.INTER_AREA)
+    yy, xx = np.mgrid[0:size, 0:size] / size
+    G = []
+    for t in range(frames):
+        a = 0.5 + 0.5 * np.sin(t / 2)
+        wr = 1 - 0.3 * a * np.exp(-((xx - 0.5) ** 2 + (yy - 0.3) ** 2) / 0.02) * (0.5 + 0.5 * np.cos(40 * yy))
+        G.append((N * wr[..., None]).astype(np.float32))
+    return N.astype(np.float32), np.stack(G)
