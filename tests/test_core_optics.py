@@ -122,3 +122,11 @@ def test_fused_drjit_optics_match_numpy():
         got = fused._exit_transmission(dr, A(n), A(v), ETA, None if ana is None else A(ana))
         want = optics.exit_transmission(n.astype(np.float64), v.astype(np.float64), ETA, ana)
         np.testing.assert_allclose(np.array(got), want, rtol=1e-5, atol=1e-6)
+    # the kernels' analyzer axes of a polarized camera
+    from diffcap.recover.photometric.samples import analyzer_axes
+    from diffcap.stage import load_dome
+
+    cam = load_dome("fastage").cameras_of("high_speed")[1]
+    assert cam.polarizer_deg is not None
+    got = fused._Camera(dr, llvm, cam).analyzer(dr, llvm, A(v))
+    np.testing.assert_allclose(np.stack([np.array(c) for c in got], -1), analyzer_axes(cam, v), atol=1e-6)
