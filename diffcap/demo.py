@@ -14,7 +14,7 @@ a real stage records (the capture's ``rgb`` images, calibration, schedule, dome)
 
 then validation against the rendered truth (the only steps that read it):
 
-9. ``validate --geometry-run``                 geometry: vertex and pose errors
+9. ``validate --geometry-run --stabilized``   geometry: vertex and pose errors; stabilized maps vs truth
 10. ``validate --recovered``                   photometric maps made on the recovered geometry
 11. ``validate --geometry truth``              the same recovery on the ground-truth meshes, so the cost of
                                                geometry error on the maps shows next to it
@@ -60,7 +60,8 @@ def _steps(out: Path, model: str) -> list[tuple[str, list[str], Path]]:
         ("train", ["train", "tiny", "--data", str(o("dataset")), "--out", str(o("train"))], o("train")),
         ("infer", ["infer", str(o("train") / "best.pt"), str(o("dataset")), "--out", str(o("infer"))], o("infer")),
         ("validate_geometry", ["validate", str(o("capture")), "--geometry-run", str(o("geometry")),
-                               "--out", str(o("validate_geometry"))], o("validate_geometry") / "geometry"),
+                               "--stabilized", str(o("stabilize")), "--out", str(o("validate_geometry"))],
+         o("validate_geometry") / "stabilize"),
         ("validate", ["validate", str(o("capture")), "--recovered", str(o("photometric")), "--out",
                       str(o("validate")), "--no-sweeps", "--set", "merge.size=256"], o("validate")),
         ("validate_truth_geometry", ["validate", str(o("capture")), "--geometry", "truth", "--out",
@@ -123,6 +124,13 @@ def _print_metrics(out: Path) -> None:
         rot = np.mean([p["rot_err_deg"] for p in m["pose_error"]])
         print(f"geometry (recovered vs truth, mean over frames): face-region vertex error {m['summary']['mean_mm']:.2f} mm "
               f"(p95 {m['summary']['p95_mm']:.2f} mm), pose error {rot:.3f} deg   [{g}]")
+    st = out / "validate_geometry" / "stabilize" / "stabilize_metrics.json"
+    if st.is_file():
+        fr = json.loads(st.read_text())["frames"]
+        b = np.mean([r["input"]["albedo_rel_G"] for r in fr])
+        a = np.mean([r["stabilized"]["albedo_rel_G"] for r in fr])
+        print(f"stabilization (maps vs truth, mean over frames): albedo |rel. error| (G) {100 * b:.1f} % before Phi, "
+              f"{100 * a:.1f} % after   [{st}]")
     rows = [("recovered geometry", out / "validate" / "metrics.json"),
             ("truth geometry    ", out / "validate_truth_geometry" / "metrics.json")]
     lines = [(name, _photometric_line(p), p) for name, p in rows]

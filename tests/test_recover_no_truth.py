@@ -88,8 +88,9 @@ def stripped(tmp_path_factory, mi_rgb):
     assert main(["synth", "capture", "capture_tiny", "--performer", str(perf), "--out", str(cap), "--frames", "0:2",
                  "--set", f"views.machine_vision={json.dumps(MV)}", "--set", "views.machine_vision_scale=0.0625",
                  "--set", "static=true"]) == 0
+    shutil.copytree(cap, root / "cap_with_truth")  # for the validation test below
     _strip_truth(cap)
-    shutil.move(perf, root / "elsewhere")  # nothing may find the performer run either
+    shutil.move(perf, root / "perf_moved")  # nothing may find the performer run either
     return root
 
 
@@ -127,3 +128,29 @@ def test_truth_geometry_needs_the_truth(stripped, capsys):
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "performer.json: missing or unreadable" in err[0]
+
+
+def test_validation_reads_the_truth_the_chain_did_not(stripped, capsys):
+    """The truth enters where the comparison is made: ``validate`` on the unstripped copy measures the
+    geometry and stabilization runs made without it."""
+    r = stripped
+    shutil.move(r / "perf_moved", r / "perf")  # the performer run back where performer.json points
+    try:
+        assert main(["validate", str(r / "cap_with_truth"), "--geometry-run", str(r / "geo"), "--stabilized",
+                     str(r / "stab"), "--out", str(r / "val")]) == 0
+    finally:
+        shutil.move(r / "perf", r / "perf_moved")
+    g = json.loads((r / "val" / "geometry" / "geometry_metrics.json").read_text())
+    # 5 views of 162x128, 5 fit iterations: measured 2.06 / 2.65 mm mean, 0.27 deg / 0.92 mm pose at frame 1
+    assert [row["frame"] for row in g["vertex_error"]] == [0, 1]
+    assert all(row["mean_mm"] < 4.0 for row in g["vertex_error"]), g["vertex_error"]
+    p0, p1 = g["pose_error"]
+    assert p0["rot_err_deg"] < 1e-6 and p0["trans_err_mm"] < 1e-6  # the neutral frame defines the pose origin
+    assert p1["rot_err_deg"] < 1.0 and p1["trans_err_mm"] < 2.0
+    s = json.loads((r / "val" / "stabilize" / "stabilize_metrics.json").read_text())
+    # Phi must not damage maps that are already aligned (measured: albedo G 0.097 -> 0.097, 0.100 -> 0.100;
+    # tangent normal 8.6 -> 8.5, 9.4 -> 8.7 deg)
+    for row in s["frames"]:
+        b, a = row["input"], row["stabilized"]
+        assert b["albedo_rel_G"] < 0.15 and abs(a["albedo_rel_G"] - b["albedo_rel_G"]) < 0.01, row
+        assert a["normal_tangent_deg"] < b["normal_tangent_deg"] + 0.5, row

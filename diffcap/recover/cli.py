@@ -61,7 +61,7 @@ def register(groups) -> None:
     p.add_argument("--geometry", required=True, metavar="DIR|truth",
                    help="output of 'diffcap recover geometry' (fNNNN.npz; or fNNNN.ply in template vertex order); "
                         "'truth': the performer's ground-truth meshes, for validation only (the manifest says so)")
-    p.add_argument("--template", default=None, help="face template for topology/UVs: ICT-FaceKit folder or 'builtin' "
+    p.add_argument("--template", default=None, help="face template for topology/UVs: ICT-FaceKit folder, 'builtin' or a head mesh "
                                                     "(default: the one the geometry run fitted)")
     add_set(p)
     p.set_defaults(func=_photometric)

@@ -58,7 +58,7 @@ def register(groups) -> None:
     p.add_argument("capture", help="capture folder (docs/CAPTURE_LAYOUT.md)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--preset", default=GEOMETRY_PRESET, help=f"eval/ preset or .toml (default {GEOMETRY_PRESET})")
-    p.add_argument("--template", default=None, help="face template to fit: ICT-FaceKit folder or 'builtin' "
+    p.add_argument("--template", default=None, help="face template to fit: ICT-FaceKit folder, 'builtin' or a head mesh "
                                                     "(default: the preset's model, else the default ICT folder)")
     add_frames(p)
     add_set(p)

@@ -7,7 +7,9 @@ What is measured depends on the options (any combination):
 - ``--recovered DIR``: a ``recover photometric`` run (metrics.json, report.md, figures/);
 - ``--geometry DIR|truth``: run photometric recovery on that geometry into ``OUT/recovered`` first,
   then measure it (``truth``: the performer's meshes; the report's first line says so);
-- ``--geometry-run DIR``: a ``recover geometry`` run (geometry_metrics.json, figures/geometry_error.png).
+- ``--geometry-run DIR``: a ``recover geometry`` run (geometry_metrics.json, figures/geometry_error.png);
+- ``--stabilized DIR``: a ``recover stabilize`` run, and the photometric run it warped
+  (stabilize_metrics.json).
 """
 from __future__ import annotations
 
@@ -64,16 +66,33 @@ def _geometry(args, out: Path) -> None:
     print(f"wrote {out / 'geometry' / 'geometry_metrics.json'}")
 
 
+def _stabilized(args, out: Path) -> None:
+    from ..core.runfolder import RunFolder
+    from .stabilize import validate_stabilized
+
+    run = RunFolder(out / "stabilize", "validate.stabilize", {"stabilized": str(Path(args.stabilized).resolve())},
+                    extra={"capture": str(Path(args.capture).resolve())})
+    m = validate_stabilized(args.capture, args.stabilized, out / "stabilize")
+    run.finish()
+    for r in m["frames"]:
+        b, a = r["input"], r["stabilized"]
+        print(f"frame {r['frame']}: vs truth, input -> stabilized: tangent normal {b['normal_tangent_deg']:.2f} -> "
+              f"{a['normal_tangent_deg']:.2f} deg, albedo |rel| G {b['albedo_rel_G']:.3f} -> {a['albedo_rel_G']:.3f}")
+    print(f"wrote {out / 'stabilize' / 'stabilize_metrics.json'}")
+
+
 def _validate(args) -> int:
-    if args.recovered is None and args.geometry is None and args.geometry_run is None:
-        raise InputError("nothing to validate: give --recovered DIR, --geometry DIR|truth (recover, then measure) "
-                         "and/or --geometry-run DIR")
+    if args.recovered is None and args.geometry is None and args.geometry_run is None and args.stabilized is None:
+        raise InputError("nothing to validate: give --recovered DIR, --geometry DIR|truth (recover, then measure), "
+                         "--geometry-run DIR and/or --stabilized DIR")
     if args.recovered is not None and args.geometry is not None:
         raise InputError("--recovered measures an existing run; --geometry runs a new one: give one of them")
     out = Path(args.out)
     frames = parse_frames(args.frames)
     if args.geometry_run is not None:
         _geometry(args, out)
+    if args.stabilized is not None:
+        _stabilized(args, out)
     if args.recovered is not None or args.geometry is not None:
         _photometric(args, out, frames)
     return 0
@@ -88,6 +107,7 @@ def register(groups) -> None:
                    help="run photometric recovery on this geometry into OUT/recovered, then measure it")
     v.add_argument("--template", default=None, help="face template for --geometry DIR (as in 'recover photometric')")
     v.add_argument("--geometry-run", default=None, help="output of 'recover geometry' to measure against the truth")
+    v.add_argument("--stabilized", default=None, help="output of 'recover stabilize' to measure (with its input)")
     v.add_argument("--out", required=True, help="output folder")
     v.add_argument("--preset", default=DEFAULT_PRESET, help=f"eval/ preset or .toml (default {DEFAULT_PRESET})")
     add_frames(v)

@@ -97,6 +97,16 @@ def view_angle_rows(errs: list[tuple[np.ndarray, np.ndarray, np.ndarray]], bins)
     return rows
 
 
+def texel_mask(mesh, size: int, parts) -> np.ndarray:
+    """bool (size, size): the texels of the mesh's UV layout on ``parts`` (where maps are compared)."""
+    from ..recover.photometric.uvmerge import texel_layout
+
+    lay = texel_layout(mesh, size, parts)
+    m = np.zeros(size * size, bool)
+    m[lay.index] = True
+    return m.reshape(size, size)
+
+
 def uv_metrics(maps: dict, truth, layout_mask: np.ndarray, cfg: ValidateConfig) -> tuple[dict, dict]:
     """Errors of merged maps vs truth PBRMaps resized to the maps' size; returns (metrics, error images)."""
     import cv2
@@ -204,7 +214,6 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
              run_sweeps: bool = True) -> dict:
     """Compute metrics and write ``metrics.json``, ``report.md`` and ``figures/``; returns the metrics."""
     from ..core.runfolder import progress
-    from ..recover.photometric.uvmerge import texel_layout
 
     cap = CaptureTruth(capture_dir)
     rec = Path(recovered_dir)
@@ -245,11 +254,7 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
         # merged UV maps
         maps = mapfiles.read_maps(rec, f, require=mapfiles.UV_LAYERS)
         if layout_mask is None:
-            S = maps["albedo"].shape[0]
-            lay = texel_layout(perf.mesh_at(cap.frame_time(f)), S, cfg.merge.parts)
-            layout_mask = np.zeros(S * S, bool)
-            layout_mask[lay.index] = True
-            layout_mask = layout_mask.reshape(S, S)
+            layout_mask = texel_mask(perf.mesh_at(cap.frame_time(f)), maps["albedo"].shape[0], cfg.merge.parts)
         truth = cap.maps(f, perf)
         um, uimg = uv_metrics(maps, truth, layout_mask, vcfg)
         fm["merged"] = um
