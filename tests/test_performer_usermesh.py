@@ -44,7 +44,8 @@ def test_fallback_arrays_unchanged(tmp_path, monkeypatch):
 def files(tmp_path_factory):
     root = tmp_path_factory.mktemp("heads")
     return {"obj": heads.write_obj_head(root / "obj"), "ply": heads.write_ply_head(root / "ply" / "head.ply"),
-            "glb": heads.write_glb_head(root / "glb" / "head.glb"), **heads.write_junk(root / "junk")}
+            "glb": heads.write_glb_head(root / "glb" / "head.glb"),
+            "gltf": heads.write_gltf_head(root / "gltf" / "head.gltf"), **heads.write_junk(root / "junk")}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -104,6 +105,12 @@ def test_glb_morph_targets_drive_arkit_expressions(files):
     w = np.zeros(m.n_expressions, np.float32)
     w[m.expression_index("jawOpen")] = 0.5
     np.testing.assert_allclose(m.positions(None, w) - m.neutral, 0.5 * shapes["jawOpen"], atol=1e-7)
+
+
+def test_gltf_with_an_external_buffer_reads_as_the_glb(files):
+    a, b = load_face_model(files["glb"]), load_face_model(files["gltf"])
+    assert np.array_equal(a.neutral, b.neutral) and np.array_equal(a.faces, b.faces)
+    assert np.array_equal(a.expression_basis, b.expression_basis) and np.array_equal(a.uv, b.uv)
 
 
 def test_arkit_names_and_the_one_sided_split():

@@ -107,6 +107,21 @@ def write_glb_head(path: Path, with_uv: bool = True) -> Path:
     return path
 
 
+def write_gltf_head(path: Path) -> Path:
+    """The head of :func:`write_glb_head` as ``.gltf`` JSON with its buffer in a ``.bin`` beside it."""
+    import pygltflib as G
+
+    glb = write_glb_head(path.with_suffix(".glb"))
+    g = G.GLTF2().load(str(glb))
+    bin_path = path.with_suffix(".bin")
+    bin_path.write_bytes(g.binary_blob())
+    g.buffers[0].uri = bin_path.name
+    g.set_binary_blob(b"")
+    path.write_text(g.to_json())
+    glb.unlink()
+    return path
+
+
 def write_junk(folder: Path) -> dict[str, Path]:
     """Bad inputs: ``empty.obj`` (vertices, no faces), ``soup.obj`` (unconnected triangles),
     ``fan.obj`` (ten triangles on one edge), ``broken.glb`` (a GLB header and garbage),
