@@ -186,3 +186,40 @@ def test_bad_head_files_are_one_line_errors(files, tmp_path, capsys, key, messag
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and message in err[0], err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_a_glb_head_through_the_honest_chain(files, tmp_path):
+    """Every later stage on a user's head: capture -> recover geometry -> recover photometric on
+    that geometry -> stabilize -> dataset build --recovered -> train -> infer."""
+    o = {k: tmp_path / k for k in ("perf", "cap", "geo", "pho", "stab", "ds", "train", "inf")}
+    mv = '["mv08","mv09","mv10","mv11","mv12","mv13","mv14","mv15"]'
+    steps = [
+        ["synth", "performer", "performer_tiny", "--out", o["perf"], "--frames", "5", "--model", files["glb"],
+         "--set", "textures.size=128"],
+        ["synth", "capture", "capture_tiny", "--performer", o["perf"], "--out", o["cap"], "--frames", "0:4",
+         "--set", f"views.machine_vision={mv}", "--set", "views.machine_vision_scale=0.0625"],
+        ["recover", "geometry", o["cap"], "--out", o["geo"], "--preset", "geometry_tiny"],
+        ["recover", "photometric", o["cap"], "--out", o["pho"], "--preset", "photometric_head", "--geometry", o["geo"],
+         "--set", "merge.size=128"],
+        ["recover", "stabilize", o["pho"], "--out", o["stab"], "--preset", "stabilize_tiny"],
+        ["dataset", "build", "--recovered", o["geo"], o["stab"], "--capture", o["cap"], "--out", o["ds"],
+         "--set", "segment_length=2"],
+        ["train", "tiny", "--data", o["ds"], "--out", o["train"], "--set", "schedule.stage1_steps=20",
+         "--set", "schedule.stage2_steps=20", "--set", "schedule.stage3_steps=20", "--set", "schedule.eval_interval=20"],
+        ["infer", o["train"] / "best.pt", o["ds"], "--out", o["inf"]],
+    ]
+    for argv in steps:
+        assert cli.main([str(a) for a in argv]) == 0, argv[:2]
+    from diffcap.core import exr
+
+    # the template is the head itself (identity-only): the error is the MVS cloud's at 162 x 128
+    # pixels; measured 2.0 mm mean and at most 1.6 degrees of pose error over the 4 frames
+    geo = json.loads((o["geo"] / "metrics.json").read_text())
+    assert geo["summary"]["mean_mm"] < 4.0
+    assert max(p["rot_err_deg"] for p in geo["pose_error"]) < 3.0
+    # one high-speed view covers part of the atlas (measured 13 % of the 128^2 texels)
+    w = exr.read_exr(o["pho"] / "frames" / "f0000" / "maps.exr")["weight"] > 0
+    assert 0.05 < w.mean() < 0.5
+    assert len(json.loads((o["ds"] / "index.json").read_text())["frames"]) == 4
+    assert len([p for p in o["inf"].iterdir() if p.is_dir()]) == 16      # 4 frames x 4 crop views

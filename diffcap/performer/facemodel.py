@@ -246,7 +246,7 @@ def _ict_files(folder: Path) -> tuple[list[str], list[str], list[str]]:
     if not folder.is_dir() or not neutral.is_file() or not idx.is_file():
         raise InputError(f"{folder}: not an ICT Face Model folder (needs generic_neutral_mesh.obj, "
                          f"vertex_indices.json and the shape OBJs); get ICT-FaceKit from {ICT_URL}, "
-                         f"set $DIFFCAP_ICT_PATH, or use --model builtin")
+                         f"set $DIFFCAP_ICT_PATH, use --model builtin, or name a head mesh file (.obj/.ply/.glb/.gltf)")
     try:
         names = json.loads(idx.read_text())["expressions"]
     except (ValueError, KeyError, OSError) as exc:
