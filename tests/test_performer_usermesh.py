@@ -102,6 +102,10 @@ def test_glb_morph_targets_drive_arkit_expressions(files):
     shapes = {k: v[orig] for k, v in heads.head_shapes(P).items()}
     np.testing.assert_allclose(m.expression_basis[m.expression_index("jawOpen")], shapes["jawOpen"], atol=1e-7)
     np.testing.assert_allclose(m.expression_basis[m.expression_index("eyeBlink_L")], shapes["eyeBlinkLeft"], atol=1e-7)
+    # a Live Link CSV's EyeBlinkLeft drives the shape that moves the face's left (+x)
+    from diffcap.performer.arkit_csv import model_sides
+
+    assert model_sides(m) == ("_L", False)
     w = np.zeros(m.n_expressions, np.float32)
     w[m.expression_index("jawOpen")] = 0.5
     np.testing.assert_allclose(m.positions(None, w) - m.neutral, 0.5 * shapes["jawOpen"], atol=1e-7)

@@ -17,10 +17,10 @@ What the file must hold and what the model makes of it (docs/PERFORMER_LAYOUT.md
 - **Expressions**: blendshapes named with ICT names (``eyeBlink_L``) or ARKit names
   (``eyeBlinkLeft``, case ignored): for an OBJ, the other ``*.obj`` files of its folder whose
   name is such a name (same vertex count and order); for glTF, morph targets named in the
-  mesh's ``extras.targetNames``. ARKit's Left is the face's own left (+x) and becomes ``_L``;
-  ARKit's one-sided ``browInnerUp``/``cheekPuff`` are split into ``_L``/``_R`` by a 2 cm wide
-  ramp across x = 0 (the halves sum to the original). Unknown names and ``tongueOut`` are
-  ignored and listed in the notes. Shapes the mesh lacks stay zero.
+  mesh's (else the primitive's) ``extras.targetNames``. ARKit's Left is the face's own left
+  (+x) and becomes ``_L``; ARKit's one-sided ``browInnerUp``/``cheekPuff`` are split into
+  ``_L``/``_R`` by a 2 cm wide ramp across x = 0 (the halves sum to the original). Unknown
+  names and ``tongueOut`` are ignored and listed in the notes. Shapes the mesh lacks stay zero.
 - **Identity**: none (M = 0): the mesh is the identity.
 - **Parts**: every triangle is skin (``face`` where the triangle's centre has z > 0, else
   ``head_neck``); eyes, teeth, gums and mouth are empty, so the whole head renders as skin.
@@ -221,8 +221,9 @@ def _read_gltf(path: Path):
         Ps, Fs, UVs, shapes, off = [], [], [], {}, 0
         for mi, M in _gltf_instances(g):
             mesh = g.meshes[mi]
-            names = list((mesh.extras or {}).get("targetNames", []))
+            mesh_names = list((mesh.extras or {}).get("targetNames", []))
             for prim in mesh.primitives:
+                names = mesh_names or list((prim.extras or {}).get("targetNames", []))
                 if prim.mode not in (None, 4):
                     raise ValueError(f"primitive mode {prim.mode} (only triangle lists, mode 4, are read)")
                 P = _gltf_accessor(g, bufs, prim.attributes.POSITION)
