@@ -32,11 +32,9 @@ import cv2
 import numpy as np
 
 from ..capture.layout import CaptureFolder
-from ..core import exr
 from ..core.errors import InputError
-from ..core.frames import frame_dir
 from ..recover import mapfiles
-from ..recover.geometry.run import fitted_template, positions_path, read_fit
+from ..recover.geometry.run import fitted_template, positions_path, read_fit, read_geometry_map
 from ..core.runfolder import progress
 from ..core.structures import PBRMaps
 from .layout import CROP_SIZE, GEOMETRY_SIZE, TEXTURE_SIZE, Camera, TrainingSetWriter
@@ -128,17 +126,17 @@ def build_from_recovered(geometry_dir, stabilized_dir, capture_dir, out, cfg: Re
     neutral_pos = np.load(positions_path(gdir, nf))["positions"]
     fit0 = read_fit(gdir, nf)
     R0, t0 = np.asarray(fit0["R"]), np.asarray(fit0["t"])
-    ngeo = exr.read_layers(frame_dir(gdir, nf) / "geometry.exr", {"P": "XYZ", "mask": None})
+    ngeo, ngmask = read_geometry_map(gdir, nf)
     template = model.neutral_mesh().with_positions(((neutral_pos - t0) @ R0).astype(np.float32))
     w.set_neutral(PBRMaps(na, ns, np.full(ns.shape, cfg.roughness, np.float32), nn), template,
-                  _resize(ngeo["P"], GEOMETRY_SIZE), (_resize(ngeo["mask"][..., 0], GEOMETRY_SIZE) > 0.999).astype(np.float32))
+                  _resize(ngeo, GEOMETRY_SIZE), (_resize(ngmask, GEOMETRY_SIZE) > 0.999).astype(np.float32))
     fps = float(cap.dome.config.timing.machine_vision_hz)
     for name, ids in progress(segs, desc="dataset from recovered (segments)"):
         for f in ids:
             pos = np.load(positions_path(gdir, f))["positions"]
             fit = read_fit(gdir, f)
-            geo = exr.read_layers(frame_dir(gdir, f) / "geometry.exr", {"P": "XYZ", "mask": None})
-            gmask = (_resize(geo["mask"][..., 0], GEOMETRY_SIZE) > 0.999).astype(np.float32)
+            geo, geo_mask = read_geometry_map(gdir, f)
+            gmask = (_resize(geo_mask, GEOMETRY_SIZE) > 0.999).astype(np.float32)
             crops, masks, ccams = {}, {}, {}
             for v, cname in zip(views, cfg.views):
                 cam = cams[cname]
@@ -152,7 +150,7 @@ def build_from_recovered(geometry_dir, stabilized_dir, capture_dir, out, cfg: Re
             a, s, n = _read_stab(sdir, f)
             n = _resize(n, TEXTURE_SIZE)
             n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-8)
-            w.add_frame(f, f / fps, name, crops=crops, masks=masks, geometry=_resize(geo["P"], GEOMETRY_SIZE) * gmask[..., None],
+            w.add_frame(f, f / fps, name, crops=crops, masks=masks, geometry=_resize(geo, GEOMETRY_SIZE) * gmask[..., None],
                         geometry_mask=gmask, R=np.asarray(fit["R"]), t=np.asarray(fit["t"]),
                         textures=(_resize(a, TEXTURE_SIZE), n.astype(np.float32), _resize(s, TEXTURE_SIZE)), cameras=ccams)
     return w.close(test, extra={"builder": "diffcap.dataset.from_recovered", "geometry": str(gdir.resolve()),

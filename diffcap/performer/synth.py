@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import preview
+from ..core.frames import frame_dir
 from ..core.runfolder import RunFolder, progress
 from ..core.structures import PBRMaps
 from .arkit_csv import model_sides, read_csv
@@ -15,7 +16,7 @@ from .facemodel import FACE_UV_BOX, load_face_model, model_key, resolve_model_pa
 from .geomap import geometry_map
 from .performance import Performance
 from .render import shaded
-from .run import FORMAT, frame_dir, write_geometry, write_json, write_maps, write_mesh_ply
+from .run import FORMAT, write_geometry, write_json, write_maps, write_mesh_ply
 from .script import generate_script
 from .textures import neutral_textures
 from .wrinkles import dynamic_maps, wrinkle_fields

@@ -95,6 +95,12 @@ def read_fit(out, f: int) -> dict:
         raise InputError(f"{p}: missing or unreadable ({exc})") from None
 
 
+def read_geometry_map(out, f: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frame f's ``frames/fNNNN/geometry.exr``: (P float32 (S, S, 3) pose-free metres, mask float32 (S, S))."""
+    L = exr.read_layers(frame_dir(out, f) / "geometry.exr", {"P": "XYZ", "mask": None})
+    return L["P"], L["mask"][..., 0]
+
+
 def fitted_template(out) -> str | None:
     """The face template a ``recover geometry`` run fitted (its manifest's ``template``), or None
     for a folder without one (meshes from elsewhere: the default template)."""
