@@ -49,10 +49,12 @@ def _photometric(args) -> int:
 def register(groups) -> None:
     rc = groups["recover"]
     p = rc.add_parser("photometric", help="polarized gradient illumination -> albedo, specular, normal UV maps per frame",
-                      description="Reads the capture's calibration.yml, schedule.json, dome.toml and the 'rgb' layer "
-                                  "of frames/fNNNN/hs/<camera>/*.exr, and the meshes of --geometry (topology and "
-                                  "UVs from the face template they were fitted with, or --template). Nothing "
-                                  "else: not performer.json, the truth layers or gt/ (docs/CAPTURE_LAYOUT.md).")
+                      description="Reads the capture's calibration.yml, schedule.json, dome.toml, manifest.json's frame "
+                                  "list (optional: else the frames/fNNNN folders) and the 'rgb' layer of "
+                                  "frames/fNNNN/hs/<camera>/*.exr; the meshes of --geometry (fNNNN.npz) and the "
+                                  "face template its manifest names (or --template) for topology and UVs. Nothing "
+                                  "else: not performer.json, the truth layers or gt/ (docs/CAPTURE_LAYOUT.md, "
+                                  "docs/RECOVERY_LAYOUT.md).")
     p.add_argument("capture", help="capture folder (diffcap synth capture, or your own in the same layout)")
     p.add_argument("--out", required=True, help="output folder; rerun into it with the same config to resume "
                                                  "(complete frames are skipped)")

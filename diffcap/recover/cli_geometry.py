@@ -53,8 +53,9 @@ def _stabilize(args) -> int:
 def register(groups) -> None:
     rc = groups["recover"]
     p = rc.add_parser("geometry", help="machine-vision MVS -> fitted template meshes, head poses, geometry maps",
-                      description="Reads the capture's calibration.yml, dome.toml and the 'rgb' layer of "
-                                  "frames/fNNNN/mv/<camera>.exr, and the face template (--template). Nothing else.")
+                      description="Reads the capture's calibration.yml, schedule.json, dome.toml, manifest.json's frame "
+                                  "list (optional) and the 'rgb' layer of frames/fNNNN/mv/<camera>.exr, and the "
+                                  "face template (--template). Nothing else (docs/RECOVERY_LAYOUT.md).")
     p.add_argument("capture", help="capture folder (docs/CAPTURE_LAYOUT.md)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--preset", default=GEOMETRY_PRESET, help=f"eval/ preset or .toml (default {GEOMETRY_PRESET})")
@@ -66,7 +67,7 @@ def register(groups) -> None:
 
     s = rc.add_parser("stabilize", help="texture stabilization network Phi (Sec. 4.2): train or load, then warp every frame",
                       description="Reads frames/fNNNN/maps.exr (albedo, specular, normal_tangent, weight) of a "
-                                  "'recover photometric' run. Nothing else.")
+                                  "'recover photometric' run (and --checkpoint). Nothing else.")
     s.add_argument("recovered", help="output folder of 'diffcap recover photometric'")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--preset", default=STABILIZE_PRESET, help=f"eval/ preset or .toml (default {STABILIZE_PRESET})")
