@@ -186,7 +186,9 @@ def test_cli_train_stage_order_and_infer(tiny_run, toy_set, tmp_path, capsys):
     from diffcap.dataset.layout import TrainingSet
 
     ts = TrainingSet.open(toy_set)
-    name = f"{ts.frames[-1].id:06d}_view_{ts.views[0]}"
+    from diffcap.core.frames import frame_name
+
+    name = f"{frame_name(ts.frames[-1].id)}_view_{ts.views[0]}"
     tex = exr.read_layers(tmp_path / "inf" / name / "textures.exr", {"albedo": "RGB", "normal": "XYZ", "specular": None})
     assert tex["albedo"].shape == ts.neutral_maps().albedo.shape  # full-resolution textures
     n = tex["normal"]
