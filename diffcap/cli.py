@@ -7,6 +7,7 @@
     diffcap validate CAPTURE ...
     diffcap dataset build ...
     diffcap train|infer ...
+    diffcap eval PROTOCOL --out DIR
     diffcap demo
 
 Each stage's ``cli`` module has ``register(groups)`` that adds its sub-commands to the groups
@@ -37,6 +38,7 @@ COMMAND_MODULES = [
     "diffcap.validation.cli",
     "diffcap.dataset.cli",
     "diffcap.asset.cli",
+    "diffcap.evaluation.cli",
     "diffcap.demo",
 ]
 

@@ -153,3 +153,24 @@ def test_bridge_forward_matches_the_evaluation_render(bridge):
     ev = R.render(content, cam, R.LightSpec("point", intensity=(0.3, 0.3, 0.3)), spp=256, seed=9)
     msk = ev.alpha > 0.999
     assert abs(img[msk].mean() / ev.rgb[msk].mean() - 1) < 0.02
+
+
+def test_scene_renderer_update_equals_a_fresh_scene(toy, dome):
+    """Updating positions, textures and the camera in place renders what a new scene renders."""
+    from diffcap.asset import renderer as R
+    from diffcap.capture.content import mesh_content
+    from diffcap.capture.materials import part_materials
+
+    run, _, _ = toy
+    c0 = mesh_content(run.mesh(0), part_materials(run.maps(0), ("skin",))["skin"])
+    c2 = mesh_content(run.mesh(2), part_materials(run.maps(2), ("skin",))["skin"])
+    cam0 = R.orbit_camera((0, 0, 0.05), 0.6, 0, 0, 30, 20)
+    cam1 = R.orbit_camera((0, 0, 0.05), 0.6, 25, 5, 30, 20)
+    light = R.LightSpec("point")
+    sr = R.SceneRenderer(c0, cam0, light, spp=8)
+    sr.set_content(c2)
+    sr.set_camera(cam1)
+    a = sr.render(seed=3)
+    b = R.render(c2, cam1, light, spp=8, seed=3)
+    np.testing.assert_allclose(a.rgb, b.rgb, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(a.alpha, b.alpha, atol=1e-6)

@@ -33,17 +33,6 @@ from ..stage.cameras import Camera
 from . import renderer as asset_renderer
 
 
-def _set_camera(params, cam: Camera, size: tuple[int, int], spp: int) -> None:
-    if (cam.height, cam.width) != size:
-        raise ValueError(f"camera is {cam.width}x{cam.height}, renderer was built for {size[1]}x{size[0]}")
-    from ..stage.scene import sensor_dict
-
-    d = sensor_dict(cam, spp=spp, near_clip=crops.CROP_NEAR_CLIP)
-    params["sensor.to_world"] = d["to_world"]
-    params["sensor.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * cam.width / cam.K[0, 0])))
-    params.update()
-
-
 class MeshRenderer:
     """Differentiable renderer of one mesh topology.
 
@@ -74,7 +63,7 @@ class MeshRenderer:
 
     def set_camera(self, cam: Camera) -> None:
         """Move the sensor (same image size) without rebuilding the scene."""
-        _set_camera(self.params, cam, self.size, self.spp)
+        asset_renderer.set_crop_camera(self.params, cam, self.size)
 
     def _make_fn(self):
         import drjit as dr
@@ -103,9 +92,7 @@ class MeshRenderer:
 
 
 #: ``mi.traverse`` keys of the skin shape's PBR textures (``capture.materials.bsdf_dict``: pplastic in normalmap).
-PBR_KEYS = {"albedo": "skin.bsdf.nested_bsdf.diffuse_reflectance.data",
-            "specular": "skin.bsdf.nested_bsdf.specular_reflectance.data",
-            "roughness": "skin.bsdf.nested_bsdf.alpha.data", "normal": "skin.bsdf.normalmap.data"}
+PBR_KEYS = asset_renderer.texture_keys("skin", True)
 
 
 class PBRRenderer:
@@ -162,7 +149,7 @@ class PBRRenderer:
         if vertices.shape != (self.n_vertices, 3):
             raise ValueError(f"vertices must be ({self.n_vertices}, 3), got {tuple(vertices.shape)}")
         if camera is not None:
-            _set_camera(self.params, camera, self.size, self.spp)
+            asset_renderer.set_crop_camera(self.params, camera, self.size)
         n = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-6)
         img = self._fn(vertices.contiguous(), albedo.contiguous(), specular[..., None].contiguous(),
                        roughness.clamp_min(1e-3)[..., None].contiguous(), ((n + 1) * 0.5).contiguous(),

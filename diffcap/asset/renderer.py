@@ -60,6 +60,9 @@ ENVMAP_NAMES = ("sky", "studio", "sunset")
 """The procedural environment maps of :func:`procedural_envmap`."""
 
 
+LIGHT_KINDS = ("envmap", "point", "area", "dome", "olat")
+
+
 @dataclass(frozen=True)
 class LightSpec:
     """One lighting condition (see the module table)."""
@@ -84,6 +87,12 @@ class LightSpec:
     """dome: polarization group lit (a group name or both)."""
     led: int = 0
     """olat: LED index."""
+
+    def __post_init__(self):
+        if self.kind not in LIGHT_KINDS:
+            raise ValueError(f"light kind {self.kind!r} is not one of {', '.join(LIGHT_KINDS)}")
+        if self.kind == "envmap" and not self.path:
+            raise ValueError("an envmap light needs path = an .exr file")
 
     @property
     def label(self) -> str:
@@ -223,13 +232,16 @@ def sensor_entry(camera, spp: int, seed: int = 0) -> dict:
     return sensor_dict(camera, spp=spp, seed=seed, film={"pixel_format": "rgba"}, **near)
 
 
+def orbit_centre(target, distance: float, azimuth_deg: float, elevation_deg: float) -> np.ndarray:
+    """A point float64 (3,) at ``distance`` from ``target``, azimuth about +y (0 = +z), elevation up."""
+    a, e = np.radians(azimuth_deg), np.radians(elevation_deg)
+    return np.asarray(target, np.float64) + distance * np.array([np.sin(a) * np.cos(e), np.sin(e), np.cos(a) * np.cos(e)])
+
+
 def orbit_camera(target, distance: float, azimuth_deg: float, elevation_deg: float, fov_deg: float,
                  size: int) -> Camera:
-    """A novel view: a square camera on a sphere around ``target`` (azimuth about +y, 0 = +z)."""
-    a, e = np.radians(azimuth_deg), np.radians(elevation_deg)
-    tgt = np.asarray(target, np.float64)
-    c = tgt + distance * np.array([np.sin(a) * np.cos(e), np.sin(e), np.cos(a) * np.cos(e)])
-    return crops.look_at_camera(c, tgt, fov_deg, size)
+    """A novel view: a square camera at :func:`orbit_centre` looking at ``target``."""
+    return crops.look_at_camera(orbit_centre(target, distance, azimuth_deg, elevation_deg), target, fov_deg, size)
 
 
 def faces_in_box(mesh: Mesh, box) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -309,13 +321,72 @@ def scene_dict(content: SceneContent, camera, light: LightSpec, *, dome=None, sp
     return d
 
 
+def texture_keys(name: str = "skin", has_normal: bool = True) -> dict[str, str]:
+    """``mi.traverse`` keys of a shape's PBR textures (the BSDF of ``capture.materials.bsdf_dict``)."""
+    b = f"{name}.bsdf." + ("nested_bsdf." if has_normal else "")
+    keys = {"albedo": b + "diffuse_reflectance.data", "specular": b + "specular_reflectance.data",
+            "roughness": b + "alpha.data"}
+    if has_normal:
+        keys["normal"] = f"{name}.bsdf.normalmap.data"
+    return keys
+
+
+def set_crop_camera(params, cam: Camera, size: tuple[int, int]) -> None:
+    """Move a loaded scene's sensor to camera ``cam`` (image size ``size`` = (H, W) unchanged)."""
+    if (cam.height, cam.width) != tuple(size):
+        raise ValueError(f"camera is {cam.width}x{cam.height}, the scene was built for {size[1]}x{size[0]}")
+    d = sensor_entry(cam, 1)
+    params["sensor.to_world"] = d["to_world"]
+    params["sensor.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * cam.width / cam.K[0, 0])))
+    params.update()
+
+
+class SceneRenderer:
+    """One loaded scene (one lighting), re-rendered for new content of the same topology and for
+    other crop cameras of the same size without reloading (scene parameters are updated in place).
+
+    Args: as :func:`scene_dict`; needs an RGB Mitsuba variant.
+    """
+
+    def __init__(self, content: SceneContent, camera, light: LightSpec, *, dome=None, spp: int = 64,
+                 integrator: dict | None = None):
+        import mitsuba as mi
+
+        v = mi.variant()
+        if v is None or not v.endswith("_rgb"):
+            raise RuntimeError(f"the asset renderer needs an RGB variant (diffcap.core.mitsuba_env.init('rgb')), not {v}")
+        self.mi, self.spp, self.content = mi, spp, content
+        self.size = (camera.height, camera.width)
+        self.scene = mi.load_dict(scene_dict(content, camera, light, dome=dome, spp=spp, integrator=integrator),
+                                  optimize=False)
+        self.params = mi.traverse(self.scene)
+
+    def set_content(self, content: SceneContent) -> None:
+        """New positions, normals and texture arrays for the same shapes (same names, faces, texture sizes)."""
+        from ..capture.content import update_positions
+
+        if not self.content.same_topology(content) and [s.name for s in content.shapes] != list(self.content.names()):
+            raise ValueError("set_content: other shapes than the scene was built with")
+        update_positions(self.params, content)
+        for s in content.shapes:
+            m = s.material
+            for k, key in texture_keys(s.name, m.normal is not None).items():
+                a = {"albedo": m.albedo, "specular": m.specular, "roughness": m.roughness,
+                     "normal": None if m.normal is None else np.clip((np.asarray(m.normal) + 1) * 0.5, 0, 1)}[k]
+                if key in self.params and np.ndim(a) >= 2:
+                    a = np.asarray(a, np.float32)
+                    self.params[key] = self.mi.TensorXf(np.ascontiguousarray(a if a.ndim == 3 else a[..., None]))
+        self.params.update()
+        self.content = content
+
+    def set_camera(self, camera: Camera) -> None:
+        set_crop_camera(self.params, camera, self.size)
+
+    def render(self, seed: int = 0) -> Render:
+        img = np.array(self.mi.render(self.scene, spp=self.spp, seed=seed), np.float32)
+        return Render(np.ascontiguousarray(img[..., :3]), np.ascontiguousarray(img[..., 3]))
+
+
 def render(content: SceneContent, camera, light: LightSpec, *, dome=None, spp: int = 64, seed: int = 0) -> Render:
     """Render ``content`` seen by ``camera`` under ``light`` (needs an RGB Mitsuba variant)."""
-    import mitsuba as mi
-
-    v = mi.variant()
-    if v is None or not v.endswith("_rgb"):
-        raise RuntimeError(f"the asset renderer needs an RGB variant (diffcap.core.mitsuba_env.init('rgb')), not {v}")
-    scene = mi.load_dict(scene_dict(content, camera, light, dome=dome, spp=spp, seed=seed))
-    img = np.array(mi.render(scene, spp=spp, seed=seed), np.float32)
-    return Render(np.ascontiguousarray(img[..., :3]), np.ascontiguousarray(img[..., 3]))
+    return SceneRenderer(content, camera, light, dome=dome, spp=spp).render(seed)

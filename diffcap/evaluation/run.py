@@ -1,0 +1,407 @@
+"""``diffcap eval PROTOCOL --out DIR``: one protocol end to end, resumable.
+
+Steps, each in its own folder under OUT (a finished step is reused on a rerun; a training that was
+killed resumes from its ``last.pt``):
+
+1. ``dataset/``: the training set, built from the performer's truth (or the protocol's given set).
+2. ``train/ours``, ``train/no_disentangle``, ``train/no_pose_aug``: ``diffcap train`` runs of the
+   asset (or a given checkpoint). The evaluation uses ``last.pt``: the end of the schedule, so no
+   checkpoint selection saw the test segments.
+3. ``baselines/laine``, ``baselines/lombardi``: the re-implemented baselines, selected on the
+   validation frames (:func:`diffcap.evaluation.baselines.split_indices`).
+4. Measurements on the test segments (truth read here, for comparison only): Table 2 and the
+   per-frame curve (Fig. 19), map errors, ablations, relit comparisons; ``results.json`` holds
+   every number with the run folder it comes from, ``report.md`` the tables, ``figures/`` the figures.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..core import mitsuba_env
+from ..core.atomic import write_text
+from ..core.config import to_dict
+from ..core.errors import ConfigError, InputError
+from ..core.runfolder import RunFolder, config_matches, progress
+from . import figures as fig
+from . import metrics as M
+from .protocol import ProtocolConfig
+
+PAPER_TABLE2 = {"laine": 0.015061, "lombardi": 0.012564, "ours": 0.010205}
+"""Geometry RMSE of the paper's Table 2 (normalised units), printed for reference."""
+
+GEOMETRY_METHODS = ("ours", "no_disentangle", "no_pose_aug", "laine", "lombardi", "mean_shape")
+
+
+def _complete(folder: Path) -> bool:
+    p = folder / "manifest.json"
+    return p.is_file() and json.loads(p.read_text()).get("status") == "complete"
+
+
+def _performer(cfg: ProtocolConfig):
+    d = cfg.data
+    if d.performer == "toy":
+        from ..dataset.toy import ToyPerformer
+
+        return ToyPerformer(n_frames=d.frames or 40, segment_length=d.segment_length, seed=cfg.seed + 3)
+    from ..dataset.from_truth import open_performer
+
+    return open_performer(d.performer)
+
+
+def _dataset(cfg: ProtocolConfig, run, out: Path) -> Path:
+    if cfg.data.training_set:
+        return Path(cfg.data.training_set)
+    root = out / "dataset"
+    if not (root / "index.json").is_file():
+        from ..dataset.from_truth import BuildConfig, build_from_truth
+
+        bc = BuildConfig(spp=cfg.data.spp, segment_length=cfg.data.segment_length, max_frames=cfg.data.frames)
+        build_from_truth(run, root, bc, seed=cfg.seed)
+    return root
+
+
+def _train_assets(cfg: ProtocolConfig, data_dir: Path, out: Path) -> dict[str, Path]:
+    from ..asset.train import load_config, train
+
+    runs = {"ours": []}
+    if cfg.ablation.disentangle:
+        runs["no_disentangle"] = list(cfg.ablation.no_disentangle_overrides)
+    if cfg.ablation.pose:
+        runs["no_pose_aug"] = list(cfg.ablation.no_pose_aug_overrides)
+    paths = {}
+    for name, extra in runs.items():
+        if name == "ours" and cfg.asset.checkpoint:
+            paths[name] = Path(cfg.asset.checkpoint)
+            continue
+        d = out / "train" / name
+        tc = load_config(cfg.asset.preset, [*cfg.asset.overrides, *extra, f"seed={cfg.seed}"])
+        if not (_complete(d) and (d / "last.pt").is_file()):
+            train(tc, data_dir, d, resume=(d / "last.pt").is_file())
+        paths[name] = d / "last.pt"
+    return paths
+
+
+def _baselines(cfg: ProtocolConfig, data, out: Path):
+    from .baselines import load_baseline, save_baseline, train_dam, train_laine
+
+    nets, meta = {}, {}
+    sizes = {"image": data.images.shape[-1], "geometry": data.geometry.shape[-1], "texture": data.textures.shape[-1]}
+    for name, c, fn in (("laine", cfg.laine, train_laine), ("lombardi", cfg.lombardi, train_dam)):
+        d = out / "baselines" / name
+        ck = d / "model.pt"
+        if not (_complete(d) and ck.is_file()):
+            rf = RunFolder(d, f"evaluation.baseline.{name}", c, cfg.seed)
+            net, m = fn(data, c, cfg.seed, d / "curve.csv")
+            save_baseline(ck, name, net, c, sizes | {"pca": m.get("pca_components", 0)}, m)
+            rf.finish()
+        nets[name], meta[name] = load_baseline(ck, data)
+    return nets, meta
+
+
+def _even(idx: list[int], n: int) -> list[int]:
+    if n >= len(idx):
+        return list(idx)
+    return [idx[int(round(i))] for i in np.linspace(0, len(idx) - 1, n)]
+
+
+def _mean(x) -> float:
+    return float(np.mean(x)) if len(x) else float("nan")
+
+
+# ---------------------------------------------------------------------------------------------
+def run_protocol(cfg: ProtocolConfig, out: str | Path) -> dict:
+    """Run (or resume) a protocol into ``out``; returns the results dict written to results.json."""
+    from ..asset.data import AssetData, GeometryNorm
+    from ..asset.infer import load_checkpoint
+    from ..dataset.layout import TrainingSet
+    from .predict import Predictor
+
+    out = Path(out)
+    if not config_matches(out, cfg):
+        raise ConfigError(f"{out} holds another protocol's run (config.toml differs); use a new --out")
+    t0 = time.perf_counter()
+    rf = RunFolder(out, "evaluation", cfg, cfg.seed)
+    mitsuba_env.init("rgb")
+    run = _performer(cfg)
+    data_dir = _dataset(cfg, run, out)
+    ts = TrainingSet.open(data_dir)
+    ck_paths = _train_assets(cfg, data_dir, out)
+    assets, cks = {}, {}
+    for name, p in ck_paths.items():
+        assets[name], cks[name] = load_checkpoint(p)
+    ck = cks["ours"]
+    mc = assets["ours"].cfg
+    norm = GeometryNorm(tuple(ck["norm"]["centre"]), float(ck["norm"]["scale"]))
+    data = AssetData(ts, mc.image_size, mc.geometry_size, mc.texture_size, norm=norm, image_scale=float(ck["image_scale"]))
+    if not data.test_idx:
+        raise InputError(f"training set {data_dir}: no test segments to evaluate on")
+    nets, base_meta = _baselines(cfg, data, out)
+    pred = Predictor(data, assets, laine=nets["laine"], dam=nets["lombardi"])
+    figs = out / "figures"
+    sources = {**{k: str(p.parent if p.name.endswith(".pt") else p) for k, p in ck_paths.items()},
+               "laine": str(out / "baselines" / "laine"), "lombardi": str(out / "baselines" / "lombardi"),
+               "mean_shape": str(data_dir), "dataset": str(data_dir)}
+    sources |= {"ours_direct_tex": sources["ours"], "ours_static_tex": sources["ours"]}
+    res = {"protocol": to_dict(cfg), "small_data": cfg.small_data, "sources": sources,
+           "lpips": M.LPIPS_SKIPPED, "paper_table2": PAPER_TABLE2, "baseline_selection": base_meta,
+           "split": {"train_frames": [data.frame_ids[k] for k in data.train_idx],
+                     "test_frames": [data.frame_ids[k] for k in data.test_idx],
+                     "test_segments": sorted({data.segments[k] for k in data.test_idx})}}
+    methods = pred.methods()
+    res["table2"], res["fig19"] = _table2(pred, data, methods, figs)
+    res["maps"] = _map_errors(pred, data, run, methods)
+    res["ablations"] = _ablations(cfg, pred, data, run, ts, figs)
+    res["relit"] = _relight(cfg, pred, data, run, ts, figs, [m for m in cfg.relight.methods if m in methods])
+    res["runtime_s"] = round(time.perf_counter() - t0, 1)
+    write_text(out / "results.json", json.dumps(res, indent=1, sort_keys=True, default=float))
+    from .report import write_report
+
+    write_report(out / "report.md", res, cfg)
+    rf.finish(exclude=("manifest.json",))
+    return res
+
+
+# ---------------------------------------------------------------------------------------------
+def _table2(pred, data, methods, figs: Path):
+    """Geometry RMSE per method (mean over test frames and input views) and per frame."""
+    scale = data.norm.scale
+    per_frame = {}
+    for m in [m for m in GEOMETRY_METHODS if m in methods]:
+        rows = []
+        for k in data.test_idx:
+            G, Mk = data.geometry[k].permute(1, 2, 0).numpy(), data.geometry_mask[k, 0].numpy()
+            rows.append(_mean([M.geometry_rmse(pred.predict(m, k, v).geometry, G, Mk) for v in range(len(data.views))]))
+        per_frame[m] = rows
+    table = {m: {"geo_rmse": _mean(r), "geo_rmse_mm": _mean(r) * scale * 1000.0, "paper": PAPER_TABLE2.get(m)}
+             for m, r in per_frame.items()}
+    fids = [data.frame_ids[k] for k in data.test_idx]
+    fig.curves(figs / "fig19_geometry_rmse_per_frame.png", "Fig. 19: geometry RMSE per held-out frame",
+               fids, per_frame, "frame id (test segments)", "geometry RMSE (normalised units, [-1, 1])",
+               refs={f"paper {k}": v for k, v in PAPER_TABLE2.items()})
+    fig.bars(figs / "table2_geometry_rmse.png", "Table 2: geometry RMSE (test segments)", list(table),
+             {"measured": [table[m]["geo_rmse"] for m in table]}, "geometry RMSE (normalised units)")
+    k = data.test_idx[0]
+    G = data.norm.inverse(data.geometry[k].permute(1, 2, 0).numpy()) * 1000.0
+    fig.geometry_panel(figs / "geometry_first_test_frame.png",
+                       f"Geometry of test frame {data.frame_ids[k]} (view {data.views[0]} input)", G,
+                       {m: data.norm.inverse(pred.predict(m, k, 0).geometry) * 1000.0 for m in per_frame},
+                       data.geometry_mask[k, 0].numpy())
+    return table, {"frame_ids": fids, "geo_rmse": per_frame}
+
+
+def _truth_stack(run, ts, fid: int) -> np.ndarray:
+    """Full-resolution truth stack (H, W, 7): the performer's maps (the training set's when it has none)."""
+    from ..dataset.layout import texture_stack
+
+    if run is not None and hasattr(run, "maps"):
+        m = run.maps(fid)
+        return texture_stack(m.albedo, m.normal, m.specular)
+    return ts.textures(fid)
+
+
+def _resize_to(a: np.ndarray, shape) -> np.ndarray:
+    import cv2
+
+    if a.shape[:2] == tuple(shape[:2]):
+        return a
+    return cv2.resize(a, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def _map_errors(pred, data, run, methods) -> dict:
+    """Full-resolution texture errors (and geometry) per method, mean over test frames and views."""
+    out = {}
+    for m in methods:
+        acc = []
+        for k in data.test_idx:
+            T = _truth_stack(run, data.ts, data.frame_ids[k])
+            G, Mk = data.geometry[k].permute(1, 2, 0).numpy(), data.geometry_mask[k, 0].numpy()
+            for v in range(len(data.views)):
+                p = pred.predict(m, k, v)
+                acc.append(M.map_errors(p.geometry, G, Mk, data.norm.scale, _resize_to(p.full, T.shape), T))
+        out[m] = {f: _mean([getattr(a, f) for a in acc]) for f in ("geo_rmse", "geo_rmse_mm", "normal_deg",
+                                                                     "albedo_rel", "specular_rel")}
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+def _ablations(cfg, pred, data, run, ts, figs: Path) -> dict:
+    ab = {}
+    methods = pred.methods()
+    if "no_disentangle" in methods:
+        ab["disentanglement"] = _view_ablation(cfg, pred, data, run, ts, figs)
+    if "no_pose_aug" in methods:
+        ab["pose_augmentation"] = _jitter_ablation(cfg, pred, data, figs)
+    ab["wrinkle_maps"] = _wrinkle_ablation(cfg, pred, data, run, figs)
+    return ab
+
+
+def _novel_crops(cfg, data, run, ts, k: int):
+    """Crops of test frame k from the protocol's novel views, rendered as the training set's crops."""
+    from ..asset.renderer import orbit_centre
+    from ..dataset import crops as C
+    from ..dataset.from_truth import BuildConfig, default_landmarks
+    from ..dataset.layout import CROP_SIZE
+
+    bc = BuildConfig()
+    fid = data.frame_ids[k]
+    mesh = run.mesh(fid)
+    lm = run.landmark_ids() if hasattr(run, "landmark_ids") else default_landmarks(run.neutral_mesh())
+    cams = {f"az{az:+.0f}_el{el:+.0f}": C.aligned_crop_camera(orbit_centre((0, 0, 0), bc.distance, az, el),
+                                                              mesh.positions[lm], bc.crop_extent, CROP_SIZE)
+            for az, el in cfg.ablation.novel_views}
+    P, Fc, UV, N, _ = mesh.render_arrays()
+    rgb, masks = C.render_crops(P, Fc, UV, run.maps(fid).albedo, cams, ts.lights() or C.DEFAULT_LIGHTS,
+                                spp=cfg.data.spp, seed=cfg.seed + 7000 + fid, normals=N)
+    R, t = data.poses[k]
+    dirs = {n: (R.T @ (c.center - t)) / np.linalg.norm(R.T @ (c.center - t)) for n, c in cams.items()}
+    return rgb, masks, dirs
+
+
+def _view_ablation(cfg, pred, data, run, ts, figs: Path) -> dict:
+    """Geometry RMSE vs input view (training views and views no training step saw)."""
+    from .predict import crop_tensor
+
+    S = data.images.shape[-1]
+    per = {m: {} for m in ("ours", "no_disentangle")}
+    for k in progress(data.test_idx, desc="eval: novel views"):
+        G, Mk = data.geometry[k].permute(1, 2, 0).numpy(), data.geometry_mask[k, 0].numpy()
+        for m in per:
+            for v, name in enumerate(data.views):
+                per[m].setdefault(f"train:{name}", []).append(M.geometry_rmse(pred.predict(m, k, v).geometry, G, Mk))
+        if run is not None and hasattr(run, "mesh"):
+            rgb, masks, dirs = _novel_crops(cfg, data, run, ts, k)
+            for name in rgb:
+                img = crop_tensor(rgb[name], masks[name], S, data.image_scale)
+                for m in per:
+                    g = pred.predict(m, k, 0, image=img, view_dir=dirs[name]).geometry
+                    per[m].setdefault(f"novel:{name}", []).append(M.geometry_rmse(g, G, Mk))
+    table = {m: {v: _mean(x) for v, x in d.items()} for m, d in per.items()}
+    views = list(table["ours"])
+    fig.bars(figs / "ablation_view_disentanglement.png", "Geometry RMSE vs input view (with / without disentanglement)",
+             views, {m: [table[m][v] for v in views] for m in table}, "geometry RMSE (normalised units)")
+    spread = {m: float(np.std([table[m][v] for v in views])) for m in table}
+    return {"geo_rmse_by_view": table, "std_over_views": spread}
+
+
+def _jitter_ablation(cfg, pred, data, figs: Path) -> dict:
+    """Frame-to-frame jitter of rigid texels (those that move least in the truth), in mm."""
+    geo = data.geometry.permute(0, 2, 3, 1).numpy()
+    mask = data.geometry_mask[:, 0].numpy().min(0) > 0.5
+    std = np.linalg.norm(geo.std(0), axis=-1)
+    thr = np.quantile(std[mask], cfg.ablation.rigid_fraction)
+    rigid = mask & (std <= thr)
+    scale_mm = data.norm.scale * 1000.0
+    out, curves = {}, {}
+    pairs = [(a, b) for a, b in zip(data.test_idx[:-1], data.test_idx[1:]) if data.segments[a] == data.segments[b]]
+    for m in ("ours", "no_pose_aug"):
+        P = {k: [pred.predict(m, k, v).geometry for v in range(len(data.views))] for k in data.test_idx}
+        j = []
+        for a, b in pairs:
+            for v in range(len(data.views)):
+                d = (P[b][v] - P[a][v])[rigid] - (geo[b] - geo[a])[rigid]
+                j.append(float(np.sqrt((d ** 2).sum(-1).mean())) * scale_mm)
+        out[m] = {"rigid_jitter_mm": _mean(j), "rigid_texels": int(rigid.sum()), "frame_pairs": len(pairs)}
+        curves[m] = [float(np.sqrt(((P[k][0] - geo[k])[rigid] ** 2).sum(-1).mean())) * scale_mm for k in data.test_idx]
+    fig.curves(figs / "ablation_pose_jitter.png", "Rigid-texel position error over the test frames (view 0 input)",
+               [data.frame_ids[k] for k in data.test_idx], curves, "frame id", "rigid-texel error (mm)")
+    return out
+
+
+def _wrinkle_ablation(cfg, pred, data, run, figs: Path) -> dict:
+    """Full-resolution textures with wrinkle maps (W upsampled + full neutral) vs direct prediction
+    (T upsampled) vs static neutral textures, and crops of them."""
+    out = {}
+    for m in ("ours", "ours_direct_tex", "ours_static_tex"):
+        acc = []
+        for k in data.test_idx:
+            T = _truth_stack(run, data.ts, data.frame_ids[k])
+            p = pred.predict(m, k, 0)
+            acc.append((M.relative_l1(_resize_to(p.full, T.shape)[..., :3], T[..., :3]),
+                        M.normal_angle_deg(_resize_to(p.full, T.shape)[..., 3:6], T[..., 3:6])))
+        out[m] = {"albedo_rel_full": _mean([a for a, _ in acc]), "normal_deg_full": _mean([b for _, b in acc])}
+    k = data.test_idx[0]
+    T = _truth_stack(run, data.ts, data.frame_ids[k])
+    c = min(cfg.ablation.crop_texels, T.shape[0])
+    y0, x0 = (T.shape[0] - c) // 2, (T.shape[1] - c) // 2
+    crops = {"ground truth": T[y0:y0 + c, x0:x0 + c, :3]}
+    for m in ("ours", "ours_direct_tex", "ours_static_tex"):
+        crops[m] = _resize_to(pred.predict(m, k, 0).full, T.shape)[y0:y0 + c, x0:x0 + c, :3]
+    fig.texture_crops(figs / "ablation_wrinkle_maps_crops.png",
+                      f"Full-resolution albedo crop ({c}x{c} texels), test frame {data.frame_ids[k]}", crops)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+def _lights(cfg, figs: Path, dome):
+    from ..asset.renderer import LightSpec, write_procedural_envmaps
+
+    rc = cfg.relight
+    envs = write_procedural_envmaps(figs.parent / "envmaps", rc.envmap_height)
+    led = rc.olat_led
+    if led < 0:
+        d = dome.led_pos / np.linalg.norm(dome.led_pos, axis=1, keepdims=True)
+        led = int(np.argmax(d @ np.array([0.0, 0.26, 0.97])))
+    L = [LightSpec("dome", name="dome_full"), LightSpec("olat", led=led, name=f"olat_led{led}")]
+    L += [LightSpec("envmap", path=str(p), name=f"env_{n}") for n, p in envs.items()]
+    L += [LightSpec("envmap", path=str(p), name=f"env_user_{Path(p).stem}") for p in rc.envmaps]
+    L += [LightSpec("point", name="point", position=(0.3, 0.3, 0.8)),
+          LightSpec("area", name="area", position=(-0.4, 0.2, 0.8), intensity=(3.0, 3.0, 3.0))]
+    return L
+
+
+def _relight(cfg, pred, data, run, ts, figs: Path, methods: list[str]) -> dict:
+    from ..asset.renderer import orbit_camera, template_of
+    from ..stage import load_dome
+    from .relight import AssetFrame, maps_from_stack, render_frames
+
+    rc = cfg.relight
+    dome = load_dome(rc.dome)
+    lights = _lights(cfg, figs, dome)
+    tmpl = template_of(ts.template_mesh(), ts.geometry_uv_box)
+    rough = ts.neutral_maps().roughness
+    per = {}  # (method, light, view) -> [ImageMetrics]
+    frames = _even(data.test_idx, rc.frames)
+    for i, k in enumerate(progress(frames, desc="eval: relit renders")):
+        fid = data.frame_ids[k]
+        R, t = data.poses[k]
+        centre = R @ np.asarray(data.norm.centre) + t
+        crop_cam = ts.cameras(fid)[data.views[0]]
+        cams = {"capture_" + data.views[0]: crop_cam.scaled(rc.size / crop_cam.width),
+                "novel": orbit_camera(centre, 0.6, rc.novel_view[0], rc.novel_view[1], 26.0, rc.size)}
+        truth_rough = run.maps(fid).roughness if hasattr(run, "maps") else rough
+        G = data.norm.inverse(data.geometry[k].permute(1, 2, 0).numpy())
+        T = _truth_stack(run, ts, fid)
+        frames_ = {"truth": AssetFrame(G, maps_from_stack(T, truth_rough))}
+        frames_["truth_reseeded"] = frames_["truth"]
+        for m in methods:
+            p = pred.predict(m, k, 0)
+            frames_[m] = AssetFrame(data.norm.inverse(p.geometry), maps_from_stack(_resize_to(p.full, T.shape), rough))
+        cells = render_frames(tmpl, (R, t), frames_, cams, lights, dome=dome, spp=rc.spp, seed=cfg.seed + 1 + fid,
+                              reseed=("truth_reseeded",))
+        for (L, v), rr in cells.items():
+            mask = rr["truth"].alpha > 0.999
+            for m in ["truth_reseeded", *methods]:
+                per.setdefault((m, L, v), []).append(M.image_metrics(rr[m].rgb, rr["truth"].rgb, mask))
+            if i == 0:
+                fig.relit_panel(figs / f"relit_{L}_{v}.png", f"Relit test frame {fid}: {L}, view {v}",
+                                rr["truth"].rgb, {m: rr[m].rgb for m in methods}, rr["truth"].alpha)
+        if i == 0:
+            for m in methods[:1]:
+                fig.light_view_grid(figs / f"relit_grid_{m}.png", f"{m} vs ground truth, test frame {fid}: "
+                                    "every lighting (rows) and view (columns)", cells, m)
+    fields = ("psnr", "ssim", "flip_ldr", "flip_hdr")
+    agg = lambda xs: {f: _mean([getattr(x, f) for x in xs]) for f in fields}  # noqa: E731
+    by_light, by_view = {}, {}
+    for (m, L, v), xs in per.items():
+        by_light.setdefault(m, {}).setdefault(L, []).extend(xs)
+        by_view.setdefault(m, {}).setdefault(v, []).extend(xs)
+    return {"frames": [data.frame_ids[k] for k in frames], "lights": [L.label for L in lights],
+            "size": rc.size, "spp": rc.spp,
+            "noise_floor": "truth_reseeded: the truth rendered with other samples (Monte Carlo noise alone)",
+            "by_light": {m: {L: agg(x) for L, x in d.items()} for m, d in by_light.items()},
+            "by_view": {m: {v: agg(x) for v, x in d.items()} for m, d in by_view.items()},
+            "overall": {m: agg([x for xs in d.values() for x in xs]) for m, d in by_light.items()}}
