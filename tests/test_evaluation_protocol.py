@@ -1,8 +1,9 @@
 """``diffcap eval``: a protocol end to end on a micro-sized variant of ``protocol_tiny``.
 
-The default suite runs the micro variant twice (the second run reuses the first's training set
-and must give the same numbers: deterministic for a seed) and checks that every table and figure
-is there; the full tiny protocol (several minutes) is the ``slow`` test.
+The default suite runs the micro variant (~40 s of CPU) and checks every table and figure, then a
+second run from scratch on the same training set must give the same numbers (deterministic for a
+seed); the ``slow`` tests rerun into the same folder (resume: nothing retrained) and run the full
+tiny protocol (about 5 min of CPU).
 """
 import json
 
@@ -88,12 +89,19 @@ def test_protocol_is_deterministic_for_a_seed(micro, tmp_path):
     assert res2["ablations"]["wrinkle_maps"] == res["ablations"]["wrinkle_maps"]
 
 
-def test_rerun_resumes_and_other_protocol_is_refused(micro, capsys):
-    out, res = micro
-    res2 = _run(out)  # everything trained is reused
-    assert _numbers(res2) == _numbers(res)
+def test_another_protocol_in_the_same_folder_is_refused(micro, capsys):
+    out, _ = micro
     assert main(["eval", "tiny", "--out", str(out), "--set", "seed=5"]) == 2
     assert "another protocol" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_rerun_resumes(micro):
+    out, res = micro
+    stamp = (out / "train/ours/last.pt").stat().st_mtime_ns, (out / "baselines/laine/model.pt").stat().st_mtime_ns
+    res2 = _run(out)  # everything trained is reused, the measurements repeat
+    assert ((out / "train/ours/last.pt").stat().st_mtime_ns, (out / "baselines/laine/model.pt").stat().st_mtime_ns) == stamp
+    assert _numbers(res2) == _numbers(res)
 
 
 def test_bad_protocol_values_are_one_line_errors(tmp_path, capsys):

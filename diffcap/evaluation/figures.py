@@ -24,7 +24,7 @@ def _plt():
 
 def _save(fig, path: Path) -> Path:
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        fig.savefig(tmp, dpi=110)
     _plt().close(fig)
     return Path(path)
 
@@ -40,7 +40,7 @@ def relit_panel(path: Path, title: str, truth, preds: dict, truth_mask: np.ndarr
     plt = _plt()
     k = exposure_of(truth, truth_mask > 0.5)
     t8 = srgb_encode(truth * k)
-    fig, axs = plt.subplots(len(preds), 3, figsize=(7.2, 2.3 * len(preds)), squeeze=False)
+    fig, axs = plt.subplots(len(preds), 3, figsize=(7.2, 2.3 * len(preds)), squeeze=False, layout="constrained")
     for r, (name, img) in enumerate(preds.items()):
         p8 = srgb_encode(np.maximum(img, 0) * k)
         err = flip_map(p8, t8, hdr=False) * (truth_mask > 0.5)
@@ -64,7 +64,7 @@ def light_view_grid(path: Path, title: str, cells: dict, method: str) -> Path:
     plt = _plt()
     lights = list(dict.fromkeys(k[0] for k in cells))
     views = list(dict.fromkeys(k[1] for k in cells))
-    fig, axs = plt.subplots(len(lights), 2 * len(views), figsize=(1.9 * 2 * len(views), 1.9 * len(lights)), squeeze=False)
+    fig, axs = plt.subplots(len(lights), 2 * len(views), figsize=(1.9 * 2 * len(views), 1.9 * len(lights)), squeeze=False, layout="constrained")
     for r, L in enumerate(lights):
         for c, v in enumerate(views):
             rr = cells[(L, v)]
@@ -88,7 +88,7 @@ def geometry_panel(path: Path, title: str, truth_mm: np.ndarray, preds_mm: dict,
     lo, hi = float(z[m].min()), float(z[m].max())
     errs = {n: np.linalg.norm(p - truth_mm, axis=-1) for n, p in preds_mm.items()}
     emax = max(float(np.percentile(e[m], 99)) for e in errs.values()) or 1.0
-    fig, axs = plt.subplots(len(preds_mm), 3, figsize=(8.0, 2.4 * len(preds_mm)), squeeze=False)
+    fig, axs = plt.subplots(len(preds_mm), 3, figsize=(9.0, 2.5 * len(preds_mm)), squeeze=False, layout="constrained")
     for r, (name, p) in enumerate(preds_mm.items()):
         for c, (img, t, vmin, vmax, cmap, lab) in enumerate((
                 (np.where(m, z, np.nan), "ground truth depth", lo, hi, "viridis", "z (mm, head frame)"),
@@ -106,7 +106,7 @@ def geometry_panel(path: Path, title: str, truth_mm: np.ndarray, preds_mm: dict,
 def curves(path: Path, title: str, x, series: dict, xlabel: str, ylabel: str, refs: dict | None = None) -> Path:
     """Line plot of ``series`` (name -> values over ``x``); ``refs`` name -> constant drawn dashed."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
     for name, y in series.items():
         ax.plot(x, y, marker="o", ms=3, label=name)
     for name, y in (refs or {}).items():
@@ -123,7 +123,7 @@ def curves(path: Path, title: str, x, series: dict, xlabel: str, ylabel: str, re
 def bars(path: Path, title: str, groups: list[str], series: dict, ylabel: str) -> Path:
     """Grouped bars: ``series`` name -> values per group."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
     n = len(series)
     w = 0.8 / max(n, 1)
     x = np.arange(len(groups))
@@ -144,7 +144,7 @@ def texture_crops(path: Path, title: str, crops: dict) -> Path:
     plt = _plt()
     names = list(crops)
     ref = crops[names[0]]
-    fig, axs = plt.subplots(2, len(names), figsize=(2.4 * len(names), 4.8), squeeze=False)
+    fig, axs = plt.subplots(2, len(names), figsize=(2.4 * len(names), 4.8), squeeze=False, layout="constrained")
     emax = max(float(np.abs(crops[n] - ref).mean(-1).max()) for n in names) or 1.0
     for c, n in enumerate(names):
         axs[0, c].imshow(srgb_encode(crops[n]))

@@ -311,6 +311,17 @@ def _jitter_ablation(cfg, pred, data, figs: Path) -> dict:
     return out
 
 
+def _busiest_crop(img: np.ndarray, c: int) -> tuple[int, int]:
+    """Top-left corner of the c x c window (on a half-window grid) where ``img`` varies most."""
+    best, at = -1.0, (0, 0)
+    for y in range(0, img.shape[0] - c + 1, max(1, c // 2)):
+        for x in range(0, img.shape[1] - c + 1, max(1, c // 2)):
+            v = float(img[y:y + c, x:x + c].std())
+            if v > best:
+                best, at = v, (y, x)
+    return at
+
+
 def _wrinkle_ablation(cfg, pred, data, run, figs: Path) -> dict:
     """Full-resolution textures with wrinkle maps (W upsampled + full neutral) vs direct prediction
     (T upsampled) vs static neutral textures, and crops of them."""
@@ -326,12 +337,12 @@ def _wrinkle_ablation(cfg, pred, data, run, figs: Path) -> dict:
     k = data.test_idx[0]
     T = _truth_stack(run, data.ts, data.frame_ids[k])
     c = min(cfg.ablation.crop_texels, T.shape[0])
-    y0, x0 = (T.shape[0] - c) // 2, (T.shape[1] - c) // 2
+    y0, x0 = _busiest_crop(T[..., :3], c)
     crops = {"ground truth": T[y0:y0 + c, x0:x0 + c, :3]}
     for m in ("ours", "ours_direct_tex", "ours_static_tex"):
         crops[m] = _resize_to(pred.predict(m, k, 0).full, T.shape)[y0:y0 + c, x0:x0 + c, :3]
     fig.texture_crops(figs / "ablation_wrinkle_maps_crops.png",
-                      f"Full-resolution albedo crop ({c}x{c} texels), test frame {data.frame_ids[k]}", crops)
+                      f"Full-resolution albedo crop ({c}x{c} texels at {x0},{y0}), test frame {data.frame_ids[k]}", crops)
     return out
 
 
