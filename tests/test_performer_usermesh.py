@@ -194,16 +194,17 @@ def test_bad_head_files_are_one_line_errors(files, tmp_path, capsys, key, messag
 
 @pytest.mark.slow
 def test_a_glb_head_through_the_honest_chain(files, tmp_path):
-    """Every later stage on a user's head: capture -> recover geometry -> recover photometric on
-    that geometry -> stabilize -> dataset build --recovered -> train -> infer."""
-    o = {k: tmp_path / k for k in ("perf", "cap", "geo", "pho", "stab", "ds", "train", "inf")}
+    """Every later stage on a user's head: capture -> recover geometry (the head file as the
+    template) -> recover photometric on that geometry -> stabilize -> dataset build --recovered ->
+    train -> infer; then validate the geometry against the truth."""
+    o = {k: tmp_path / k for k in ("perf", "cap", "geo", "pho", "stab", "ds", "train", "inf", "val")}
     mv = '["mv08","mv09","mv10","mv11","mv12","mv13","mv14","mv15"]'
     steps = [
         ["synth", "performer", "performer_tiny", "--out", o["perf"], "--frames", "5", "--model", files["glb"],
          "--set", "textures.size=128"],
         ["synth", "capture", "capture_tiny", "--performer", o["perf"], "--out", o["cap"], "--frames", "0:4",
          "--set", f"views.machine_vision={mv}", "--set", "views.machine_vision_scale=0.0625"],
-        ["recover", "geometry", o["cap"], "--out", o["geo"], "--preset", "geometry_tiny"],
+        ["recover", "geometry", o["cap"], "--out", o["geo"], "--preset", "geometry_tiny", "--template", files["glb"]],
         ["recover", "photometric", o["cap"], "--out", o["pho"], "--preset", "photometric_head", "--geometry", o["geo"],
          "--set", "merge.size=128"],
         ["recover", "stabilize", o["pho"], "--out", o["stab"], "--preset", "stabilize_tiny"],
@@ -212,6 +213,7 @@ def test_a_glb_head_through_the_honest_chain(files, tmp_path):
         ["train", "tiny", "--data", o["ds"], "--out", o["train"], "--set", "schedule.stage1_steps=20",
          "--set", "schedule.stage2_steps=20", "--set", "schedule.stage3_steps=20", "--set", "schedule.eval_interval=20"],
         ["infer", o["train"] / "best.pt", o["ds"], "--out", o["inf"]],
+        ["validate", o["cap"], "--geometry-run", o["geo"], "--out", o["val"]],   # the truth enters here only
     ]
     for argv in steps:
         assert cli.main([str(a) for a in argv]) == 0, argv[:2]
@@ -219,7 +221,7 @@ def test_a_glb_head_through_the_honest_chain(files, tmp_path):
 
     # the template is the head itself (identity-only): the error is the MVS cloud's at 162 x 128
     # pixels; measured 2.0 mm mean and at most 1.6 degrees of pose error over the 4 frames
-    geo = json.loads((o["geo"] / "metrics.json").read_text())
+    geo = json.loads((o["val"] / "geometry" / "geometry_metrics.json").read_text())
     assert geo["summary"]["mean_mm"] < 4.0
     assert max(p["rot_err_deg"] for p in geo["pose_error"]) < 3.0
     # one high-speed view covers part of the atlas (measured 13 % of the 128^2 texels)
