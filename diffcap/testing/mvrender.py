@@ -8,7 +8,7 @@ uniform light from the front hemisphere. It is modelled here as a constant envir
 low spp (cosine-weighted BSDF sampling matches the integrand) and still has the occlusion
 shadows of a real dome. The caller sets the variant (``mitsuba_env.init("rgb")``).
 
-Textures: :func:`procedural_albedo` makes a skin-coloured albedo with multi-scale blotches and
+Textures: :func:`procedural_albedo` (from :mod:`.scenes`) makes a skin-coloured albedo with multi-scale blotches and
 pores (what gives stereo its texture on a real face).
 """
 from __future__ import annotations
@@ -19,24 +19,8 @@ import cv2
 import numpy as np
 
 from ..core.structures import Mesh
-
-
-def procedural_albedo(size: int, seed: int = 0) -> np.ndarray:
-    """Skin-like albedo float32 (size, size, 3), linear RGB, UV image (row 0 at v = 1).
-
-    Multiplicative noise at feature sizes of 1/128 .. 1/8 of the atlas on a base of
-    (0.55, 0.38, 0.30); values stay in [0.05, 0.95].
-    """
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA1B]))
-    log = np.zeros((size, size), np.float64)
-    for cells, amp in ((8, 0.25), (32, 0.25), (128, 0.35), (size // 2, 0.2)):
-        c = max(2, min(int(cells), size))
-        noise = rng.standard_normal((c, c)).astype(np.float32)
-        log += amp * cv2.resize(noise, (size, size), interpolation=cv2.INTER_CUBIC)
-    base = np.array([0.55, 0.38, 0.30])
-    tint = 1.0 + 0.1 * rng.standard_normal(3)
-    alb = base * tint * np.exp(log)[..., None]
-    return np.clip(alb, 0.05, 0.95).astype(np.float32)
+from .scenes import mitsuba_mesh as bsdf_mesh
+from .scenes import procedural_albedo  # noqa: F401  (re-exported: the tests' and benchmarks' texture)
 
 
 def mitsuba_mesh(mesh: Mesh, albedo: np.ndarray, parts: Sequence[str] | None = ("skin",), name: str = "face"):
@@ -47,7 +31,6 @@ def mitsuba_mesh(mesh: Mesh, albedo: np.ndarray, parts: Sequence[str] | None = (
         albedo: float32 (H, W, 3) linear RGB UV image, row 0 at v = 1.
     """
     from ..stage.scene import diffuse_texture_bsdf
-    from .scenes import mitsuba_mesh as bsdf_mesh
 
     keep = [p for p in (parts or ()) if p in mesh.parts] or None
     return bsdf_mesh(mesh, name, diffuse_texture_bsdf(albedo), keep)

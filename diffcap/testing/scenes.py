@@ -6,6 +6,7 @@ Mitsuba's ``normalmap``). The caller sets the variant (``mitsuba_env.init("rgb")
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from ..core.structures import Mesh
@@ -118,9 +119,7 @@ def two_frame_face(fm) -> tuple[np.ndarray, dict, dict]:
 def aligned_albedo_sequence(size: int, frames: int) -> tuple[np.ndarray, np.ndarray]:
     """Stabilization's truth: a pore-level neutral albedo N float32 (size, size, 3) and aligned
     frames G_t = N * W_t float32 (frames, size, size, 3), W_t a wrinkle shading that changes with t."""
-    import cv2
 
-    from .mvrender import procedural_albedo
 
     N = cv2.resize(procedural_albedo(2 * size, 5), (size, size), interpolation=cv2.INTER_AREA)
     yy, xx = np.mgrid[0:size, 0:size] / size
@@ -130,3 +129,21 @@ def aligned_albedo_sequence(size: int, frames: int) -> tuple[np.ndarray, np.ndar
         wr = 1 - 0.3 * a * np.exp(-((xx - 0.5) ** 2 + (yy - 0.3) ** 2) / 0.02) * (0.5 + 0.5 * np.cos(40 * yy))
         G.append((N * wr[..., None]).astype(np.float32))
     return N.astype(np.float32), np.stack(G)
+
+
+def procedural_albedo(size: int, seed: int = 0) -> np.ndarray:
+    """Skin-like albedo float32 (size, size, 3), linear RGB, UV image (row 0 at v = 1).
+
+    Multiplicative noise at feature sizes of 1/128 .. 1/8 of the atlas on a base of
+    (0.55, 0.38, 0.30); values stay in [0.05, 0.95].
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA1B]))
+    log = np.zeros((size, size), np.float64)
+    for cells, amp in ((8, 0.25), (32, 0.25), (128, 0.35), (size // 2, 0.2)):
+        c = max(2, min(int(cells), size))
+        noise = rng.standard_normal((c, c)).astype(np.float32)
+        log += amp * cv2.resize(noise, (size, size), interpolation=cv2.INTER_CUBIC)
+    base = np.array([0.55, 0.38, 0.30])
+    tint = 1.0 + 0.1 * rng.standard_normal(3)
+    alb = base * tint * np.exp(log)[..., None]
+    return np.clip(alb, 0.05, 0.95).astype(np.float32)
