@@ -20,7 +20,9 @@ then validation against the rendered truth (the only steps that read it):
                                                geometry error on the maps shows next to it
 
 Every step is an ordinary CLI command (printed before it runs), so a user can rerun any of them.
-A rerun of the demo resumes: steps whose run folder is complete are skipped.
+A rerun of the demo resumes: steps whose run folder is complete are skipped. ``--out`` is itself a
+run folder (kind ``demo``, its config the face model) holding one run folder per step; ``--force``
+passes ``--force`` to every step, which then replaces its folder.
 """
 from __future__ import annotations
 
@@ -44,7 +46,7 @@ def _steps(out: Path, model: str) -> list[tuple[str, list[str], Path]]:
     o = lambda name: out / name  # noqa: E731
     return [
         ("stage", ["stage", "show", "fastage", "--out", str(o("stage"))], o("stage")),
-        ("performer", ["synth", "performer", "performer_tiny", "--out", str(o("performer")), "--frames", "7",
+        ("performer", ["synth", "performer", "performer_tiny", "--out", str(o("performer")), "--frames", ":7",
                        "--model", model], o("performer")),
         ("capture", ["synth", "capture", "capture_demo", "--performer", str(o("performer")),
                      "--out", str(o("capture"))], o("capture")),
@@ -72,15 +74,21 @@ def _steps(out: Path, model: str) -> list[tuple[str, list[str], Path]]:
 
 def run(args) -> int:
     from .cli import main as cli_main
+    from .core.errors import InputError
+    from .core.runfolder import RunFolder
     from .performer.facemodel import resolve_model_path
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    names = [name for name, _, _ in _steps(out, "builtin")]
+    unknown = [n for n in (args.only or ()) if n not in names]
+    if unknown or args.only == []:
+        raise InputError(f"demo --only {' '.join(unknown) or '(nothing)'}: the steps are {', '.join(names)}")
     model = args.model
     if model is None:
         p = resolve_model_path(None)
         model = p if (Path(p) / "generic_neutral_mesh.obj").is_file() else "builtin"
         print(f"[demo] face model: {model}", file=sys.stderr)
+    demo_run = RunFolder(out, "demo", {"model": str(model)}, force=args.force, resumable=True)
     summary = []
     for name, argv, folder in _steps(out, model):
         if args.only and name not in args.only:
@@ -88,6 +96,7 @@ def run(args) -> int:
         if _complete(folder) and not args.force:
             print(f"[demo] {name}: done already ({folder})", file=sys.stderr)
             continue
+        argv = argv + (["--force"] if args.force else [])
         print(f"[demo] {name}: diffcap {shlex.join(argv)}", file=sys.stderr)
         t0 = time.perf_counter()
         rc = cli_main(argv)
@@ -96,6 +105,7 @@ def run(args) -> int:
             print(f"diffcap: error: demo step {name!r} failed (exit {rc})", file=sys.stderr)
             return rc
         summary.append((name, dt, folder))
+    demo_run.finish()
     for name, dt, folder in summary:
         print(f"{name:<10} {dt:7.1f} s  {folder}")
     _print_metrics(out)
@@ -155,6 +165,8 @@ def register(groups) -> None:
     p = groups["_top"].add_parser("demo", help="the main job end to end on a small built-in example")
     p.add_argument("--out", default="runs/demo", help="output folder (one run folder per step)")
     p.add_argument("--model", default=None, help="face model folder, or 'builtin' (default: ICT if found, else builtin)")
-    p.add_argument("--only", nargs="*", default=None, help="run only these steps")
-    p.add_argument("--force", action="store_true", help="rerun steps that are complete")
+    p.add_argument("--only", nargs="*", default=None, metavar="STEP",
+                   help="run only these steps (stage performer capture validate geometry stabilize dataset train infer)")
+    p.add_argument("--force", action="store_true",
+                   help="start again: remove OUT's contents, then run every step with --force")
     p.set_defaults(func=run)

@@ -171,7 +171,7 @@ def test_nonfinite_loss_stops_and_keeps_last_good_checkpoint(toy_set, tmp_path):
 
     with pytest.raises(TrainingDiverged, match="non-finite at step 5"):
         _train(toy_set, tmp_path, extra=["debug_nan_step=5"])
-    ck = torch.load(tmp_path / "last.pt", weights_only=False)
+    ck = torch.load(tmp_path / "last.pt", weights_only=True)
     assert ck["step"] == 3
     assert all(torch.isfinite(v).all() for v in ck["model"].values() if v.is_floating_point())
     assert "step 5" in (tmp_path / "diverged.txt").read_text()

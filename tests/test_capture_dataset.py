@@ -41,7 +41,7 @@ def _main(capsys, *args):
 @pytest.fixture(scope="module")
 def performer_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("perf") / "run"
-    _cli("synth", "performer", "performer_tiny", "--out", out, "--seed", "0", "--frames", "3", check=True)
+    _cli("synth", "performer", "performer_tiny", "--out", out, "--seed", "0", "--frames", ":3", check=True)
     return out
 
 
@@ -100,7 +100,7 @@ def test_resume_after_sigkill_is_byte_identical(full_capture, performer_dir, tmp
     (f1 / "hs").mkdir(parents=True, exist_ok=True)
     (f1 / "hs" / ".k00.abc.tmp.exr").write_bytes(b"half-written")    # what a killed writer leaves
     r = _cli("synth", "check", out)
-    assert r.returncode == 1
+    assert r.returncode == 2
     r = subprocess.run(cmd, env=ENV, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     a, b = _files(full_capture), _files(out)
@@ -125,7 +125,7 @@ def test_check_catches_corruption(full_capture, tmp_path, capsys):
     trunc = c / "calibration.yml"
     trunc.write_text(trunc.read_text()[:50])
     r = _main(capsys, "synth", "check", c)
-    assert r.returncode == 1
+    assert r.returncode == 2
     assert f"{bad}: checksum mismatch" in r.stderr
     assert f"{gone}: missing" in r.stderr
     assert "calibration.yml" in r.stderr
@@ -146,7 +146,7 @@ def test_bad_input_is_one_line(performer_dir, tmp_path, full_capture, capsys):
              "--set", "views.high_speed=['hs99']")
     assert r.returncode == 2 and "hs99" in r.stderr
     r = _main(capsys, "synth", "check", tmp_path / "missing")
-    assert r.returncode == 1
+    assert r.returncode == 2
 
 
 def test_subframes_at_their_own_times(performer_dir):

@@ -49,7 +49,7 @@ def sphere_run(dome):
 def performer_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("perf") / "run"
     subprocess.run([sys.executable, "-m", "diffcap", "synth", "performer", "performer_tiny", "--out", str(out),
-                    "--seed", "0", "--frames", "2"], check=True, capture_output=True)
+                    "--seed", "0", "--frames", ":2"], check=True, capture_output=True)
     return out
 
 

@@ -11,7 +11,7 @@ from diffcap.cli import main
 def built(tmp_path_factory):
     perf = tmp_path_factory.mktemp("perf")
     out = tmp_path_factory.mktemp("tset")
-    assert main(["synth", "performer", "performer_tiny", "--out", str(perf), "--frames", "6", "--model", "builtin"]) == 0
+    assert main(["synth", "performer", "performer_tiny", "--out", str(perf), "--frames", ":6", "--model", "builtin"]) == 0
     assert main(["dataset", "build", "--performer", str(perf), "--out", str(out), "--spp", "4"]) == 0
     return perf, out
 

@@ -22,7 +22,7 @@ def _digest(root: Path) -> dict[str, str]:
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("perf") / "run"
-    rc = cli.main(["synth", "performer", "performer_tiny", "--out", str(out), "--seed", "11", "--frames", "4",
+    rc = cli.main(["synth", "performer", "performer_tiny", "--out", str(out), "--seed", "11", "--frames", ":4",
                    "--set", "textures.size=128"])
     assert rc == 0
     return out
@@ -39,7 +39,7 @@ def test_layout_and_determinism(run_dir, tmp_path):
     man = json.loads((run_dir / "manifest.json").read_text())
     assert man["status"] == "complete" and man["seed"] == 11 and "frames/f0003/maps.exr" in man["outputs"]
     again = tmp_path / "again"
-    assert cli.main(["synth", "performer", "performer_tiny", "--out", str(again), "--seed", "11", "--frames", "4",
+    assert cli.main(["synth", "performer", "performer_tiny", "--out", str(again), "--seed", "11", "--frames", ":4",
                      "--set", "textures.size=128"]) == 0
     assert _digest(run_dir) == _digest(again)        # same seed, same bytes
 
@@ -80,7 +80,7 @@ def test_reader(run_dir):
 
 def test_builtin_model_run(tmp_path):
     out = tmp_path / "b"
-    assert cli.main(["synth", "performer", "performer_tiny", "--out", str(out), "--frames", "2", "--model", "builtin",
+    assert cli.main(["synth", "performer", "performer_tiny", "--out", str(out), "--frames", ":2", "--model", "builtin",
                      "--set", "textures.size=64"]) == 0
     run = PerformerRun.open(out)
     assert run.model_path == "builtin" and run.mesh_at(0.01).n_vertices == run.model.n_vertices

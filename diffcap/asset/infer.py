@@ -25,14 +25,12 @@ from .texture import compose_full
 
 
 def load_checkpoint(path: str | Path, device: str = "cpu"):
-    """-> (model in eval mode, checkpoint dict). Raises InputError on a missing/foreign file."""
+    """-> (model in eval mode, checkpoint dict). Raises InputError on a missing, foreign or unsafe
+    file (loaded with ``weights_only=True``: no pickled code runs)."""
+    from ..core.checkpoint import load_checkpoint as load_safe
+
     p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: checkpoint not found")
-    try:
-        ck = torch.load(p, map_location=device, weights_only=False)
-    except Exception as exc:
-        raise InputError(f"{p}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
+    ck = load_safe(p, device, "asset checkpoint")
     if not isinstance(ck, dict) or "model_args" not in ck:
         raise InputError(f"{p}: not a diffcap asset checkpoint (no model_args)")
     model = build_model(ck["model_args"])
@@ -107,7 +105,7 @@ def infer_folder(checkpoint: str | Path, images: str | Path, out: str | Path, de
         Gm = norm.inverse(G[0].permute(1, 2, 0).cpu().numpy()).astype(np.float32)
         d = Path(out) / name
         gsize = model.cfg.geometry_size
-        mask = np.ones((gsize, gsize), np.float32) if "geometry_mask" not in ck else ck["geometry_mask"]
+        mask = np.ones((gsize, gsize), np.float32) if "geometry_mask" not in ck else np.asarray(ck["geometry_mask"])
         exr.write_exr(d / "geometry.exr", {"P": Gm * mask[..., None], "mask": mask}, components={"P": "XYZ"})
         exr.write_exr(d / "textures.exr", {"albedo": full[..., :3], "normal": full[..., 3:6], "specular": full[..., 6]},
                       half=True, components={"normal": "XYZ"})

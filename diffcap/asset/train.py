@@ -178,10 +178,12 @@ class Trainer:
         self.ts = TrainingSet.open(data_dir)
         ck = None
         if resume:
+            from ..core.checkpoint import load_checkpoint
+
             p = self.out / "last.pt"
             if not p.is_file():
                 raise InputError(f"{p}: no checkpoint to resume from")
-            ck = torch.load(p, map_location="cpu", weights_only=False)
+            ck = load_checkpoint(p, "cpu", "training checkpoint")
             check_model_args(ck["model_args"], model_args(cfg.model), p)
         m = cfg.model
         norm = GeometryNorm(**ck["norm"]) if ck else None
@@ -209,7 +211,7 @@ class Trainer:
             torch.set_rng_state(ck["rng"])
             self._opt_state = (ck["opt_stage"], ck["optimizer"])
         self.render_loss = None
-        self.run_folder = RunFolder(self.out, "asset.train", cfg, cfg.seed,
+        self.run_folder = RunFolder(self.out, "asset.train", cfg, cfg.seed, resumable=True,
                                     inputs={"training_set_index": self.ts.root / "index.json"},
                                     extra={"data": str(self.ts.root), "device": str(self.dev)})
 
@@ -384,7 +386,7 @@ class Trainer:
               "norm": asdict(self.data.norm), "image_scale": self.data.image_scale, "views": self.data.views,
               "config": to_dict(self.cfg), "neutral_full": self.data.neutral_full.half(),
               "template": _template(self.ts), "geometry_uv_box": list(self.ts.geometry_uv_box),
-              "geometry_mask": (self.data.geometry_mask[self.data.train_idx].mean(0)[0] > 0.5).float().numpy()}
+              "geometry_mask": (self.data.geometry_mask[self.data.train_idx].mean(0)[0] > 0.5).float()}
         p = self.out / name
         with atomic_path(p) as tmp:
             torch.save(ck, tmp)
@@ -393,7 +395,8 @@ class Trainer:
 
 def _template(ts: TrainingSet) -> dict:
     m = ts.template_mesh()
-    return {"positions": m.positions, "faces": m.faces, "uv": m.uv, "face_uv": m.face_uv}
+    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in  # tensors: loadable with weights_only
+            (("positions", m.positions), ("faces", m.faces), ("uv", m.uv), ("face_uv", m.face_uv))}
 
 
 def check_model_args(saved: dict, wanted: dict, where) -> None:

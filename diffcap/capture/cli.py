@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 import time
 
-from ..core.cliargs import add_frames, add_set, parse_frames
+from ..core.cliargs import add_frames, add_out, add_set, parse_frames
 from ..core.config import from_dict, resolve_preset
 
 
@@ -21,7 +21,10 @@ def load_capture_config(preset: str, overrides=(), renderer: str | None = None):
 def _capture(args) -> int:
     from .dataset import capture
 
+    from ..core.runfolder import prepare_out
+
     cfg = load_capture_config(args.preset, args.set or (), args.renderer)
+    prepare_out(args.out, "synth.capture", args.force)
     t0 = time.perf_counter()
     run = capture(cfg, args.performer, args.out, parse_frames(args.frames), extra={"preset": str(args.preset)})
     print(f"wrote {run.path} ({time.perf_counter() - t0:.1f} s)")
@@ -36,7 +39,7 @@ def _check(args) -> int:
         for p in probs:
             print(p, file=sys.stderr)
         print(f"{args.dir}: {len(probs)} problem(s)", file=sys.stderr)
-        return 1
+        return 2
     print(f"{args.dir}: ok")
     return 0
 
@@ -46,11 +49,11 @@ def register(groups) -> None:
     p = sy.add_parser("capture", help="render what the dome's cameras record (polarized subframes + ground truth)")
     p.add_argument("preset", help="capture preset in synth/ (capture_tiny, capture_default, capture_paper) or a .toml")
     p.add_argument("--performer", required=True, help="performer run folder (diffcap synth performer)")
-    p.add_argument("--out", required=True, help="output folder (rerun the same command to resume)")
+    add_out(p, "capture folder to write")
     add_frames(p, "the preset\'s frames")
     p.add_argument("--renderer", choices=("fast", "reference"), default=None, help="override the preset's renderer")
     add_set(p)
     p.set_defaults(func=_capture)
-    p = sy.add_parser("check", help="verify a capture folder: missing, corrupt or mismatched files")
+    p = sy.add_parser("check", help="verify a capture folder: missing, corrupt or mismatched files (exit 2 if any)")
     p.add_argument("dir", help="capture folder")
     p.set_defaults(func=_check)

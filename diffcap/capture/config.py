@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from .camera_model import SensorConfig
 
@@ -32,7 +33,7 @@ class CaptureConfig:
     """one line: what this preset is for"""
     dome: str = "fastage"
     """dome preset (scenes/)"""
-    renderer: str = "fast"
+    renderer: Literal["fast", "reference"] = "fast"
     """'fast' (analytic, one pass per view and time) or 'reference' (polarizer sheets, stokes+volpath)"""
     spp: int = 4
     """pixel samples of the fast renderer (box filter)"""

@@ -20,7 +20,7 @@ from ..core.config import dump_toml, to_dict
 from ..core.errors import ConfigError, InputError
 from ..core.frames import frame_dir
 from ..core.preview import colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
-from ..core.runfolder import RunFolder, config_matches, progress, sha256_file
+from ..core.runfolder import RunFolder, config_matches, progress, sha256_file, will_replace
 from ..stage.cameras import read_calibration, write_calibration
 from ..stage.schedule import subframes as schedule_subframes
 from . import camera_model
@@ -311,8 +311,8 @@ def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None) 
     job.check_frames(frames)
     if root.exists():
         clean_temporaries(root)
-    all_frames = sorted(set(frames) | set(_previous_frames(root)))
-    run = RunFolder(root, "synth.capture", cfg_dict, seed=cfg.seed,
+    all_frames = sorted(set(frames) | set([] if will_replace(root) else _previous_frames(root)))
+    run = RunFolder(root, "synth.capture", cfg_dict, seed=cfg.seed, resumable=True,
                     inputs={"performer": job.performer_dir / "performer.json"},
                     extra={"format": FORMAT, "frames": all_frames, **(extra or {})})
     job.write_static()

@@ -1,6 +1,7 @@
 """Atomic file writes: write to a temporary name in the same folder, then ``os.replace``.
 
-A killed process never leaves a half-written file under the final name.
+A killed process never leaves a half-written file under the final name. The file gets the mode
+a plain ``open`` would give it (0666 less the process umask), not ``mkstemp``'s 0600.
 """
 from __future__ import annotations
 
@@ -9,6 +10,20 @@ import os
 import tempfile
 from pathlib import Path
 from typing import Iterator
+
+
+def current_umask() -> int:
+    """The process umask (read without changing it where /proc allows)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 @contextlib.contextmanager
@@ -25,6 +40,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     tmp = Path(tmp)
     try:
         yield tmp
+        os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

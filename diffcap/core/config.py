@@ -3,7 +3,9 @@
 A preset is a TOML file in one of the top-level preset folders (``scenes/``, ``synth/``,
 ``train/``, ``eval/``); it is named either by path or by stem (``fastage`` ->
 ``scenes/fastage.toml``). Config dataclasses are filled with :func:`from_dict`, which rejects
-unknown keys and wrong types with a :class:`ConfigError` naming the key.
+unknown keys, wrong types and values outside a ``Literal[...]``'s choices with a
+:class:`ConfigError` naming the key; range checks live in each config's ``__post_init__`` (a
+``ValueError`` there becomes a ConfigError too).
 """
 from __future__ import annotations
 
@@ -75,6 +77,8 @@ def parse_override(text: str) -> dict[str, Any]:
     if "=" not in text:
         raise ConfigError(f"override {text!r}: expected key.path=value")
     key, raw = text.split("=", 1)
+    if not all(p.strip() for p in key.split(".")):
+        raise ConfigError(f"override {text!r}: expected key.path=value (an empty key)")
     try:
         val = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
@@ -91,6 +95,11 @@ def parse_override(text: str) -> dict[str, Any]:
 def _check_type(value: Any, tp: Any, where: str) -> Any:
     origin = typing.get_origin(tp)
     if tp is Any:
+        return value
+    if origin is typing.Literal:
+        choices = typing.get_args(tp)
+        if not any(value == c and type(value) is type(c) for c in choices):
+            raise ConfigError(f"{where}: {value!r} is not one of {', '.join(repr(c) for c in choices)}")
         return value
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(tp)
@@ -146,6 +155,8 @@ def _check_type(value: Any, tp: Any, where: str) -> Any:
 
 def from_dict(cls: type, data: Mapping[str, Any], where: str = "config"):
     """Build the (frozen) dataclass ``cls`` from ``data``; unknown keys or wrong types raise."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where}: expected a table, got {data!r}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.cliargs import add_set
+from ..core.cliargs import add_frames, add_out, add_set, parse_frame_count, parse_frames
 
 
 def _cmd_build(args) -> int:
     from ..core import mitsuba_env
     from ..core.config import from_dict, to_dict
     from ..core.errors import InputError
-    from ..core.runfolder import RunFolder
+    from ..core.runfolder import RunFolder, prepare_out
     from .from_truth import BuildConfig, build_from_truth, open_performer
 
     if args.recovered:
@@ -21,9 +21,11 @@ def _cmd_build(args) -> int:
     if args.capture:
         raise InputError("--capture with --performer: the ground-truth switch renders its own crops; "
                          "use --recovered GEOMETRY STABILIZED --capture CAPTURE for a capture's images")
-    cfg = from_dict(BuildConfig, {"max_frames": args.frames or 0, "spp": args.spp}, "dataset.build")
+    n = parse_frame_count(args.frames, "dataset build --performer") or 0
+    cfg = from_dict(BuildConfig, {"max_frames": n, "spp": args.spp}, "dataset.build")
+    prepare_out(args.out, "dataset.build", args.force)
     mitsuba_env.init("rgb")
-    run = open_performer(args.performer, frames=args.frames or 0, seed=args.seed)
+    run = open_performer(args.performer, frames=n, seed=args.seed)
     rf = RunFolder(args.out, "dataset.build", to_dict(cfg), seed=args.seed,
                    extra={"performer": str(args.performer)})
     index = build_from_truth(run, args.out, cfg, seed=args.seed)
@@ -37,7 +39,7 @@ def _build_recovered(args) -> int:
     """The recovered path: geometry + stabilized textures + the capture's machine-vision crops."""
     from ..core.config import deep_merge, from_dict, parse_override, to_dict
     from ..core.errors import InputError
-    from ..core.runfolder import RunFolder
+    from ..core.runfolder import RunFolder, prepare_out
     from .from_recovered import RecoveredBuildConfig, build_from_recovered
 
     if not args.capture:
@@ -47,9 +49,11 @@ def _build_recovered(args) -> int:
     for o in args.set or ():
         data = deep_merge(data, parse_override(o))
     cfg = from_dict(RecoveredBuildConfig, data, "dataset.build --recovered")
-    rf = RunFolder(args.out, "dataset.build", to_dict(cfg), seed=args.seed,
+    frames = parse_frames(args.frames)
+    prepare_out(args.out, "dataset.build", args.force)
+    recorded = to_dict(cfg) if frames is None else {**to_dict(cfg), "frames": frames}  # what was done
+    rf = RunFolder(args.out, "dataset.build", recorded, seed=args.seed,
                    extra={"source": "recovered", "geometry": geometry, "stabilized": stabilized, "capture": args.capture})
-    frames = list(range(args.frames)) if args.frames else None
     index = build_from_recovered(geometry, stabilized, args.capture, args.out, cfg, frames=frames)
     _previews(args.out)
     rf.finish()
@@ -77,9 +81,9 @@ def register(groups) -> None:
     p.add_argument("--performer", default=None, help="ground-truth switch: performer run folder (diffcap synth performer), or 'toy'")
     p.add_argument("--recovered", nargs=2, metavar=("GEOMETRY", "STABILIZED"), default=None,
                    help="recovered path: outputs of 'recover geometry' and 'recover stabilize' (needs --capture)")
-    p.add_argument("--out", required=True, help="training set folder to write")
+    add_out(p, "training set folder to write")
     p.add_argument("--capture", default=None, help="capture dataset whose machine-vision images give the crops (with --recovered)")
-    p.add_argument("--frames", type=int, default=0, help="use only the first N frames (toy: how many to make)")
+    add_frames(p, "all (toy performer: --frames :N makes N frames; --performer takes the first N)")
     p.add_argument("--spp", type=int, default=32, help="samples per pixel of the crop renders")
     p.add_argument("--seed", type=int, default=0, help="seed of the renders (and the toy performer)")
     add_set(p)

@@ -45,6 +45,18 @@ class BuildConfig:
     max_frames: int = 0
     """Use only the first N frames (0 = all)."""
 
+    def __post_init__(self):
+        if self.spp < 1:
+            raise ValueError(f"spp must be >= 1, got {self.spp}")
+        if self.max_frames < 0:
+            raise ValueError(f"max_frames must be >= 0 (0 = all), got {self.max_frames}")
+        if self.segment_length < 1:
+            raise ValueError(f"segment_length must be >= 1, got {self.segment_length}")
+        if not 0.0 <= self.test_fraction < 1.0:
+            raise ValueError(f"test_fraction must lie in [0, 1), got {self.test_fraction}")
+        if self.distance <= 0 or self.crop_extent <= 0:
+            raise ValueError("distance and crop_extent must be > 0 (metres)")
+
 
 def _view_centre(az: float, el: float, dist: float) -> np.ndarray:
     a, e = np.radians(az), np.radians(el)

@@ -109,6 +109,22 @@ def format_timecode(t: float, fps: float) -> str:
     return f"{h:02d}:{mi:02d}:{s:02d}:{ff:02d}.{int(round(frac * 1000)) % 1000:03d}"
 
 
+def decode_text(data: bytes, path: str | os.PathLike = "CSV") -> str:
+    """CSV bytes -> text: UTF-8 (a leading byte-order mark is dropped, as Excel writes one) or
+    UTF-16 with its byte-order mark; anything else raises InputError naming the first bad byte."""
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        try:
+            return data.decode("utf-16")
+        except UnicodeDecodeError:
+            raise InputError(f"{path}: starts with a UTF-16 byte-order mark but is not UTF-16 text") from None
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        raise InputError(f"{path}: line {line}: byte 0x{data[exc.start]:02x} is not UTF-8 text "
+                         "(save the CSV as UTF-8)") from None
+
+
 def read_csv(path: str | os.PathLike, names, left_suffix: str = "_L", swap_single: bool = False, fps: float = 60.0,
              out_fps: float = 24.0, lead_in_s: float = 0.5) -> Performance:
     """Read a Live Link Face CSV into a Performance over the model's expression ``names``.
@@ -125,10 +141,13 @@ def read_csv(path: str | os.PathLike, names, left_suffix: str = "_L", swap_singl
             head angle beyond pi, or timecodes that do not increase. The message names row/column.
     """
     try:
-        text = open(path, newline="").read()
+        data = open(path, "rb").read()
     except OSError as exc:
         raise InputError(f"{path}: cannot read CSV ({exc.strerror})") from None
-    rows = list(csv.reader(io.StringIO(text)))
+    try:
+        rows = list(csv.reader(io.StringIO(decode_text(data, path), newline="")))
+    except csv.Error as exc:
+        raise InputError(f"{path}: not a CSV file ({exc})") from None
     rows = [r for r in rows if r and any(c.strip() for c in r)]
     if len(rows) < 2:
         raise InputError(f"{path}: CSV has no data rows")

@@ -1,26 +1,35 @@
-"""``diffcap synth performer PRESET --out DIR [--frames N] [--seed S] [--csv FILE] [--model PATH]``."""
+"""``diffcap synth performer PRESET --out DIR [--frames :N] [--seed S] [--csv FILE] [--model PATH]``."""
 from __future__ import annotations
 
 
 def _cmd_performer(args) -> int:
+    from ..core.cliargs import parse_frame_count
     from ..core.config import from_dict, preset_path, resolve_preset
+    from ..core.runfolder import prepare_out
     from .config import PerformerConfig
     from .synth import synth_performer
 
     data = resolve_preset(args.preset, "synth", args.set)
     data.pop("description", None)
+    n = parse_frame_count(args.frames, "synth performer")
+    if n is not None:
+        data["frames"] = n  # the config records what was done
     cfg = from_dict(PerformerConfig, data, where=str(preset_path(args.preset, "synth").name))
-    out = synth_performer(cfg, args.out, args.seed, n_frames=args.frames, csv=args.csv, model_path=args.model,
+    prepare_out(args.out, "synth.performer", args.force)
+    out = synth_performer(cfg, args.out, args.seed, csv=args.csv, model_path=args.model,
                           preset_name=str(args.preset))
     print(out)
     return 0
 
 
 def register(groups) -> None:
+    from ..core.cliargs import add_out
+
     p = groups["synth"].add_parser("performer", help="a synthetic performer: face model, performance, ground-truth textures")
     p.add_argument("preset", help="synth/ preset name or .toml path (e.g. performer_tiny)")
-    p.add_argument("--out", required=True, help="run folder to write")
-    p.add_argument("--frames", type=int, default=None, help="number of frames (scales the script to fit)")
+    add_out(p)
+    p.add_argument("--frames", default=None, metavar=":N",
+                   help="make the first N frames (the script is fitted to them, see the preset's fit)")
     p.add_argument("--seed", type=int, default=0, help="seed for identity, script and textures")
     p.add_argument("--csv", default=None, help="Live Link Face ARKit CSV to perform instead of the script")
     p.add_argument("--model", default=None, help="ICT FaceXModel folder, 'builtin', or your own head: an .obj/.ply/.glb/.gltf file in metres, "

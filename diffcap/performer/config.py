@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from .script import ScriptConfig
 from .textures import TextureConfig
@@ -21,12 +22,12 @@ class PerformerConfig:
     """Standard deviation of seeded identity coefficients (ICT modes are ~N(0, 1))."""
     frames: int | None = None
     """Number of frames; None: the script's own length. --frames overrides it."""
-    fit: str = "compress"
+    fit: Literal["compress", "truncate"] = "compress"
     """How a frame count shorter than the script is met: ``"compress"`` scales every segment to
     fit (all segments appear, faster motion) or ``"truncate"`` keeps real-time speed and stops."""
     geomap_size: int = 256
     """Resolution of the per-frame geometry maps (the paper's 256)."""
-    geomap_region: str = "face"
+    geomap_region: Literal["face", "atlas"] = "face"
     """UV region of the geometry maps: ``"face"`` (ICT face tile, the whole atlas for the built-in
     head) or ``"atlas"`` (the whole [0, 1] atlas)."""
     preview_size: int = 192
@@ -51,3 +52,7 @@ class PerformerConfig:
             raise ValueError(f"fit must be 'compress' or 'truncate', got {self.fit!r}")
         if self.frames is not None and self.frames < 1:
             raise ValueError("frames must be >= 1")
+        if not 16 <= self.geomap_size <= 4096 or self.preview_size < 16 or self.preview_frames < 1:
+            raise ValueError("geomap_size must lie in 16..4096, preview_size >= 16, preview_frames >= 1")
+        if self.csv_fps <= 0 or self.identity_scale < 0:
+            raise ValueError("csv_fps must be > 0 and identity_scale >= 0")

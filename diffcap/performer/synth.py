@@ -76,6 +76,7 @@ def synth_performer(cfg: PerformerConfig, out: str | os.PathLike, seed: int, *, 
     from ..core.config import to_dict
     resolved = to_dict(cfg)
     resolved["model"] = mpath
+    resolved["frames"] = N  # what was done (the script's length, the CSV's or --frames)
     run = RunFolder(out, "synth.performer", resolved, seed=seed, inputs=inputs,
                     extra={"preset": preset_name, "model_key": model_key(mpath)})
     root = run.path

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from ..core.cliargs import add_frames, add_set, parse_frames
+from ..core.cliargs import add_frames, add_out, add_set, parse_frames
 from ..core.config import from_dict, resolve_preset
 
 DEFAULT_PRESET = "photometric_head"
@@ -35,7 +35,10 @@ def geometry_arg(capture, geometry: str):
 def _photometric(args) -> int:
     from .photometric.pipeline import run_photometric
 
+    from ..core.runfolder import prepare_out
+
     cfg, _ = load_eval_preset(args.preset, args.set)
+    prepare_out(args.out, "recover.photometric", args.force)
     t0 = time.perf_counter()
     geometry = geometry_arg(args.capture, args.geometry)
     run = run_photometric(args.capture, args.out, cfg, parse_frames(args.frames), geometry, preset=str(args.preset),
@@ -56,8 +59,7 @@ def register(groups) -> None:
                                   "else: not performer.json, the truth layers or gt/ (docs/CAPTURE_LAYOUT.md, "
                                   "docs/RECOVERY_LAYOUT.md).")
     p.add_argument("capture", help="capture folder (diffcap synth capture, or your own in the same layout)")
-    p.add_argument("--out", required=True, help="output folder; rerun into it with the same config to resume "
-                                                 "(complete frames are skipped)")
+    add_out(p, "output folder (complete frames are skipped on a rerun)")
     p.add_argument("--preset", default=DEFAULT_PRESET, help=f"eval/ preset or .toml (default {DEFAULT_PRESET})")
     add_frames(p)
     p.add_argument("--geometry", required=True, metavar="DIR|truth",

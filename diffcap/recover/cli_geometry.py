@@ -8,7 +8,8 @@ import dataclasses
 import time
 from pathlib import Path
 
-from ..core.cliargs import add_frames, add_set, parse_frames
+from ..core.cliargs import add_frames, add_out, add_set, parse_frames
+from ..core.runfolder import prepare_out
 from ..core.config import from_dict, resolve_preset
 
 GEOMETRY_PRESET = "geometry_default"
@@ -28,6 +29,7 @@ def _geometry(args) -> int:
     cfg = load_run_preset(GeometryRunConfig, args.preset, args.set)
     if args.template:
         cfg = dataclasses.replace(cfg, model=str(args.template))
+    prepare_out(args.out, "recover.geometry", args.force)
     t0 = time.perf_counter()
     run, results, m = run_geometry(args.capture, args.out, cfg, parse_frames(args.frames), preset=str(args.preset))
     for f, rms in zip(m["frames"], m["fit_rms_mm"]):
@@ -41,6 +43,7 @@ def _stabilize(args) -> int:
     from .stabilize.run import StabilizeRunConfig, run_stabilize
 
     cfg = load_run_preset(StabilizeRunConfig, args.preset, args.set)
+    prepare_out(args.out, "recover.stabilize", args.force)
     t0 = time.perf_counter()
     run, m = run_stabilize(args.recovered, args.out, cfg, parse_frames(args.frames), args.checkpoint,
                            preset=str(args.preset))
@@ -57,7 +60,7 @@ def register(groups) -> None:
                                   "list (optional) and the 'rgb' layer of frames/fNNNN/mv/<camera>.exr, and the "
                                   "face template (--template). Nothing else (docs/RECOVERY_LAYOUT.md).")
     p.add_argument("capture", help="capture folder (docs/CAPTURE_LAYOUT.md)")
-    p.add_argument("--out", required=True, help="output folder")
+    add_out(p, "output folder")
     p.add_argument("--preset", default=GEOMETRY_PRESET, help=f"eval/ preset or .toml (default {GEOMETRY_PRESET})")
     p.add_argument("--template", default=None, help="face template to fit: ICT-FaceKit folder, 'builtin' or a head mesh "
                                                     "(default: the preset's model, else the default ICT folder)")
@@ -69,7 +72,7 @@ def register(groups) -> None:
                       description="Reads frames/fNNNN/maps.exr (albedo, specular, normal_tangent, weight) of a "
                                   "'recover photometric' run (and --checkpoint). Nothing else.")
     s.add_argument("recovered", help="output folder of 'diffcap recover photometric'")
-    s.add_argument("--out", required=True, help="output folder")
+    add_out(s, "output folder")
     s.add_argument("--preset", default=STABILIZE_PRESET, help=f"eval/ preset or .toml (default {STABILIZE_PRESET})")
     s.add_argument("--checkpoint", default=None, help="load Phi from this phi.pt instead of training")
     add_frames(s)

@@ -6,8 +6,9 @@ import time
 
 import numpy as np
 
+from ..core.cliargs import add_out
 from ..core.config import to_dict
-from ..core.runfolder import RunFolder
+from ..core.runfolder import RunFolder, prepare_out
 from .cameras import write_calibration
 from .dome import load_dome
 from .schedule import subframes
@@ -66,6 +67,7 @@ def _show(args) -> int:
 
     t0 = time.perf_counter()
     dome = load_dome(args.preset)
+    prepare_out(args.out, "stage.show", args.force)
     run = RunFolder(args.out, "stage.show", to_dict(dome.config), extra={"preset": str(args.preset)})
     dome_figure(dome, run / "dome.png")
     timing_figure(dome, run / "timing.png")
@@ -85,9 +87,9 @@ def register(groups) -> None:
     st = groups["stage"]
     p = st.add_parser("describe", help="counts and key numbers of a dome preset")
     p.add_argument("preset", nargs="?", default="fastage", help="name in scenes/ or a .toml path")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the numbers as JSON")
     p.set_defaults(func=_describe)
     p = st.add_parser("show", help="pictures of the dome, its polarizers, cameras and timing")
-    p.add_argument("preset", nargs="?", default="fastage")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("preset", nargs="?", default="fastage", help="name in scenes/ or a .toml path")
+    add_out(p)
     p.set_defaults(func=_show)

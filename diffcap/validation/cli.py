@@ -16,32 +16,24 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from ..core.cliargs import add_frames, add_set, parse_frames
+from ..core.cliargs import add_frames, add_out, add_set, parse_frames
 from ..core.config import from_dict
 from ..core.errors import InputError
 from ..recover.cli import DEFAULT_PRESET, geometry_arg, load_eval_preset
 
 
-def _photometric(args, out: Path, frames) -> None:
+def _photometric(args, out: Path, frames, cfg, vcfg) -> None:
     from ..capture.truth import CaptureTruth
-    from ..core.config import to_dict
-    from ..core.runfolder import RunFolder
     from ..recover.photometric.pipeline import run_photometric
-    from .validate import ValidateConfig, validate
+    from .validate import validate
 
-    cfg, vdata = load_eval_preset(args.preset, args.set)
-    vcfg = from_dict(ValidateConfig, vdata, where=f"eval/{Path(str(args.preset)).stem}.validate")
     rec = args.recovered
     if rec is None:
         rec = out / "recovered"
         run_photometric(CaptureTruth(args.capture), rec, cfg, frames, geometry_arg(args.capture, args.geometry),
                         preset=str(args.preset), template=args.template)
-    run = RunFolder(out, "validate", {"photometric": to_dict(cfg), "validate": to_dict(vcfg)},
-                    extra={"capture": str(Path(args.capture).resolve()), "recovered": str(Path(rec).resolve()),
-                           "preset": str(args.preset)})
     t0 = time.perf_counter()
     m = validate(args.capture, rec, out, cfg, vcfg, frames, run_sweeps=not args.no_sweeps)
-    run.finish()
     print(f"geometry: {m['geometry']}")
     for f, fm in m["frames"].items():
         for c, e in fm["cameras"].items():
@@ -87,14 +79,32 @@ def _validate(args) -> int:
                          "--geometry-run DIR and/or --stabilized DIR")
     if args.recovered is not None and args.geometry is not None:
         raise InputError("--recovered measures an existing run; --geometry runs a new one: give one of them")
+    from ..core.config import to_dict
+    from ..core.runfolder import RunFolder, prepare_out
+    from .validate import ValidateConfig
+
     out = Path(args.out)
     frames = parse_frames(args.frames)
+    cfg, vdata = load_eval_preset(args.preset, args.set)
+    vcfg = from_dict(ValidateConfig, vdata, where=f"eval/{Path(str(args.preset)).stem}.validate")
+    prepare_out(out, "validate", args.force)
+    measured = {k: str(Path(v).resolve()) if k != "geometry" or v != "truth" else v
+                for k, v in (("recovered", args.recovered), ("geometry", args.geometry), ("template", args.template),
+                             ("geometry_run", args.geometry_run), ("stabilized", args.stabilized)) if v is not None}
+    photometric = args.recovered is not None or args.geometry is not None
+    config = {"measured": measured, **({"photometric": to_dict(cfg), "validate": to_dict(vcfg)} if photometric else {})}
+    if frames is not None:
+        config["frames"] = frames
+    # OUT is one validation run folder; recovered/, geometry/ and stabilize/ inside it are run folders too
+    run = RunFolder(out, "validate", config, extra={"capture": str(Path(args.capture).resolve()),
+                                                    "preset": str(args.preset)})
     if args.geometry_run is not None:
         _geometry(args, out)
     if args.stabilized is not None:
         _stabilized(args, out)
-    if args.recovered is not None or args.geometry is not None:
-        _photometric(args, out, frames)
+    if photometric:
+        _photometric(args, out, frames, cfg, vcfg)
+    run.finish()
     return 0
 
 
@@ -108,7 +118,7 @@ def register(groups) -> None:
     v.add_argument("--template", default=None, help="face template for --geometry DIR (as in 'recover photometric')")
     v.add_argument("--geometry-run", default=None, help="output of 'recover geometry' to measure against the truth")
     v.add_argument("--stabilized", default=None, help="output of 'recover stabilize' to measure (with its input)")
-    v.add_argument("--out", required=True, help="output folder")
+    add_out(v, "output folder")
     v.add_argument("--preset", default=DEFAULT_PRESET, help=f"eval/ preset or .toml (default {DEFAULT_PRESET})")
     add_frames(v)
     v.add_argument("--no-sweeps", action="store_true", help="skip the synthetic sweeps")

@@ -350,13 +350,13 @@ def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=
         raise ConfigError(f"{out}: holds a recovery with a different config.toml; use a new --out for this one")
     tmpl = None if callable(geometry) else load_template(template or fitted_template(geometry))
     cams = [c.name for c in cap.hs]
-    todo = [f for f in frames if not frame_done(out, f, cams, cfg.image_maps)]  # resume: finished frames stay
     label = geometry_label(geometry)
     extra = {"capture": str(cap.root.resolve()), "frames": frames, "preset": preset, "geometry": label}
     if callable(geometry):
         extra["GROUND_TRUTH_USED"] = label  # sorts first in manifest.json
     run = RunFolder(out, "recover.photometric", to_dict(cfg), inputs={"calibration": cap.root / "calibration.yml"},
-                    extra=extra)
+                    extra=extra, resumable=True)
+    todo = [f for f in frames if not frame_done(out, f, cams, cfg.image_maps)]  # resume: finished frames stay
     ctx = Context.build(cap.dome, cfg.recovery)
     layout = None
     with progress(total=len(todo), desc=f"recover {cap.root.name}", unit="frame") as bar:

@@ -48,6 +48,14 @@ class MergeConfig:
 
     def __post_init__(self):
         _check_backend(self.backend)
+        if not 16 <= self.size <= 16384:  # below 16 texels a face's charts are a few texels: no usable map
+            raise ValueError(f"size must lie in 16..16384 texels, got {self.size}")
+        if self.view_power < 0 or not 0.0 <= self.min_cos < 1.0:
+            raise ValueError("view_power must be >= 0 and min_cos in [0, 1)")
+        if self.tile_texels < 1 or self.threads < 1 or self.dilate_px < 0 or self.zbuffer_scale <= 0:
+            raise ValueError("tile_texels and threads must be >= 1, dilate_px >= 0, zbuffer_scale > 0")
+        if self.edge_px < 0 or self.edge_dz < 0 or self.depth_tol_px < 0:
+            raise ValueError("edge_px, edge_dz and depth_tol_px must be >= 0")
 
 
 @dataclass(frozen=True)

@@ -352,13 +352,10 @@ ARCH_KEYS = ("base_channels", "levels", "flow_stride", "wrinkle_stride", "max_fl
 
 def load_checkpoint(path: str | Path, cfg: StabilizeConfig | None = None) -> StabilizerNet:
     """Load a checkpoint; a ``cfg`` whose architecture differs from the stored one raises InputError."""
+    from ...core.checkpoint import load_checkpoint as load_safe
+
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: stabilizer checkpoint not found")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise InputError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc})") from None
+    ck = load_safe(path, "cpu", "stabilizer checkpoint")
     if not isinstance(ck, dict) or ck.get("format") != "diffcap.stabilizer/1":
         raise InputError(f"{path}: not a diffcap stabilizer checkpoint")
     stored = StabilizeConfig(**ck["config"])
