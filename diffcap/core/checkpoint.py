@@ -46,4 +46,4 @@ def load_checkpoint(path: str | os.PathLike, map_location: str = "cpu", what: st
                          f"({_refusal(exc)}); not a diffcap {what}") from None
     except Exception as exc:  # torch raises RuntimeError, EOFError, zipfile/pickle errors on corrupt files
         msg = str(exc).splitlines()[0] if str(exc) else ""
-        raise InputError(f"{path}: not a readable {what} ({type(exc).__name__}: {msg})") from None
+        raise InputError(f"{path}: unreadable {what} ({type(exc).__name__}: {msg})") from None
