@@ -42,6 +42,8 @@ def load_checkpoint(path: str | os.PathLike, map_location: str = "cpu", what: st
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
+        if "global" not in str(exc).lower():  # not a pickle at all, or a damaged one
+            raise InputError(f"{path}: unreadable {what} ({_refusal(exc)})") from None
         raise InputError(f"{path}: refused to load: it holds Python objects other than tensors and plain data "
                          f"({_refusal(exc)}); not a diffcap {what}") from None
     except Exception as exc:  # torch raises RuntimeError, EOFError, zipfile/pickle errors on corrupt files
