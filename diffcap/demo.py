@@ -166,7 +166,7 @@ def register(groups) -> None:
     p.add_argument("--out", default="runs/demo", help="output folder (one run folder per step)")
     p.add_argument("--model", default=None, help="face model folder, or 'builtin' (default: ICT if found, else builtin)")
     p.add_argument("--only", nargs="*", default=None, metavar="STEP",
-                   help="run only these steps (stage performer capture validate geometry stabilize dataset train infer)")
+                   help="run only these steps: " + " ".join(n for n, _, _ in _steps(Path("runs/demo"), "builtin")))
     p.add_argument("--force", action="store_true",
                    help="start again: remove OUT's contents, then run every step with --force")
     p.set_defaults(func=run)

@@ -147,7 +147,7 @@ def test_units_are_detected_or_refused(tmp_path):
 @pytest.mark.parametrize("kind", ["obj", "ply", "glb"])
 def test_synth_performer_with_a_head_file(files, tmp_path, kind):
     out = tmp_path / f"perf_{kind}"
-    rc = cli.main(["synth", "performer", "performer_tiny", "--out", str(out), "--frames", "3", "--model",
+    rc = cli.main(["synth", "performer", "performer_tiny", "--out", str(out), "--frames", ":3", "--model",
                    str(files[kind]), "--set", "textures.size=64", "--set", "geomap_size=32"])
     assert rc == 0
     info = json.loads((out / "performer.json").read_text())
@@ -166,7 +166,7 @@ def test_synth_performer_with_a_head_file(files, tmp_path, kind):
 
 def test_tiny_capture_of_a_glb_head(files, tmp_path):
     perf, cap = tmp_path / "perf", tmp_path / "cap"
-    assert cli.main(["synth", "performer", "performer_tiny", "--out", str(perf), "--frames", "2", "--model",
+    assert cli.main(["synth", "performer", "performer_tiny", "--out", str(perf), "--frames", ":2", "--model",
                      str(files["glb"]), "--set", "textures.size=64"]) == 0
     assert cli.main(["synth", "capture", "capture_tiny", "--performer", str(perf), "--out", str(cap),
                      "--frames", "0:1"]) == 0
@@ -185,7 +185,7 @@ def test_tiny_capture_of_a_glb_head(files, tmp_path):
 ])
 def test_bad_head_files_are_one_line_errors(files, tmp_path, capsys, key, message):
     path = files[key] if key in files else tmp_path / "nothere.obj"
-    rc = cli.main(["synth", "performer", "performer_tiny", "--out", str(tmp_path / "o"), "--frames", "2",
+    rc = cli.main(["synth", "performer", "performer_tiny", "--out", str(tmp_path / "o"), "--frames", ":2",
                    "--model", str(path)])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and message in err[0], err
@@ -200,7 +200,7 @@ def test_a_glb_head_through_the_honest_chain(files, tmp_path):
     o = {k: tmp_path / k for k in ("perf", "cap", "geo", "pho", "stab", "ds", "train", "inf", "val")}
     mv = '["mv08","mv09","mv10","mv11","mv12","mv13","mv14","mv15"]'
     steps = [
-        ["synth", "performer", "performer_tiny", "--out", o["perf"], "--frames", "5", "--model", files["glb"],
+        ["synth", "performer", "performer_tiny", "--out", o["perf"], "--frames", ":5", "--model", files["glb"],
          "--set", "textures.size=128"],
         ["synth", "capture", "capture_tiny", "--performer", o["perf"], "--out", o["cap"], "--frames", "0:4",
          "--set", f"views.machine_vision={mv}", "--set", "views.machine_vision_scale=0.0625"],

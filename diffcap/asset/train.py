@@ -395,7 +395,7 @@ class Trainer:
 
 def _template(ts: TrainingSet) -> dict:
     m = ts.template_mesh()
-    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in  # tensors: loadable with weights_only
+    return {k: torch.tensor(v) for k, v in  # tensors: loadable with weights_only
             (("positions", m.positions), ("faces", m.faces), ("uv", m.uv), ("face_uv", m.face_uv))}
 
 

@@ -180,21 +180,33 @@ def write_calibration(cameras, path: str | Path) -> Path:
     return path
 
 
+def _cv_message(exc: Exception) -> str:
+    """The one informative line of an OpenCV error (``(-215:Assertion failed) buf in function 'open'``)."""
+    text = " ".join(str(exc).split())
+    return text.split(" error: ", 1)[-1] if " error: " in text else text
+
+
 def read_calibration(path: str | Path) -> list[Camera]:
     """Read cameras written by :func:`write_calibration`; a malformed file raises InputError."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: calibration file not found")
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as exc:  # OpenCV's binding raises SystemError on some bytes
+        raise InputError(f"{path}: not a readable OpenCV FileStorage file ({_cv_message(exc)})") from None
     try:
         if not fs.isOpened():
             raise InputError(f"{path}: not a readable OpenCV FileStorage file")
         names_node = fs.getNode("cameras")
-        if names_node.empty():
-            raise InputError(f"{path}: no 'cameras' entry")
+        if names_node.empty() or not names_node.isString():
+            raise InputError(f"{path}: no 'cameras' entry (a comma-separated list of camera names)")
         cams = []
         for name in names_node.string().split(","):
-            n = fs.getNode(name)
+            try:
+                n = fs.getNode(name)
+            except (cv2.error, SystemError) as exc:
+                raise InputError(f"{path}: camera {name!r}: {_cv_message(exc)}") from None
             if n.empty():
                 raise InputError(f"{path}: camera {name!r} listed but missing")
             try:
@@ -207,8 +219,9 @@ def read_calibration(path: str | Path) -> list[Camera]:
                     fps=n.getNode("fps").real(), bit_depth=int(n.getNode("bit_depth").real()),
                     exposure_s=n.getNode("exposure_s").real(), full_well_e=n.getNode("full_well_e").real(),
                     read_noise_e=n.getNode("read_noise_e").real(), polarizer_deg=None if pol < 0 else pol))
-            except (AttributeError, ValueError, cv2.error) as exc:
-                raise InputError(f"{path}: camera {name!r} is malformed ({exc})") from None
+            except (AttributeError, ValueError, TypeError, SystemError, cv2.error) as exc:
+                msg = _cv_message(exc) if isinstance(exc, cv2.error) else str(exc).splitlines()[0] if str(exc) else ""
+                raise InputError(f"{path}: camera {name!r} is malformed ({msg})") from None
         return cams
     finally:
         fs.release()

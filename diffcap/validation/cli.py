@@ -13,6 +13,7 @@ What is measured depends on the options (any combination):
 """
 from __future__ import annotations
 
+import argparse
 import time
 from pathlib import Path
 
@@ -110,7 +111,8 @@ def _validate(args) -> int:
 
 def register(groups) -> None:
     v = groups["_top"].add_parser("validate", help="recovery errors vs rendered truth: metrics JSON + report with figures",
-                                  description=__doc__.split("\n\n")[1])
+                                  description="\n\n".join(__doc__.split("\n\n")[1:]).strip(),
+                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     v.add_argument("capture", help="capture folder (with its rendered truth: gt/, truth layers, performer.json)")
     v.add_argument("--recovered", default=None, help="output of 'recover photometric' to measure")
     v.add_argument("--geometry", default=None, metavar="DIR|truth",

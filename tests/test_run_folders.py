@@ -1,0 +1,233 @@
+"""Nothing lost, no tracebacks (issue 16): run folders carry their kind and refuse to be clobbered,
+``--force`` replaces only after removing, a rerun with fewer frames leaves nothing stale, bad input
+is one line with exit code 2, outputs respect the umask, and the CLI's interface is consistent.
+Real runs: the built-in head's performer (2-3 frames), real RunFolders, real checkpoints."""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from diffcap import cli
+from diffcap.core.runfolder import RunFolder
+
+PERF = ["synth", "performer", "performer_tiny", "--model", "builtin"]
+
+
+def _digests(root: Path) -> dict[str, str]:
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _run(capsys, *argv) -> tuple[int, str]:
+    capsys.readouterr()
+    rc = cli.main([str(a) for a in argv])
+    return rc, capsys.readouterr().err
+
+
+def _one_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("diffcap: error: ") and "Traceback" not in err, err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def performer(tmp_path_factory):
+    """A 3-frame built-in performer made with umask 022 (the file-mode test reads its modes)."""
+    out = tmp_path_factory.mktemp("perf") / "perf"
+    old = os.umask(0o022)
+    try:
+        assert cli.main([*PERF, "--out", str(out), "--frames", ":3"]) == 0
+    finally:
+        os.umask(old)
+    return out
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_manifest_has_kind_command_and_config_records_frames(performer):
+    man = json.loads((performer / "manifest.json").read_text())
+    assert man["kind"] == "performer" and man["stage"] == "synth.performer" and man["status"] == "complete"
+    assert man["command"] == f"diffcap {' '.join(PERF)} --out {performer} --frames :3"
+    assert "\nframes = 3\n" in (performer / "config.toml").read_text()
+    assert sorted(p.name for p in (performer / "frames").iterdir()) == ["f0000", "f0001", "f0002"]
+
+
+def test_outputs_respect_the_umask(performer, tmp_path):
+    modes = {p.relative_to(performer).as_posix(): p.stat().st_mode & 0o777 for p in performer.rglob("*") if p.is_file()}
+    assert len(modes) > 20 and set(modes.values()) == {0o644}, {k: oct(v) for k, v in modes.items() if v != 0o644}
+    from diffcap.core.atomic import write_text
+
+    old = os.umask(0o027)
+    try:
+        write_text(tmp_path / "a.txt", "x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o640
+
+
+def test_another_kind_is_refused_and_left_as_it_was(performer, tmp_path, capsys):
+    cap = RunFolder(tmp_path / "cap", "synth.capture", {"spp": 2, "frames": 2}, seed=0)
+    (cap / "calibration.yml").write_text("cameras: x\n")
+    cap.finish()
+    ds = RunFolder(tmp_path / "ds", "dataset.build", {"spp": 4}, seed=0)
+    ds.finish()
+    before = {d: _digests(d) for d in (tmp_path / "cap", tmp_path / "ds", performer)}
+    rc, err = _run(capsys, *PERF, "--out", tmp_path / "cap", "--frames", ":2")
+    assert rc == 2 and _one_line(err) == (f"diffcap: error: --out {tmp_path / 'cap'}: holds a capture run, not a "
+                                          "performer run; use a new --out (or --force to replace it)")
+    rc, err = _run(capsys, "stage", "show", "fastage_small", "--out", performer)
+    assert rc == 2 and "holds a performer run, not a stage run" in _one_line(err)
+    rc, err = _run(capsys, "train", "tiny", "--data", tmp_path / "ds", "--out", tmp_path / "ds")
+    assert rc == 2 and "holds a dataset run, not a training run" in _one_line(err)
+    rc, err = _run(capsys, "recover", "geometry", tmp_path / "cap", "--out", tmp_path / "cap")
+    assert rc == 2 and "holds a capture run, not a geometry run" in _one_line(err)
+    assert {d: _digests(d) for d in before} == before
+
+
+def test_another_seed_or_config_is_refused(performer, tmp_path, capsys):
+    perf = _copy(performer, tmp_path / "perf")
+    before = _digests(perf)
+    rc, err = _run(capsys, *PERF, "--out", perf, "--frames", ":3", "--seed", "1")
+    assert rc == 2 and _one_line(err) == (f"diffcap: error: --out {perf}: holds a performer run with another seed "
+                                          "(0 -> 1); rerun with its settings to resume, or use a new --out (or "
+                                          "--force to replace it)")
+    rc, err = _run(capsys, *PERF, "--out", perf, "--frames", ":2")
+    assert rc == 2 and "holds a performer run with another config (frames: 3 -> 2)" in _one_line(err)
+    assert _digests(perf) == before
+
+
+def test_force_removes_the_old_outputs_then_runs(performer, tmp_path, capsys):
+    perf = _copy(performer, tmp_path / "perf")
+    (perf / "frames" / "f0002" / "stray.txt").write_text("left by hand")
+    rc, err = _run(capsys, *PERF, "--out", perf, "--frames", ":2", "--force")
+    assert rc == 0, err
+    man = json.loads((perf / "manifest.json").read_text())
+    assert sorted(p.name for p in (perf / "frames").iterdir()) == ["f0000", "f0001"]
+    assert not any(k.startswith("frames/f0002") for k in man["outputs"]) and "\nframes = 2\n" in (perf / "config.toml").read_text()
+    assert set(man["outputs"]) | {"manifest.json"} == set(_digests(perf))
+
+
+def test_force_never_empties_a_folder_that_is_not_a_run_folder(tmp_path, capsys):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("precious")
+    rc, err = _run(capsys, *PERF, "--out", mine, "--frames", ":2", "--force")
+    assert rc == 2 and "a non-empty folder that is not a diffcap run folder" in _one_line(err)
+    assert (mine / "thesis.tex").read_text() == "precious"
+
+
+def test_a_rerun_with_fewer_frames_leaves_nothing_stale(tmp_path):
+    """A non-resumable stage (geometry, stabilize, validate, ...) rerun into its folder with the same
+    config but fewer frames: the old frames and their manifest entries are gone."""
+    def run(frames):
+        rf = RunFolder(tmp_path / "geo", "recover.geometry", {"views": ["mv08", "mv09"]}, seed=0,
+                       extra={"frames": frames})
+        for f in frames:
+            (rf / f"f{f:04d}.npz").write_bytes(b"%d" % f)
+        return rf.finish()
+
+    assert sorted(run([0, 1, 2, 3])) == ["config.toml", "f0000.npz", "f0001.npz", "f0002.npz", "f0003.npz"]
+    assert sorted(run([0, 1])) == ["config.toml", "f0000.npz", "f0001.npz"]
+    assert sorted(p.name for p in (tmp_path / "geo").iterdir()) == ["config.toml", "f0000.npz", "f0001.npz",
+                                                                     "manifest.json"]
+    # a resumable stage (capture, recover photometric, train) keeps what is done
+    rf = RunFolder(tmp_path / "cap", "synth.capture", {"spp": 2}, seed=0, resumable=True)
+    (rf / "f0000.txt").write_text("done")
+    rf.finish()
+    RunFolder(tmp_path / "cap", "synth.capture", {"spp": 2}, seed=0, resumable=True).finish()
+    assert (tmp_path / "cap" / "f0000.txt").read_text() == "done"
+
+
+@pytest.mark.parametrize("frames, message", [
+    ("0", "--frames '0': expected a range A:B (B exclusive); the first 0 frames are --frames :0, frame 0 alone is --frames 0:1"),
+    ("7", "--frames '7': expected a range A:B (B exclusive); the first 7 frames are --frames :7, frame 7 alone is --frames 7:8"),
+    ("-3", "--frames '-3': expected a range A:B (B exclusive)"),
+    (":0", "--frames ':0': empty range (B must be greater than A)"),
+    ("2:5", "--frames '2:5': synth performer takes frames from 0; give --frames :5"),
+    ("a:b", "--frames 'a:b': expected a range A:B of frame indices (B exclusive), e.g. 0:6"),
+])
+def test_bad_frames_are_one_line(tmp_path, capsys, frames, message):
+    rc, err = _run(capsys, *PERF, "--out", tmp_path / "p", f"--frames={frames}")
+    assert rc == 2 and _one_line(err) == f"diffcap: error: {message}"
+    assert not (tmp_path / "p").exists()
+
+
+def test_bad_out_paths_are_one_line(tmp_path, capsys):
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    rc, err = _run(capsys, *PERF, "--out", f, "--frames", ":2")
+    assert rc == 2 and _one_line(err) == f"diffcap: error: --out {f}: exists and is not a folder"
+    rc, err = _run(capsys, *PERF, "--out", f / "sub", "--frames", ":2")
+    assert rc == 2 and _one_line(err) == f"diffcap: error: --out {f / 'sub'}: cannot create the folder ({f} is not a folder)"
+    assert f.read_text() == "x"
+
+
+def test_bad_csv_bytes_and_bom(tmp_path, capsys, performer):
+    from diffcap.performer.arkit_csv import write_csv
+    from diffcap.performer.performance import Performance
+
+    good = tmp_path / "take.csv"
+    write_csv(good, Performance.load(performer / "performance.json"))
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + good.read_bytes())
+    rc, err = _run(capsys, *PERF, "--out", tmp_path / "a", "--csv", bom)
+    assert rc == 0, err
+    bad = tmp_path / "bad.csv"
+    bad.write_bytes(b"Timecode," + bytes([0xff]) + good.read_bytes()[9:])
+    rc, err = _run(capsys, *PERF, "--out", tmp_path / "b", "--csv", bad)
+    assert rc == 2 and _one_line(err) == f"diffcap: error: {bad}: line 1: byte 0xff is not UTF-8 text (save the CSV as UTF-8)"
+    assert not (tmp_path / "b").exists()
+
+
+def test_meaningless_config_values_are_one_line(tmp_path, capsys):
+    for size in ("0", "7"):
+        rc, err = _run(capsys, "validate", tmp_path / "cap", "--recovered", tmp_path / "rec", "--out", tmp_path / "v",
+                       "--set", f"merge.size={size}")
+        assert rc == 2 and _one_line(err) == (f"diffcap: error: eval/photometric_head.merge: size must lie in "
+                                              f"16..16384 texels, got {size}")
+    rc, err = _run(capsys, *PERF, "--out", tmp_path / "p", "--set", "fit=squash")
+    assert rc == 2 and _one_line(err) == ("diffcap: error: performer_tiny.toml.fit: 'squash' is not one of "
+                                          "'compress', 'truncate'")
+    assert not (tmp_path / "v").exists() and not (tmp_path / "p").exists()
+
+
+def test_a_foreign_pickle_is_refused_by_infer(tmp_path, capsys):
+    import torch
+
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    evil = tmp_path / "best.pt"
+    torch.save({"model_args": Payload()}, evil)
+    rc, err = _run(capsys, "infer", evil, tmp_path, "--out", tmp_path / "inf")
+    assert rc == 2 and _one_line(err).startswith(f"diffcap: error: {evil}: refused to load: it holds Python objects "
+                                                 "other than tensors and plain data (")
+    assert not marker.exists()
+
+
+def test_version_help_and_demo_only(tmp_path, capsys):
+    from diffcap import __version__
+
+    rc = cli.main(["--version"])
+    assert rc == 0 and capsys.readouterr().out == f"diffcap {__version__}\n"
+    parser = cli.build_parser()
+    assert parser.description.endswith("previews).") and "--frames is always a range A:B" in parser.epilog
+    subs = [a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction"][0]
+    for name, p in subs.choices.items():
+        assert p.description and p.description.endswith("."), name
+    rc, err = _run(capsys, "demo", "--only", "nosuchstep", "--out", tmp_path / "demo")
+    assert rc == 2 and _one_line(err).startswith("diffcap: error: demo --only nosuchstep: the steps are stage, performer,")
+    assert not (tmp_path / "demo").exists()
+    rc, err = _run(capsys, "synth", "check", tmp_path / "nothing")
+    assert rc == 2
