@@ -110,6 +110,7 @@ def main(argv=None) -> int:
         return 130
     finally:
         runfolder.COMMAND = outer
+        runfolder.forget_forced()  # a --force that never reached its RunFolder must not outlive the command
     return int(rc or 0)
 
 

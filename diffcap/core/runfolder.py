@@ -160,6 +160,11 @@ def _check_out(root: Path, kind: str, force: bool) -> None:
 _FORCED: set[Path] = set()  # folders a command was told to replace (--force); emptied when the run opens them
 
 
+def forget_forced() -> None:
+    """Drop pending ``--force`` requests (the CLI calls it when a command ends)."""
+    _FORCED.clear()
+
+
 def prepare_out(out: str | os.PathLike, stage: str, force: bool = False) -> Path:
     """Check, before a command reads its inputs, that ``out`` can take a ``stage`` run.
 
