@@ -147,7 +147,7 @@ def test_a_rerun_with_fewer_frames_leaves_nothing_stale(tmp_path):
 
 
 @pytest.mark.parametrize("frames, message", [
-    ("0", "--frames '0': expected a range A:B (B exclusive); the first 0 frames are --frames :0, frame 0 alone is --frames 0:1"),
+    ("0", "--frames '0': expected a range A:B (B exclusive); frame 0 alone is --frames 0:1 (a count of frames is >= 1)"),
     ("7", "--frames '7': expected a range A:B (B exclusive); the first 7 frames are --frames :7, frame 7 alone is --frames 7:8"),
     ("-3", "--frames '-3': expected a range A:B (B exclusive)"),
     (":0", "--frames ':0': empty range (B must be greater than A)"),

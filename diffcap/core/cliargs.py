@@ -21,8 +21,8 @@ def parse_frames(text: str | None) -> list[int] | None:
             n = int(text)
         except ValueError:
             n = None
-        hint = (f"; the first {n} frames are --frames :{n}, frame {n} alone is --frames {n}:{n + 1}"
-                if n is not None and n >= 0 else "")
+        hint = ("" if n is None or n < 0 else "; frame 0 alone is --frames 0:1 (a count of frames is >= 1)" if n == 0
+                else f"; the first {n} frames are --frames :{n}, frame {n} alone is --frames {n}:{n + 1}")
         raise InputError(f"--frames {text!r}: expected a range A:B (B exclusive){hint}")
     a, b = text.split(":", 1)
     try:

@@ -43,6 +43,7 @@ KINDS = {
     "asset.train": "training",
     "asset.infer": "inference",
     "demo": "demo",
+    "evaluation": "eval",
 }
 
 # The command that is running (``diffcap`` + its arguments); :func:`diffcap.cli.main` sets it, so a

@@ -306,20 +306,23 @@ def save_baseline(path: Path, kind: str, net: nn.Module, cfg, sizes: dict, meta:
     from ..core.atomic import atomic_path
     from ..core.config import to_dict
 
+    import json
+
+    plain = json.loads(json.dumps({"sizes": sizes, "meta": meta}, default=float))  # loadable with weights_only
     with atomic_path(path) as tmp:
-        torch.save({"kind": kind, "config": to_dict(cfg), "sizes": sizes, "state": net.state_dict(), "meta": meta}, tmp)
+        torch.save({"kind": kind, "config": to_dict(cfg), "state": net.state_dict(), **plain}, tmp)
     return Path(path)
 
 
 def load_baseline(path: Path, data=None):
     """-> (net in eval mode, meta). DAM gets its view directions from ``data``."""
+    from ..core.checkpoint import load_checkpoint
     from ..core.config import from_dict
     from ..core.errors import InputError
 
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:
-        raise InputError(f"{path}: not a readable baseline checkpoint ({type(exc).__name__})") from None
+    ck = load_checkpoint(path, "cpu", "baseline checkpoint")  # weights_only: no pickled code runs
+    if not isinstance(ck, dict) or not {"kind", "sizes", "config", "state"} <= set(ck):
+        raise InputError(f"{path}: not a diffcap baseline checkpoint")
     s = ck["sizes"]
     if ck["kind"] == "laine":
         cfg = from_dict(LaineConfig, ck["config"], "laine")

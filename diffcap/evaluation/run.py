@@ -124,7 +124,7 @@ def run_protocol(cfg: ProtocolConfig, out: str | Path) -> dict:
     if not config_matches(out, cfg):
         raise ConfigError(f"{out} holds another protocol's run (config.toml differs); use a new --out")
     t0 = time.perf_counter()
-    rf = RunFolder(out, "evaluation", cfg, cfg.seed)
+    rf = RunFolder(out, "evaluation", cfg, cfg.seed, resumable=True)
     mitsuba_env.init("rgb")
     run = _performer(cfg)
     data_dir = _dataset(cfg, run, out)
