@@ -34,8 +34,8 @@ def main() -> None:
     mitsuba_env.init("rgb")
     from diffcap.performer.facemodel import load_face_model
     from diffcap.recover.geometry import pipeline as G
-    from diffcap.testing.mvrender import procedural_albedo, render_views
-    from diffcap.testing.scenes import two_frame_face
+    from diffcap.testing.mvrender import render_views
+    from diffcap.testing.scenes import procedural_albedo, two_frame_face
     from diffcap.stage.dome import load_dome
 
     fm = load_face_model(None)
