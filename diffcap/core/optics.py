@@ -8,7 +8,7 @@ tests/test_core_optics.py checks both against these functions.
 Conventions (docs/NOTATION.md): light in air (index 1) meets a dielectric of relative index
 ``eta`` > 1; ``cos_i`` is the cosine between the incident direction and the normal (clipped to
 [0, 1]); vectors are (..., 3) in one frame (world, unless a docstring says otherwise).
-Amplitude signs follow Mitsuba's ``fresnel_polarized`` (r_p > 0 beyond Brewster's angle).
+Amplitude signs follow Mitsuba's ``fresnel_polarized``: r_p > 0 from normal incidence to Brewster's angle, < 0 beyond.
 """
 from __future__ import annotations
 
