@@ -22,6 +22,8 @@ radiance differ at the sphere's edge; that is the truth's definition, not the re
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -103,7 +105,8 @@ def test_uv_merge_three_views(sphere_views, dome):
     mesh, views = sphere_views
     assert ALBEDO == SPHERE_ALBEDO
     lay = um.texel_layout(mesh, 128)
-    maps = um.merge_uv(views, mesh, lay, core.Context.build(dome, core.RecoveryConfig()),
+    # the dome specular model with the sphere's own lobe (alpha 0.1) as its reference lobe
+    maps = um.merge_uv(views, mesh, lay, core.Context.build(dome, replace(core.RecoveryConfig(), alpha_ref=0.1)),
                        um.MergeConfig(size=128, threads=2, tile_texels=4096))
     surf = um.texel_surface(mesh, lay)
     ok = maps.weight.reshape(-1)[lay.index] > 0

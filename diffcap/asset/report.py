@@ -82,6 +82,46 @@ def save_previews(model, data, dev, path: Path, n: int = 3) -> Path:
     return preview.write_png(path, preview.contact_sheet(tiles, 6))
 
 
+_GROUP_TITLES = {"loss": "total loss", "expr": "expression VAE", "geom": "geometry VAE", "tex": "texture VAE",
+                 "map": "mapping MLP", "e2e": "end-to-end", "render": "render loss", "geo": "geometry RMSE",
+                 "expr_l1": "expression L1"}
+
+
+def _grouped_plot(plt, rows, cols, sep: str, ylog: bool, title: str):
+    """One subplot per network (the column prefix before ``sep``), x = step, with stage boundaries."""
+    groups: dict[str, list[str]] = {}
+    for c in cols:
+        groups.setdefault(c.split(sep)[0], []).append(c)
+    n = len(groups)
+    nc = min(3, n)
+    nr = (n + nc - 1) // nc
+    fig, axes = plt.subplots(nr, nc, figsize=(4.2 * nc, 2.9 * nr), squeeze=False)
+    starts = []
+    for a, b in zip(rows, rows[1:]):
+        if a.get("stage") != b.get("stage"):
+            starts.append(int(b["step"]))
+    for k, (g, cs) in enumerate(groups.items()):
+        ax = axes[k // nc][k % nc]
+        for c in cs:
+            pts = [(int(r["step"]), float(r[c])) for r in rows if r[c] not in ("", None)]
+            if pts:
+                ax.plot(*zip(*pts), label=c, lw=1)
+        for s0 in starts:
+            ax.axvline(s0, color="0.6", lw=0.7, ls=":")
+        if ylog and all(float(r[c]) > 0 for c in cs for r in rows if r[c] not in ("", None)):
+            ax.set_yscale("log")
+        ax.set_title(_GROUP_TITLES.get(g, g), fontsize=9)
+        ax.set_xlabel("step (dotted: stage boundaries)", fontsize=7)
+        ax.set_ylabel("value (log)" if ax.get_yscale() == "log" else "value", fontsize=7)
+        ax.tick_params(labelsize=6)
+        ax.legend(fontsize=6)
+    for k in range(n, nr * nc):
+        axes[k // nc][k % nc].axis("off")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 def plot_run(out: Path) -> None:
     """``losses.png`` from metrics.csv and ``eval.png`` from eval.csv (matplotlib, Agg)."""
     import matplotlib
@@ -98,17 +138,8 @@ def plot_run(out: Path) -> None:
         if not rows:
             continue
         cols = [c for c in rows[0] if c not in ("step", "stage", "samples_per_s") and any(r[c] for r in rows)]
-        fig, ax = plt.subplots(figsize=(9, 5))
-        for c in cols:
-            pts = [(int(r["step"]), float(r[c])) for r in rows if r[c] not in ("", None)]
-            if pts:
-                ax.plot(*zip(*pts), label=c, lw=1)
-        if ylog:
-            ax.set_yscale("log")
-        ax.set_xlabel("step")
-        ax.legend(fontsize=6, ncol=3)
-        ax.set_title(f"{name}.csv")
-        fig.tight_layout()
+        fig = _grouped_plot(plt, rows, cols, "." if name == "metrics" else "_", ylog,
+                            "training losses per network" if name == "metrics" else "held-out metrics")
         from ..core.atomic import atomic_path
 
         with atomic_path(Path(out) / ("losses.png" if name == "metrics" else "eval.png")) as tmp:

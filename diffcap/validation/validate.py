@@ -28,8 +28,8 @@ import numpy as np
 from ..capture.truth import TRUTH_GEOMETRY_NOTE, CaptureTruth
 from ..core.atomic import write_text
 from ..core.frames import frame_name
-from ..core.preview import colormap8, contact_sheet, write_png
 from ..recover import mapfiles
+from . import figures as fg
 from ..recover.photometric.normals import angle_deg
 from ..recover.photometric.pipeline import PhotometricConfig
 from .sweeps import SweepConfig, _stats, image_errors
@@ -49,10 +49,20 @@ class ValidateConfig:
     """error-explaining sweeps on synthetic spheres"""
 
 
-def _err_map(x, vmax, mask):
-    img = colormap8(x, 0.0, vmax)
-    img[~mask] = 0
-    return img
+def _image_error_figure(path: Path, sheets, f: int) -> dict[str, float]:
+    """Error maps of one frame, one row per camera; the scale per unit from the data (rounded-up p95).
+
+    Returns the scales used, unit -> vmax.
+    """
+    units = {}
+    for _, panels in sheets:
+        for _, val, mask, unit in panels:
+            units.setdefault(unit, []).append(np.asarray(val)[np.asarray(mask, bool)])
+    vmax = {u: fg.data_scale(v) for u, v in units.items()}
+    rows = [[fg.Panel(t, val, mask, u, vmax[u]) for t, val, mask, u in panels] for _, panels in sheets]
+    fg.error_grid(path, rows, [name for name, _ in sheets],
+                  f"Frame {f}: recovery error vs rendered truth (grey: not evaluated; scale = p95 of the data, rounded up)")
+    return vmax
 
 
 def separation_metrics(cap: CaptureTruth, f: int, cam, est: dict, skin: np.ndarray, cfg: PhotometricConfig) -> dict:
@@ -131,62 +141,17 @@ def uv_metrics(maps: dict, truth, layout_mask: np.ndarray, cfg: ValidateConfig) 
     return out, {"normal_deg": np.where(m, e_n, 0), "albedo_rel": np.where(ma, np.abs(rel[..., 1]), 0), "mask": m}
 
 
-def _hist(path: Path, series: dict[str, np.ndarray], xlabel: str, vmax: float) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
-    bins = np.linspace(0, vmax, 41)
-    for name, x in series.items():
-        if x.size:
-            ax.hist(np.clip(x, 0, vmax), bins=bins, histtype="step", label=f"{name} (mean {x.mean():.2f})", density=True)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("density")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    from ..core.atomic import atomic_path
-
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp)
-    plt.close(fig)
-
-
-def _curves(path: Path, x: list, ys: dict[str, list], xlabel: str, ylabel: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..core.atomic import atomic_path
-
-    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
-    for name, y in ys.items():
-        ax.plot(x[: len(y)] if len(x) >= len(y) else x, y, marker="o", label=name)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp)
-    plt.close(fig)
-
-
 def sweep_figures(sweeps: dict, fig_dir: Path) -> list[str]:
     """Plot each sweep; returns the figure file names."""
     names = []
     if "roughness" in sweeps:
         r = sweeps["roughness"]
         x = [row["alpha"] for row in r]
-        _curves(fig_dir / "sweep_roughness.png", x,
+        fg.curves(fig_dir / "sweep_roughness.png", x,
                 {"specular normal mean (deg)": [row["specular_normal_deg"]["mean"] for row in r],
                  "diffuse normal mean (deg)": [row["diffuse_normal_g_deg"]["mean"] for row in r],
                  "specular intensity bias (x10)": [10 * row["specular_rel"]["bias"] for row in r]},
-                "GGX alpha", "error")
+                "GGX alpha", "error (deg; bias x10)", "Roughness sweep (noise-free sphere): specular errors vs GGX alpha")
         names.append("sweep_roughness.png")
     if "dome_radius" in sweeps:
         r = sweeps["dome_radius"]
@@ -196,7 +161,8 @@ def sweep_figures(sweeps: dict, fig_dir: Path) -> list[str]:
             tag = "near-field" if nf else "distant"
             ys[f"diffuse normal, {tag} (deg)"] = [row["diffuse_normal_g_deg"]["mean"] for row in rows]
             ys[f"albedo |rel| x100, {tag}"] = [100 * row["albedo_rel"]["G"]["mean"] for row in rows]
-        _curves(fig_dir / "sweep_dome_radius.png", sorted({row["radius_m"] for row in r}), ys, "dome radius (m)", "error")
+        fg.curves(fig_dir / "sweep_dome_radius.png", sorted({row["radius_m"] for row in r}), ys, "dome radius (m)", "error (deg; albedo |rel| x100)",
+                  "Dome-radius sweep: near-field correction on/off")
         names.append("sweep_dome_radius.png")
     if "motion" in sweeps:
         r = sweeps["motion"]
@@ -205,7 +171,8 @@ def sweep_figures(sweeps: dict, fig_dir: Path) -> list[str]:
             rows = [row for row in r if row["flow"] == m]
             ys[f"diffuse normal, flow={m} (deg)"] = [row["diffuse_normal_g_deg"]["mean"] for row in rows]
             ys[f"albedo |rel| x100, flow={m}"] = [100 * row["albedo_rel"]["G"]["mean"] for row in rows]
-        _curves(fig_dir / "sweep_motion.png", sorted({row["speed_m_s"] for row in r}), ys, "head speed (m/s)", "error")
+        fg.curves(fig_dir / "sweep_motion.png", sorted({row["speed_m_s"] for row in r}), ys, "head speed (m/s)", "error (deg; albedo |rel| x100)",
+                  "Motion sweep: textured sphere moving during the 1/24 s interval")
         names.append("sweep_motion.png")
     return names
 
@@ -225,11 +192,12 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
                "geometry": recovered_geometry(rec)}
     hist_n = {"diffuse (G)": [], "specular": []}
     va = []
+    scales = {}  # figure kind -> {unit: colour-scale maximum} of the last frame (stated in the report)
     layout_mask = None
     bar = progress(total=len(frames), desc="validate", unit="frame")
     for f in frames:
         fm = {"cameras": {}}
-        sheets = []
+        sheets = []  # (camera, [(title, value, mask, unit)])
         for cam in cap.hs:
             est = mapfiles.read_view(rec, f, cam.name)
             gt = cap.gt(f, cam)
@@ -249,8 +217,9 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
             hist_n["diffuse (G)"].append(dn[skin])
             hist_n["specular"].append(sn[ms])
             va.append((np.degrees(np.arccos(np.clip(cos[ma], -1, 1))), dn[ma], np.abs(rel[..., 1][ma])))
-            sheets += [_err_map(dn, 10.0, skin), _err_map(sn, 10.0, ms), _err_map(np.abs(rel[..., 1]), 0.1, ma)]
-        write_png(fig_dir / f"{frame_name(f)}_image_errors.png", contact_sheet(sheets, cols=3))
+            sheets.append((cam.name, [("diffuse normal (G)", dn, skin, "deg"), ("specular normal (trusted)", sn, ms, "deg"),
+                                      ("albedo |rel| (G)", np.abs(rel[..., 1]), ma, "|rel|")]))
+        scales["image"] = _image_error_figure(fig_dir / f"{frame_name(f)}_image_errors.png", sheets, f)
         # merged UV maps
         maps = mapfiles.read_maps(rec, f, require=mapfiles.UV_LAYERS)
         if layout_mask is None:
@@ -258,14 +227,16 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
         truth = cap.maps(f, perf)
         um, uimg = uv_metrics(maps, truth, layout_mask, vcfg)
         fm["merged"] = um
-        write_png(fig_dir / f"{frame_name(f)}_uv_errors.png", contact_sheet(
-            [_err_map(uimg["normal_deg"], 10.0, uimg["mask"]), _err_map(uimg["albedo_rel"], 0.1, uimg["mask"])], cols=2))
+        scales["uv"] = _image_error_figure(fig_dir / f"{frame_name(f)}_uv_errors.png", [("merged UV", [
+            ("tangent-space normal", uimg["normal_deg"], uimg["mask"], "deg"),
+            ("albedo |rel| (G)", uimg["albedo_rel"], uimg["mask"], "|rel|")])], f)
         metrics["frames"][str(f)] = fm
         bar.update(1)
     bar.close()
     metrics["view_angle"] = view_angle_rows(va, vcfg.angle_bins_deg)
-    _hist(fig_dir / "hist_normals.png", {k: np.concatenate(v) if v else np.zeros(0) for k, v in hist_n.items()},
-          "angular error vs true shading normal (deg)", 15.0)
+    fg.hist_overflow(fig_dir / "hist_normals.png", {k: np.concatenate(v) if v else np.zeros(0) for k, v in hist_n.items()},
+                     "angular error vs true shading normal (deg)", 15.0,
+                     f"Normal errors on skin, all frames and high-speed cameras (layer {cfg.layer})")
     figs = ["hist_normals.png"]
     if run_sweeps and vcfg.sweeps.enabled:
         from ..core import mitsuba_env
@@ -275,6 +246,7 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
         metrics["sweeps"] = _run(vcfg.sweeps)
         figs += sweep_figures(metrics["sweeps"], fig_dir)
     write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=_json_default))
+    metrics["figure_scales"] = scales
     write_text(out / "report.md", report_markdown(metrics, frames, [c.name for c in cap.hs], figs))
     return metrics
 
@@ -325,8 +297,9 @@ def report_markdown(metrics: dict, frames, cams, figs) -> str:
               f"{_f(m['albedo_rel']['G']['mean'], 3)}/{_f(m['albedo_rel']['B']['mean'], 3)}; specular |rel| "
               f"{_f(m['specular_rel']['mean'], 3)} (bias {_f(m['specular_rel']['bias'], 3)}).", "",
               f"![image errors](figures/{frame_name(f)}_image_errors.png)", "",
-              "Per camera (rows): diffuse-normal error (0-10 deg), specular-normal error (0-10 deg), albedo |rel| (0-0.1).", "",
-              f"![uv errors](figures/{frame_name(f)}_uv_errors.png)", "", "UV: tangent-normal error (0-10 deg), albedo |rel| (0-0.1).", ""]
+              "Per camera (rows): diffuse-normal error, specular-normal error (where trusted), albedo |rel|; "
+              "colour scales are the rounded-up 95th percentiles, written on each colour bar.", "",
+              f"![uv errors](figures/{frame_name(f)}_uv_errors.png)", "", "UV: tangent-normal error, albedo |rel| (scales on the colour bars).", ""]
     if metrics.get("view_angle"):
         L += ["## Error vs view angle (all cameras)", "", "| angle (deg) | pixels | diffuse n mean (deg) | albedo |rel| |", "|---|---|---|---|"]
         for r in metrics["view_angle"]:

@@ -462,6 +462,8 @@ def merge(views, mesh: Mesh, layout, ctx: Context, cfg, depth_views=None, progre
 
     ``timings``: optional dict that receives the seconds of each step (for benchmarks).
     """
+    if ctx.cfg.specular_model != "uniform":
+        raise ValueError(f"the Dr.Jit kernels implement specular_model 'uniform' only, not {ctx.cfg.specular_model!r}")
 
     clock = _Clock(timings)
     dr, llvm = _jit()

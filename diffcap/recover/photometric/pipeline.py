@@ -187,7 +187,7 @@ def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.
         name -> float32 (H, W[, C]) maps (zero outside the mask): albedo, specular, normal,
         normal_specular, normal_diffuse_r/g/b, spec_conf, diffuse_full, specular_full, mask.
     """
-    if use_fused(backend):
+    if use_fused(backend) and ctx.cfg.specular_model == "uniform":  # the dome specular model runs in numpy
         from . import fused
 
         return fused.recover_image(camera, cross, parallel, position, mask, ctx)

@@ -15,6 +15,7 @@ from ...core import optics
 from ...core.optics import exit_transmission
 from . import albedo as alb
 from . import normals as nrm
+from . import specular as spm
 from .separation import SeparationConfig, separate
 
 PATTERNS = ("full", "gx", "gy", "gz", "gxc", "gyc", "gzc")
@@ -56,10 +57,25 @@ class RecoveryConfig:
     """albedo is left 0 where the predicted radiance for rho = 1 is below this fraction of the frontal one"""
     spec_min_ratio: float = 0.03
     """... and where the specular full-on radiance exceeds this fraction of the diffuse"""
+    specular_model: str = "dome"
+    """specular normals and intensity from the dome's LED-by-LED response to the reference lobe
+    (diffcap.recover.photometric.specular): 'dome' (the capture's polarizers and analyzer: parallel minus
+    cross group), 'dome_unpolarized' (ideal separation, unpolarized Fresnel: validation.synthetic's
+    renders), or 'uniform' (closed forms: lobe centroid = mirror direction, uniform dome of radiance L_eq)"""
+    specular_iterations: int = 2
+    """Gauss-Newton steps of the specular-normal refinement ('dome' models; 3 dome evaluations each)"""
+    spec_min_det: float = 0.2
+    """('dome' models) specular normals are trusted where the determinant of d(predicted halfway)/d(normal)
+    exceeds this (ramping to twice it): below it the measurement barely constrains the normal"""
+    spec_min_coverage: float = 0.3
+    """('dome' models) specular is trusted where the dome delivers at least this fraction (ramping to twice it)
+    of the reference lobe's response under a full sphere of radiance L_eq (lobes cut by the dome's rim)"""
 
     def __post_init__(self):
         if self.normal_source not in ("specular", "diffuse", "blend"):
             raise ValueError(f"normal_source must be specular, diffuse or blend, got {self.normal_source!r}")
+        if self.specular_model not in ("dome", "dome_unpolarized", "uniform"):
+            raise ValueError(f"specular_model must be dome, dome_unpolarized or uniform, got {self.specular_model!r}")
         if self.led_model not in ("point", "disk"):
             raise ValueError(f"led_model must be point or disk, got {self.led_model!r}")
 
@@ -73,6 +89,8 @@ class Context:
     radius: float
     L_eq: float
     ratio: np.ndarray | None = None
+    leds: tuple | None = None
+    """(cross, parallel) :class:`specular.DomeLeds` for the 'dome' specular models"""
 
     @staticmethod
     def build(dome, cfg: RecoveryConfig = RecoveryConfig()) -> "Context":
@@ -82,8 +100,11 @@ class Context:
         ratio = None
         if cfg.diffuse_fresnel:
             ratio = nrm.group_ratio(dome, cfg.cross_group, cfg.parallel_group, cfg.table_grid, cfg.led_model, cfg.ior)
+        leds = None
+        if cfg.specular_model != "uniform":
+            leds = (spm.dome_leds(dome, cfg.cross_group), spm.dome_leds(dome, cfg.parallel_group))
         return Context(cfg, resp, float(dome.config.lights.radius), alb.equivalent_radiance(dome, cfg.parallel_group),
-                       ratio)
+                       ratio, leds)
 
 
 @dataclass(frozen=True)
@@ -170,8 +191,50 @@ def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: n
     dg = _channel_mean(D[0])
     conf = (_smoothstep(w[:, 2], cfg.spec_min_wz, cfg.spec_min_wz + 0.15)
             * _smoothstep(Sg["full"] / np.maximum(dg, 1e-12), cfg.spec_min_ratio, 2 * cfg.spec_min_ratio))
+    if ctx.leds is not None:  # refine where the closed-form checks leave any trust (the rest keeps conf 0)
+        on = np.flatnonzero(conf > 0)
+        det = np.zeros_like(conf)
+        if on.size:
+            ns = ns.copy()
+            ns[on], det[on] = _dome_specular(ns[on], v[on], None if p is None else p[on], ctx,
+                                             None if analyzer is None else analyzer[on])
+        conf = conf * _smoothstep(det, cfg.spec_min_det, 2 * cfg.spec_min_det)
     nref = ns if cfg.normal_source == "specular" else nd[:, 1]
     if cfg.normal_source == "blend":
         nref = nrm.normalize(conf[:, None] * ns + (1 - conf[:, None]) * nd[:, 1])
-    rho_s = alb.specular_intensity(np.maximum(Sg["full"], 0.0), nref, v, ctx.L_eq, cfg.alpha_ref, cfg.ior)
+    if ctx.leds is None:
+        rho_s = alb.specular_intensity(np.maximum(Sg["full"], 0.0), nref, v, ctx.L_eq, cfg.alpha_ref, cfg.ior)
+    else:
+        rho_s, cover = _dome_intensity(Sg["full"], nref, v, p, ctx, analyzer)
+        conf = conf * _smoothstep(cover, cfg.spec_min_coverage, 2 * cfg.spec_min_coverage)
     return Recovered(rho, rho_s, nd, ns, nref.astype(np.float32), conf.astype(np.float32), D[0], S[0])
+
+
+def _dome_specular(ns0: np.ndarray, v: np.ndarray, p: np.ndarray | None, ctx: Context, analyzer: np.ndarray | None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(specular normals (M, 3) refined against the dome's LED-by-LED response (:mod:`specular`), det dh/dn (M,))."""
+    cfg = ctx.cfg
+    cross, par = ctx.leds
+    if cfg.specular_model == "dome_unpolarized":
+        cross, analyzer = None, None
+    return spm.refine_specular_normals(ns0, v, p, ctx.radius, cross, par, analyzer, cfg.alpha_ref, cfg.ior,
+                                       cfg.led_model, cfg.specular_iterations)
+
+
+def _dome_intensity(S_full: np.ndarray, n: np.ndarray, v: np.ndarray, p: np.ndarray | None, ctx: Context,
+                    analyzer: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(rho_s (M,), lobe coverage (M,)) at normals n: measured over predicted full-pattern specular.
+
+    Coverage: the predicted full-pattern specular over what a full sphere of radiance L_eq would give.
+    """
+    cfg = ctx.cfg
+    cross, par = ctx.leds
+    if cfg.specular_model == "dome_unpolarized":
+        cross, analyzer = None, None
+    pp = np.zeros_like(n) if p is None else p
+    full = spm.separated_response(cross, par, n.astype(np.float32), v, pp, analyzer, cfg.alpha_ref, cfg.ior,
+                                  cfg.led_model)[0]
+    a1 = float(alb.directional_albedo(np.ones(1), cfg.alpha_ref, cfg.ior)[0])
+    uni = np.float32(ctx.L_eq) * alb.directional_albedo(np.einsum("mi,mi->m", n, v), cfg.alpha_ref, cfg.ior)
+    rho_s = spm.specular_intensity_dome(np.maximum(S_full, 0.0), full, np.float32(0.05 * ctx.L_eq * a1))
+    return rho_s, (full / np.maximum(uni, 1e-20)).astype(np.float32)

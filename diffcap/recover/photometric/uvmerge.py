@@ -104,7 +104,7 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
         depth_views: optional precomputed :class:`DepthView` per view.
         progress: optional callable(n_texels_done) for a progress bar.
     """
-    if use_fused(cfg.backend):
+    if use_fused(cfg.backend) and ctx.cfg.specular_model == "uniform":  # the dome specular model runs in numpy
         return fused.merge(views, mesh, layout, ctx, cfg, depth_views, progress)
     S = layout.size
     surf = texel_surface(mesh, layout)
@@ -121,7 +121,7 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
         # a view is (camera, cross, parallel) or (camera, loader) with loader() -> (cross, parallel):
         # views are processed one at a time, so only one view's images are in memory
         cross, par = stacks if len(stacks) == 2 else stacks[0]()
-        ana = ctx.cfg.diffuse_fresnel
+        ana = ctx.cfg.diffuse_fresnel or ctx.cfg.specular_model == "dome"
 
         def tile(ab, cam=cam, dv=dv, cross=cross, par=par):
             wgt, xy, v = visibility_weights(cam, dv, surf, slice(*ab), cfg)
