@@ -59,7 +59,9 @@ def test_pattern_renders_are_linear(frontal):
 def test_sphere_targets_image_space(dome, frontal):
     cam, r = frontal
     mask = r["mask"] > 0.5
-    est = recover_image(cam, r["cross"], r["parallel"], r["position"], mask, core.Context.build(dome, core.RecoveryConfig()))
+    # the dome specular model with the sphere's own lobe (alpha 0.1) as its reference lobe
+    est = recover_image(cam, r["cross"], r["parallel"], r["position"], mask,
+                        core.Context.build(dome, replace(core.RecoveryConfig(), alpha_ref=0.1)))
     v = -cam.pixel_rays()
     seen = mask & (np.einsum("hwi,hwi->hw", r["normal"], v) > 0.1)
     e = image_errors(est, r["normal"], seen, albedo=ALBEDO, specular=1.0)

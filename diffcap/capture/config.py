@@ -5,6 +5,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from .camera_model import SensorConfig
+from .subsurface import SubsurfaceConfig
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,9 @@ class CaptureConfig:
     """cameras and their sizes"""
     sensor: SensorConfig = field(default_factory=SensorConfig)
     """exposure, noise and quantization"""
+    subsurface: SubsurfaceConfig = field(default_factory=SubsurfaceConfig)
+    """skin subsurface scattering (``[subsurface] enabled = true``): the fast renderer's screen-space
+    diffusion of the skin's irradiance (diffcap.capture.subsurface)"""
 
     def __post_init__(self):
         if self.renderer not in ("fast", "reference"):

@@ -246,7 +246,7 @@ class CaptureJob:
                 r.set_content(c)
             for cam in self.hs:
                 r.camera = cam
-                res = r.render([s.spec for s in group])
+                res = self._subsurface(r.render([s.spec for s in group], gt=cfg.subsurface.enabled), cam)
                 for s in group:
                     k = spec_key(s.spec)
                     hs_img[(cam.name, s.index)] = (res["diffuse"][k], res["specular"][k])
@@ -254,11 +254,25 @@ class CaptureJob:
                 for cam in self.mv:
                     r.camera = cam
                     spec = self.subs[mv_slot].spec
-                    res = r.render([spec])
+                    res = self._subsurface(r.render([spec], gt=cfg.subsurface.enabled), cam)
                     mv_img[cam.name] = (res["diffuse"][spec_key(spec)], res["specular"][spec_key(spec)])
             if bar is not None:
                 bar.update(len(group))
         return hs_img, mv_img
+
+    def _subsurface(self, res: dict, cam) -> dict:
+        """With ``[subsurface] enabled``: the skin's diffuse light of a fast render diffused in screen space
+        (the render's own albedo, depth and part buffers, same samples); otherwise ``res`` unchanged."""
+        sss = self.cfg.subsurface
+        if not sss.enabled:
+            return res
+        from .subsurface import screen_space_diffusion
+
+        g = res["gt"]
+        skin = (g["part"] == 1) & (g["alpha"] > 0.5)  # the performer's first shape is its skin (as diffcap validate reads it)
+        mpp = float(np.median(g["depth"][skin])) / float(cam.K[0, 0]) if skin.any() else 1.0
+        dif = {k: screen_space_diffusion(v, g["albedo"], skin, mpp, sss) for k, v in res["diffuse"].items()}
+        return {**res, "diffuse": dif}
 
     def _render_reference(self, src, start, bar):
         from ..core import mitsuba_env

@@ -53,7 +53,8 @@ def analyzer(S0: np.ndarray, S1: np.ndarray, S2: np.ndarray, theta_deg: float | 
 
 def render_reference(dome, camera, content: SceneContent, spec, *, spp: int = 256, seed: int = 0,
                      analyzer_deg: float | None | str = "camera", max_depth: int = 2,
-                     components: str = "both", fixed_normalmap: bool = True) -> dict:
+                     components: str = "both", fixed_normalmap: bool = True, subsurface=None,
+                     subsurface_parts=("skin", "sphere"), channel: int | None = None) -> dict:
     """Reference image of one lighting condition.
 
     Args:
@@ -67,6 +68,11 @@ def render_reference(dome, camera, content: SceneContent, spec, *, spp: int = 25
             (diffuse_reflectance 0) - the reference for the pure-diffuse/specular buffers.
         fixed_normalmap: normal maps through diffcap.capture.polarized_normalmap (True) or
             Mitsuba's own ``normalmap``, whose Stokes frames are wrong in polarized variants.
+        subsurface: a :class:`~diffcap.capture.subsurface.SubsurfaceConfig`: the diffuse light of
+            the shapes named in ``subsurface_parts`` is the medium's (index-matched boundary,
+            volpath), recorded as depolarized (see diffcap.capture.subsurface); None: Lambertian.
+            ``max_depth`` must then allow the random walk (e.g. 128).
+        channel: with ``subsurface`` in a mono variant, the RGB channel whose coefficients are used.
 
     Returns:
         ``{"image": float32 (H, W, C), "S0", "S1", "S2": float32 (H, W, C)}`` with C = 3 (RGB,
@@ -74,6 +80,13 @@ def render_reference(dome, camera, content: SceneContent, spec, *, spp: int = 25
     """
     mi = _mi()
     theta = camera.polarizer_deg if analyzer_deg == "camera" else analyzer_deg
+    if subsurface is not None and components != "specular":
+        kw = dict(spp=spp, seed=seed, analyzer_deg=analyzer_deg, max_depth=max_depth, fixed_normalmap=fixed_normalmap)
+        dif = _render_subsurface(dome, camera, content, spec, subsurface, subsurface_parts, channel, theta, **kw)
+        if components == "diffuse":
+            return dif
+        spe = render_reference(dome, camera, content, spec, components="specular", **kw)
+        return {k: dif[k] + spe[k] for k in ("image", "S0", "S1", "S2")}
     if components != "both":
         content = _component_only(content, components)
     from .polarized_normalmap import register
@@ -81,7 +94,13 @@ def render_reference(dome, camera, content: SceneContent, spec, *, spp: int = 25
     register()
     plugin = "diffcap_normalmap" if fixed_normalmap else "normalmap"
     shapes = shape_entries(content, with_bsdf=True, normalmap_plugin=plugin)
-    integ = {"type": "stokes", "nested": {"type": "volpath", "max_depth": int(max_depth)}}
+    S0, S1, S2 = _stokes(mi, dome, camera, spec, shapes, spp, seed, max_depth)
+    return {"image": analyzer(S0, S1, S2, theta), "S0": S0, "S1": S1, "S2": S2}
+
+
+def _stokes(mi, dome, camera, spec, shapes: dict, spp: int, seed: int, max_depth: int, rr_depth: int = 5):
+    """(S0, S1, S2) float32 (H, W, C) of the LEDs of ``spec`` on the shape entries (stokes + volpath)."""
+    integ = {"type": "stokes", "nested": {"type": "volpath", "max_depth": int(max_depth), "rr_depth": int(rr_depth)}}
     d = build_scene(dome, camera, led_intensities(dome, spec), shapes, reference=True, integrator=integ,
                     spp=spp, seed=seed)
     scene = mi.load_dict(d, optimize=False)
@@ -90,7 +109,43 @@ def render_reference(dome, camera, content: SceneContent, spec, *, spp: int = 25
     S0, S1, S2 = T[..., C - 12:C - 9], T[..., C - 9:C - 6], T[..., C - 6:C - 3]
     if "mono" in mi.variant():
         S0, S1, S2 = S0[..., :1], S1[..., :1], S2[..., :1]
-    return {"image": analyzer(S0, S1, S2, theta), "S0": S0, "S1": S1, "S2": S2}
+    return S0, S1, S2
+
+
+def _render_subsurface(dome, camera, content: SceneContent, spec, sss, parts, channel, theta, *, spp, seed,
+                       analyzer_deg, max_depth, fixed_normalmap) -> dict:
+    """The diffuse component with the medium inside the ``parts`` shapes (others: Lambertian, diffuse only).
+
+    The subsurface light is recorded depolarized: image = S0 / 2 behind an analyzer (S0 without);
+    ``S1``/``S2`` are Mitsuba's own (its phase functions keep the LED's polarization), so callers
+    can see what the medium did to the polarization.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from .subsurface import medium_dict
+
+    mi = _mi()
+    from .polarized_normalmap import register
+
+    register()
+    plugin = "diffcap_normalmap" if fixed_normalmap else "normalmap"
+    diffuse_only = _component_only(content, "diffuse")
+    shapes = shape_entries(diffuse_only, with_bsdf=True, normalmap_plugin=plugin)
+    medium = medium_dict(sss, channel if "mono" in mi.variant() else None)
+    with tempfile.TemporaryDirectory() as tmp:
+        for s in content.shapes:
+            if s.name not in parts:
+                continue
+            if s.sphere is not None:
+                shapes[s.name] = {**shapes[s.name], "bsdf": {"type": "null"}, "interior": medium}
+            else:
+                path = Path(tmp) / f"{s.name}.ply"
+                shapes[s.name].write_ply(str(path))
+                shapes[s.name] = {"type": "ply", "filename": str(path), "bsdf": {"type": "null"}, "interior": medium}
+        S0, S1, S2 = _stokes(mi, dome, camera, spec, shapes, spp, seed, max_depth, rr_depth=max_depth)
+    image = S0 if theta is None else 0.5 * S0
+    return {"image": image, "S0": S0, "S1": S1, "S2": S2}
 
 
 def _component_only(content: SceneContent, which: str) -> SceneContent:

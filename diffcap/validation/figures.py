@@ -73,8 +73,7 @@ def error_grid(path: Path, rows: list[list[Panel]], row_labels: list[str], supti
     h0, w0 = rows[0][0].value.shape[:2]
     aspect = w0 / max(h0, 1)
     fig, axes = plt.subplots(nr, nc, figsize=(nc * (2.2 * aspect + 1.0), nr * 2.3 + 0.6), dpi=110, squeeze=False)
-    cmap = plt.get_cmap("magma").copy()
-    cmap.set_bad("0.75")
+    cmap = plt.get_cmap("magma").with_extremes(bad="0.75")
     for i, row in enumerate(rows):
         for j in range(nc):
             ax = axes[i][j]
