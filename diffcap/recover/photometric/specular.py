@@ -32,8 +32,8 @@ import numpy as np
 
 from ...stage.config import SubframeSpec
 from ...stage.schedule import led_intensities
-from .albedo import ggx_d, smith_g1
-from .normals import AXES_PAIRS, normalize
+from ...core.optics import analyzer_projection, fresnel_amplitudes, ggx_d, normalize, smith_g1
+from .normals import AXES_PAIRS
 
 PATTERNS = ("full", "gx", "gy", "gz", "gxc", "gyc", "gzc")
 
@@ -62,14 +62,6 @@ def dome_leds(dome, group: str) -> DomeLeds:
     return DomeLeds(f(dome.led_pos), f(dome.led_normal), f(dome.led_pol_axis), f(W))
 
 
-def _fresnel_amp(c: np.ndarray, eta: float) -> tuple[np.ndarray, np.ndarray]:
-    c = np.clip(c, 0.0, 1.0)
-    ct = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
-    rs = (c - eta * ct) / np.maximum(c + eta * ct, 1e-12)
-    rp = (eta * c - ct) / np.maximum(eta * c + ct, 1e-12)
-    return rs, rp
-
-
 def group_response(leds: DomeLeds, n: np.ndarray, v: np.ndarray, p: np.ndarray, analyzer: np.ndarray | None | str,
                    alpha: float, ior: float, led_model: str = "disk", chunk: int = 32) -> np.ndarray:
     """Specular radiance (rho_s = 1) of one group's LEDs under the 7 patterns, float32 (7, M).
@@ -95,7 +87,7 @@ def group_response(leds: DomeLeds, n: np.ndarray, v: np.ndarray, p: np.ndarray, 
         h = normalize(l + v[:, None, :])
         cos_h = np.einsum("mlk,mk->ml", h, n)
         hl = np.einsum("mlk,mlk->ml", h, l)
-        G = smith_g1(cos_o, alpha) * smith_g1(cos_l, alpha)
+        G = smith_g1(cos_o, alpha, np.einsum("mlk,mk->ml", h, v)) * smith_g1(cos_l, alpha, hl)
         val = ggx_d(cos_h, alpha) * G / (4.0 * np.maximum(cos_o, 1e-6))
         e = leds.pol[None, c0:c0 + chunk]
         ep = normalize(e - l * np.einsum("mlk,mlk->ml", e, l)[..., None])
@@ -104,14 +96,12 @@ def group_response(leds: DomeLeds, n: np.ndarray, v: np.ndarray, p: np.ndarray, 
         s = normalize(np.where((np.einsum("mlk,mlk->ml", s, s) > 1e-12)[..., None], s, np.cross(l, ep)))
         p_in = np.cross(s, -l)
         p_out = np.cross(s, vv)
-        rs, rp = _fresnel_amp(hl, ior)
+        rs, rp = fresnel_amplitudes(hl, ior)
         Eo = s * (rs * np.einsum("mlk,mlk->ml", ep, s))[..., None] + p_out * (rp * np.einsum("mlk,mlk->ml", ep, p_in))[..., None]
         if isinstance(analyzer, str):
             pol = 0.5 * (rs * rs + rp * rp)
-        elif analyzer is None:
-            pol = np.einsum("mlk,mlk->ml", Eo, Eo)
         else:
-            pol = np.einsum("mlk,mk->ml", Eo, analyzer) ** 2
+            pol = analyzer_projection(Eo, None if analyzer is None else analyzer[:, None, :])
         ok = (cos_l > 0) & (cos_o > 0)
         contrib = np.where(ok, E * val * pol, 0.0).astype(np.float32)
         acc += contrib @ leds.weights[c0:c0 + chunk]
