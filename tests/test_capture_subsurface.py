@@ -137,3 +137,19 @@ def test_fast_approximation_matches_reference(mi_rgb, small_dome):
     err_flat = float(np.abs(prof(dif[..., 0]) - pr).mean() / pr.mean())
     assert err_sss < 0.05
     assert err_flat > 1.5 * err_sss
+
+
+@pytest.mark.slow
+def test_subsurface_sweep_blurs_diffuse_not_specular_normals(mi_rgb):
+    """Ma et al. 2007 on the fast renderer: with skin's subsurface scattering (and 4x its mean free path)
+    the diffuse normals of a bumpy sphere blur, the specular normals stay within 1.5 deg (measured:
+    diffuse G 6.0 -> 9.6 -> 18.4 deg, specular 4.7 -> 4.8 -> 5.9 deg at 1/32 size)."""
+    from diffcap.stage.dome import load_dome
+    from diffcap.validation.sweeps import subsurface_sweep
+
+    dome = load_dome("fastage")
+    rows = subsurface_sweep(dome, dome.cameras_of("high_speed")[0].scaled(1 / 32), (0.0, 1.0, 4.0))
+    d = [r["diffuse_normal_r_deg"]["mean"] for r in rows]
+    s = [r["specular_normal_deg"]["mean"] for r in rows]
+    assert d[0] < d[1] < d[2] and d[2] > 2.0 * d[0]
+    assert abs(s[1] - s[0]) < 1.5 and s[2] - s[0] < 0.3 * (d[2] - d[0])

@@ -37,8 +37,8 @@ def sphere_material(albedo=(0.6, 0.45, 0.35), specular: float = 1.0, roughness: 
 class SweepConfig:
     """Which sweeps ``diffcap validate`` runs and at what size (``[sweeps]`` table)."""
 
-    enabled: tuple[str, ...] = ("roughness", "dome_radius", "motion")
-    """sweeps to run ('roughness', 'dome_radius', 'motion'); empty: none"""
+    enabled: tuple[str, ...] = ("roughness", "dome_radius", "motion", "subsurface")
+    """sweeps to run ('roughness', 'dome_radius', 'motion', 'subsurface'); empty: none"""
     camera_scale: float = 0.03125
     """high-speed camera scale of the sweep renders (1/32: 128 x 72 pixels)"""
     roughness: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.45)
@@ -49,6 +49,9 @@ class SweepConfig:
     """head speeds (m/s, along +x) of the motion sweep"""
     flow_methods: tuple[str, ...] = ("none", "dis")
     """alignment methods compared in the motion sweep"""
+    subsurface_mfp: tuple[float, ...] = (0.0, 1.0, 4.0)
+    """subsurface sweep: mean free path of the skin medium as a multiple of Jensen's skin1 (0 = no
+    subsurface scattering), on a bumpy (normal-mapped) sphere; the fast renderer's screen-space diffusion"""
     dome: str = "fastage"
     """dome preset of the sweeps"""
 
@@ -154,6 +157,44 @@ def motion_sweep(dome, camera, speeds, methods) -> list[dict]:
     return rows
 
 
+def bump_normal_map(size: int = 256, amplitude: float = 0.6, seed: int = 1) -> np.ndarray:
+    """float32 (size, 2 size, 3) tangent-space normals (OpenGL Y+) of a smooth random height field (features ~8 texels)."""
+    h = noise_texture(size, seed)[..., 0]
+    gy, gx = np.gradient(h * amplitude * size / 8.0)
+    n = np.stack([-gx, gy, np.ones_like(h)], -1)
+    return (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
+
+
+def subsurface_sweep(dome, camera, mfp_scales) -> list[dict]:
+    """Errors of a bumpy sphere (skin lobe alpha 0.35) with the skin's light diffused below the surface.
+
+    Each row: the mean free path as a multiple of skin1's (0: Lambertian), the diffuse and
+    specular normal errors against the bumpy shading normal: Ma et al. 2007 expect the diffuse
+    normals to blur with subsurface scattering and the specular ones to stay sharp.
+    """
+    from ..capture.subsurface import SubsurfaceConfig, screen_space_diffusion
+
+    mat = replace(sphere_material(roughness=0.35), normal=bump_normal_map())
+    r = sy.render_view(dome, camera, 0.1, mat)
+    mask = r["mask"] > 0.5
+    depth = np.einsum("hwi,i->hw", r["position"] - camera.center.astype(np.float32), camera.R[2].astype(np.float32))
+    mpp = float(np.median(depth[mask])) / float(camera.K[0, 0])
+    base = SubsurfaceConfig()
+    rows = []
+    for k in mfp_scales:
+        if k > 0:
+            cfg = SubsurfaceConfig(sigma_s_per_mm=tuple(x / k for x in base.sigma_s_per_mm),
+                                   sigma_a_per_mm=tuple(x / k for x in base.sigma_a_per_mm))
+            D = np.stack([screen_space_diffusion(d, r["albedo"], mask, mpp, cfg) for d in r["diffuse"]])
+        else:
+            D = r["diffuse"]
+        img = D + r["specular"]
+        rr = {**r, "cross": img[:7], "parallel": img[7:]}
+        e = sphere_errors(dome, camera, mat, replace(RecoveryConfig(), alpha_ref=0.35), rendered=rr)
+        rows.append({"mfp_x_skin1": float(k), **e})
+    return rows
+
+
 def run_sweeps(cfg: SweepConfig, progress=None) -> dict[str, list[dict]]:
     """Run the enabled sweeps; returns name -> rows."""
     from ..stage.dome import load_dome
@@ -168,10 +209,12 @@ def run_sweeps(cfg: SweepConfig, progress=None) -> dict[str, list[dict]]:
             out[name] = radius_sweep(cfg.dome, cfg.camera_scale, cfg.dome_radius)
         elif name == "motion":
             out[name] = motion_sweep(dome, cam, cfg.speeds, cfg.flow_methods)
+        elif name == "subsurface":
+            out[name] = subsurface_sweep(dome, cam, cfg.subsurface_mfp)
         else:
             from ..core.errors import ConfigError
 
-            raise ConfigError(f"sweeps.enabled: unknown sweep {name!r} (roughness, dome_radius, motion)")
+            raise ConfigError(f"sweeps.enabled: unknown sweep {name!r} (roughness, dome_radius, motion, subsurface)")
         if progress is not None:
             progress(1)
     return out

@@ -174,6 +174,15 @@ def sweep_figures(sweeps: dict, fig_dir: Path) -> list[str]:
         fg.curves(fig_dir / "sweep_motion.png", sorted({row["speed_m_s"] for row in r}), ys, "head speed (m/s)", "error (deg; albedo |rel| x100)",
                   "Motion sweep: textured sphere moving during the 1/24 s interval")
         names.append("sweep_motion.png")
+    if "subsurface" in sweeps:
+        r = sweeps["subsurface"]
+        fg.curves(fig_dir / "sweep_subsurface.png", [row["mfp_x_skin1"] for row in r],
+                  {"diffuse normal (G) mean (deg)": [row["diffuse_normal_g_deg"]["mean"] for row in r],
+                   "diffuse normal (R) mean (deg)": [row["diffuse_normal_r_deg"]["mean"] for row in r],
+                   "specular normal mean (deg)": [row["specular_normal_deg"]["mean"] for row in r]},
+                  "mean free path (x Jensen skin1; 0 = no subsurface scattering)", "normal error (deg)",
+                  "Subsurface sweep: bumpy sphere, diffuse normals blur, specular normals stay sharp")
+        names.append("sweep_subsurface.png")
     return names
 
 
@@ -313,7 +322,8 @@ def report_markdown(metrics: dict, frames, cams, figs) -> str:
         for name, rows in sw.items():
             L += [f"### {name}", "", "| setting | diffuse n mean (deg) | specular n mean (deg) | albedo |rel| G | specular bias |", "|---|---|---|---|---|"]
             for r in rows:
-                key = ", ".join(f"{k}={r[k]}" for k in ("alpha", "radius_m", "near_field", "speed_m_s", "flow") if k in r)
+                key = ", ".join(f"{k}={r[k]}" for k in ("alpha", "radius_m", "near_field", "speed_m_s", "flow", "mfp_x_skin1")
+                                if k in r)
                 L.append(f"| {key} | {_f(r['diffuse_normal_g_deg']['mean'])} | {_f(r['specular_normal_deg']['mean'])} | "
                          f"{_f(r['albedo_rel']['G']['mean'], 4)} | {_f(r['specular_rel']['bias'], 3)} |")
             L.append("")
