@@ -69,7 +69,12 @@ def _previews(out) -> None:
 
     ts = TrainingSet.open(out)
     ids = [f.id for f in ts.frames][:: max(1, len(ts.frames) // 6)][:6]
-    tiles = [preview.linear_to_srgb8(ts.crop(f, v)[0], 2.0) for f in ids for v in ts.views]
+    crops = [ts.crop(f, v) for f in ids for v in ts.views]
+    # one exposure for every tile (comparable), chosen on the face: its 99th percentile maps to 0.9
+    face = [c[0][c[1] > 0.5] for c in crops]
+    face = np.concatenate(face) if any(x.size for x in face) else np.zeros((0, 3), np.float32)
+    exposure = preview.auto_exposure(face[None]) if face.size else 1.0
+    tiles = [preview.linear_to_srgb8(rgb, exposure) for rgb, _ in crops]
     preview.write_png(Path(out) / "previews" / "crops.png", preview.contact_sheet(tiles, len(ts.views)))
     tex = [preview.linear_to_srgb8(np.clip(ts.textures(f)[..., :3], 0, 1)) for f in ids]
     preview.write_png(Path(out) / "previews" / "albedo.png", preview.contact_sheet(tex, len(tex)))

@@ -89,7 +89,9 @@ def error_grid(path: Path, rows: list[list[Panel]], row_labels: list[str], supti
             cb = fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03)
             cb.set_label(f"{p.unit} (clipped at {p.vmax:g})", fontsize=7)
             cb.ax.tick_params(labelsize=6)
-    fig.suptitle(suptitle, fontsize=9)
+    import textwrap
+
+    fig.suptitle(textwrap.fill(suptitle, int(13 * fig.get_figwidth())), fontsize=9)
     fig.tight_layout()
     _save(fig, path)
 
