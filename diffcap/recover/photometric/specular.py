@@ -63,47 +63,86 @@ def dome_leds(dome, group: str) -> DomeLeds:
 
 
 def group_response(leds: DomeLeds, n: np.ndarray, v: np.ndarray, p: np.ndarray, analyzer: np.ndarray | None | str,
-                   alpha: float, ior: float, led_model: str = "disk", chunk: int = 32) -> np.ndarray:
+                   alpha: float, ior: float, led_model: str = "disk", chunk: int = 48) -> np.ndarray:
     """Specular radiance (rho_s = 1) of one group's LEDs under the 7 patterns, float32 (7, M).
 
     Per LED: ``W_k I cos(beta) / d^2 * D G / (4 cos_o) * |a . E_out|^2`` with E_out the LED's
     field after its polarizer (perpendicular to the ray), reflected with the microfacet's s/p
     Fresnel amplitudes (``|E_out|^2`` for ``analyzer=None``; ``analyzer="unpolarized"``: the
     unpolarized Fresnel reflectance (R_s + R_p) / 2 of an unpolarized LED); no LED polarizer
-    loss (recovery divides it out), no occlusion.
+    loss (recovery divides it out), no occlusion. Written per vector component on (M, l)
+    float32 arrays (the (M, l, 3) einsum form was ~4x slower).
     """
+    f32 = np.float32
     M = n.shape[0]
     acc = np.zeros((M, 7), np.float32)
-    cos_o = np.einsum("mi,mi->m", n, v)[:, None]
+    col = lambda a, k: np.ascontiguousarray(a[:, k], np.float32)[:, None]  # noqa: E731
+    nx, ny, nz = col(n, 0), col(n, 1), col(n, 2)
+    vx, vy, vz = col(v, 0), col(v, 1), col(v, 2)
+    px, py, pz = col(p, 0), col(p, 1), col(p, 2)
+    cos_o = nx * vx + ny * vy + nz * vz                                   # (M, 1)
+    pol_mode = analyzer if isinstance(analyzer, str) else ("none" if analyzer is None else "analyzer")
+    if pol_mode == "analyzer":
+        ax, ay, az = col(analyzer, 0), col(analyzer, 1), col(analyzer, 2)
+    a2 = f32(alpha * alpha)
+    g_o = f32(2.0) / (f32(1.0) + np.sqrt(f32(1.0) + a2 * np.maximum(f32(1.0) - cos_o * cos_o, 0)
+                                         / np.maximum(cos_o * cos_o, f32(1e-12))))
     for c0 in range(0, len(leds.pos), chunk):
-        q = leds.pos[None, c0:c0 + chunk]                      # (1, l, 3)
-        dl = q - p[:, None, :]
-        d2 = np.einsum("mlk,mlk->ml", dl, dl)
-        l = dl / np.sqrt(d2)[..., None]
-        cos_l = np.einsum("mlk,mk->ml", l, n)
-        E = 1.0 / d2
+        q = leds.pos[c0:c0 + chunk]
+        lx, ly, lz = q[None, :, 0] - px, q[None, :, 1] - py, q[None, :, 2] - pz   # (M, l)
+        d2 = lx * lx + ly * ly + lz * lz
+        inv = f32(1.0) / np.sqrt(d2)
+        lx *= inv; ly *= inv; lz *= inv  # noqa: E702
+        E = inv * inv
         if led_model == "disk":
-            E = E * np.maximum(-np.einsum("mlk,lk->ml", l, leds.nrm[c0:c0 + chunk]), 0.0)
-        h = normalize(l + v[:, None, :])
-        cos_h = np.einsum("mlk,mk->ml", h, n)
-        hl = np.einsum("mlk,mlk->ml", h, l)
-        G = smith_g1(cos_o, alpha, np.einsum("mlk,mk->ml", h, v)) * smith_g1(cos_l, alpha, hl)
-        val = ggx_d(cos_h, alpha) * G / (4.0 * np.maximum(cos_o, 1e-6))
-        e = leds.pol[None, c0:c0 + chunk]
-        ep = normalize(e - l * np.einsum("mlk,mlk->ml", e, l)[..., None])
-        vv = np.broadcast_to(v[:, None, :], l.shape)
-        s = np.cross(l, vv)
-        s = normalize(np.where((np.einsum("mlk,mlk->ml", s, s) > 1e-12)[..., None], s, np.cross(l, ep)))
-        p_in = np.cross(s, -l)
-        p_out = np.cross(s, vv)
-        rs, rp = fresnel_amplitudes(hl, ior)
-        Eo = s * (rs * np.einsum("mlk,mlk->ml", ep, s))[..., None] + p_out * (rp * np.einsum("mlk,mlk->ml", ep, p_in))[..., None]
-        if isinstance(analyzer, str):
-            pol = 0.5 * (rs * rs + rp * rp)
+            ln = leds.nrm[c0:c0 + chunk]
+            E = E * np.maximum(-(lx * ln[None, :, 0] + ly * ln[None, :, 1] + lz * ln[None, :, 2]), f32(0.0))
+        cos_l = lx * nx + ly * ny + lz * nz
+        hx, hy, hz = lx + vx, ly + vy, lz + vz
+        hn = f32(1.0) / np.maximum(np.sqrt(hx * hx + hy * hy + hz * hz), f32(1e-12))
+        hx *= hn; hy *= hn; hz *= hn  # noqa: E702
+        cos_h = hx * nx + hy * ny + hz * nz
+        hl = hx * lx + hy * ly + hz * lz                                   # = h.v
+        c2 = cos_h * cos_h
+        den = c2 * (a2 - f32(1.0)) + f32(1.0)
+        D = np.where(cos_h > 0, a2 / (f32(math.pi) * den * den), f32(0.0))
+        cl2 = np.maximum(cos_l * cos_l, f32(1e-12))
+        g_l = f32(2.0) / (f32(1.0) + np.sqrt(f32(1.0) + a2 * np.maximum(f32(1.0) - cl2, 0) / cl2))
+        # Fresnel amplitudes on the microfacet (cos = h.l)
+        cc = np.clip(hl, 0.0, 1.0)
+        ct = np.sqrt(np.maximum(f32(1.0) - (f32(1.0) - cc * cc) / f32(ior * ior), f32(0.0)))
+        rs = (cc - f32(ior) * ct) / np.maximum(cc + f32(ior) * ct, f32(1e-12))
+        rp = (f32(ior) * cc - ct) / np.maximum(f32(ior) * cc + ct, f32(1e-12))
+        if pol_mode == "unpolarized":
+            pol = f32(0.5) * (rs * rs + rp * rp)
         else:
-            pol = analyzer_projection(Eo, None if analyzer is None else analyzer[:, None, :])
-        ok = (cos_l > 0) & (cos_o > 0)
-        contrib = np.where(ok, E * val * pol, 0.0).astype(np.float32)
+            e = leds.pol[c0:c0 + chunk]
+            el = e[None, :, 0] * lx + e[None, :, 1] * ly + e[None, :, 2] * lz
+            ex, ey, ez = e[None, :, 0] - lx * el, e[None, :, 1] - ly * el, e[None, :, 2] - lz * el
+            en = f32(1.0) / np.maximum(np.sqrt(ex * ex + ey * ey + ez * ez), f32(1e-12))
+            ex *= en; ey *= en; ez *= en  # noqa: E702
+            sx, sy, sz = ly * vz - lz * vy, lz * vx - lx * vz, lx * vy - ly * vx   # s = l x v
+            s2 = sx * sx + sy * sy + sz * sz
+            alt = s2 <= 1e-12  # l parallel to v: any plane; use l x e'
+            sx = np.where(alt, ly * ez - lz * ey, sx)
+            sy = np.where(alt, lz * ex - lx * ez, sy)
+            sz = np.where(alt, lx * ey - ly * ex, sz)
+            sn = f32(1.0) / np.maximum(np.sqrt(sx * sx + sy * sy + sz * sz), f32(1e-12))
+            sx *= sn; sy *= sn; sz *= sn  # noqa: E702
+            # p_in = s x (-l), p_out = s x v
+            pix, piy, piz = -(sy * lz - sz * ly), -(sz * lx - sx * lz), -(sx * ly - sy * lx)
+            pox, poy, poz = sy * vz - sz * vy, sz * vx - sx * vz, sx * vy - sy * vx
+            a_s = rs * (ex * sx + ey * sy + ez * sz)
+            a_p = rp * (ex * pix + ey * piy + ez * piz)
+            Ox, Oy, Oz = sx * a_s + pox * a_p, sy * a_s + poy * a_p, sz * a_s + poz * a_p
+            if pol_mode == "analyzer":
+                t = Ox * ax + Oy * ay + Oz * az
+                pol = t * t
+            else:
+                pol = Ox * Ox + Oy * Oy + Oz * Oz
+        ok = (cos_l > 0) & (cos_o > 0) & (hl > 0)
+        val = D * g_o * g_l / (f32(4.0) * np.maximum(cos_o, f32(1e-6)))
+        contrib = np.where(ok, E * val * pol, f32(0.0)).astype(np.float32)
         acc += contrib @ leds.weights[c0:c0 + chunk]
     return acc.T
 
