@@ -333,12 +333,17 @@ def report_markdown(metrics: dict, frames, cams, figs) -> str:
           "self-shadowing and occlusion (nose, eye sockets: the table assumes every LED above the tangent plane is visible), "
           "motion during the 1/24 s interval unless flow alignment is on, pixel footprints that straddle normal-map detail "
           "(the truth is a box average of normals, the estimate a ratio of averaged radiances), and grazing views (T_out -> 0).",
-          "- **Specular normals**: skin's specular is ~5% of its diffuse, so the parallel-minus-cross difference is small; "
-          "rough lobes are averaged over many LEDs and cut by the dome's rim (reflection directions outside the front "
-          "hemisphere), and narrow lobes see the LEDs' discreteness (roughness sweep). The lat/lon polarizers are only "
-          "approximately parallel for every LED, so the specular weighting across the lobe is uneven.",
-          "- **Specular intensity**: normalized with a reference lobe (alpha_ref) on a uniform dome of the LEDs' mean "
-          "radiance; bias follows the true roughness (roughness sweep) and the dome's coverage near the rim.",
+          "- **Specular normals** (`specular_model = dome`): the measured gradient direction is inverted against the "
+          "dome's LED-by-LED response to the reference lobe (rim cut, discrete units, Fresnel, shadowing, the lat/lon "
+          "polarizers through the analyzer). Where the lobe falls mostly outside the dome or between its units the "
+          "response barely moves with the normal (small det dh/dn) and such pixels are not trusted. What remains: the "
+          "reference lobe's roughness against the true one (roughness sweep), LEDs occluded by the face, normal-map "
+          "detail within a pixel. With the closed forms (`uniform`) a rough lobe's centroid lags the mirror direction.",
+          "- **Specular intensity**: measured over predicted full-pattern specular at the output normal; bias follows the "
+          "true roughness against `alpha_ref` (roughness sweep) and occlusion.",
+          "- **Subsurface scattering** (subsurface sweep; captures with `[subsurface] enabled`): the diffuse light spreads "
+          "under the skin, so diffuse normals blur (red most), while specular normals, from light reflected at the "
+          "surface, stay sharp (Ma et al. 2007).",
           "- **Merged maps**: views blend with view-angle and edge-distance weights; residual seams come from the views' "
           "different errors at grazing angles and from geometry errors when recovered geometry is used.", ""]
     return "\n".join(L)
