@@ -1,10 +1,13 @@
-"""Training on real data: a toy-performer training set rendered with Mitsuba, the tiny preset.
+"""Training on real data, the tiny preset.
 
-Measured: losses fall, held-out geometry RMSE beats the mean-shape baseline, swapping Z_v
-changes the view and not the expression, resume is bit-for-bit, a mismatched architecture and
-a non-finite loss are refused, ``diffcap infer`` writes geometry + full-resolution textures.
-The default suite trains the tiny preset on a shortened schedule (``SHORT``, ~1 min); the full
-tiny preset (held-out *inference* geometry beating the mean shape) is the ``slow`` test.
+The baselines tests train on an ICT performer (``ict_set``: ``synth performer performer_tiny``,
+24 frames, seed 7, never used while tuning; the built-in head where the ICT files are absent)
+through ``dataset build``: held-out (test split, reported once from best.pt selected on val)
+geometry and textures beat the mean shape and the neutral textures. The default suite trains a
+shortened schedule (``SHORT``); the full tiny preset is the ``slow`` test. The mechanics tests
+(swapping Z_v changes the view and not the expression, resume is bit-for-bit, a mismatched
+architecture and a non-finite loss are refused, ``diffcap infer``) use a toy-performer set, whose
+known truth the swap test needs.
 """
 import csv
 import math
@@ -34,13 +37,31 @@ def toy_set(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="session")
+def ict_set(tmp_path_factory):
+    perf = tmp_path_factory.mktemp("ict_perf")
+    out = tmp_path_factory.mktemp("ict_set")
+    assert main(["synth", "performer", "performer_tiny", "--out", str(perf), "--frames", "24", "--seed", "7"]) == 0
+    assert main(["dataset", "build", "--performer", str(perf), "--out", str(out), "--spp", "8"]) == 0
+    return out
+
+
 @pytest.fixture(scope="module")
-def tiny_run(toy_set, tmp_path_factory):
+def tiny_run(ict_set, tmp_path_factory):
     from diffcap.asset.train import load_config, train
 
     out = tmp_path_factory.mktemp("tiny_run")
-    metrics = train(load_config("tiny", SHORT), toy_set, out)
-    return out, metrics
+    result = train(load_config("tiny", SHORT), ict_set, out)
+    return out, result
+
+
+@pytest.fixture(scope="module")
+def toy_run(toy_set, tmp_path_factory):
+    from diffcap.asset.train import load_config, train
+
+    out = tmp_path_factory.mktemp("toy_run")
+    train(load_config("tiny", SHORT), toy_set, out)
+    return out
 
 
 def _rows(path):
@@ -64,12 +85,14 @@ def test_tiny_losses_fall(tiny_run):
 
 
 def test_tiny_heldout_geometry_beats_mean_shape(tiny_run):
-    out, m = tiny_run
+    out, result = tiny_run
+    m = result["test"]
     assert m["geo_rmse_vae"] < 0.6 * m["geo_rmse_mean_shape"], m
     # The texture VAE beats the neutral baseline only by ~5 % on the shortened schedule (measured
     # 0.00294 vs 0.00308), and one CI run gave 0.0039: that comparison lives in the slow test.
     assert m["tex_l1_vae"] < 2.0 * m["tex_l1_neutral"], m
-    for name in ("config.toml", "manifest.json", "metrics.csv", "eval.csv", "losses.png", "eval.png", "last.pt", "best.pt"):
+    for name in ("config.toml", "manifest.json", "metrics.csv", "eval.csv", "losses.png", "eval.png", "last.pt", "best.pt",
+                 "metrics.json"):
         assert (out / name).is_file(), name
     assert list((out / "previews").glob("step_*.png"))
 
@@ -139,8 +162,8 @@ def _swap_measurements(ckpt, toy_set):
     return view_ratio, cosines
 
 
-def test_swapping_view_latent_changes_view(tiny_run, toy_set):
-    view_ratio, _ = _swap_measurements(tiny_run[0] / "last.pt", toy_set)
+def test_swapping_view_latent_changes_view(toy_run, toy_set):
+    view_ratio, _ = _swap_measurements(toy_run / "last.pt", toy_set)
     assert np.median(view_ratio) < 0.7, np.median(view_ratio)
 
 
@@ -166,6 +189,33 @@ def test_resume_is_bit_for_bit_and_refuses_other_architecture(toy_set, tmp_path)
         _train(toy_set, tmp_path / "b", extra=["model.z_exp=16"], resume=True)
 
 
+def test_streaming_loader_trains_the_same_bits_with_workers(toy_set, tmp_path):
+    """data.stream (frames in raw files read row by row) with 2 reader processes: the same losses,
+    metrics and test block as the in-memory loader; a second run reuses the cache."""
+    import json
+
+    from diffcap.asset.data import Rows, _FileArray
+
+    _train(toy_set, tmp_path / "mem")
+    _train(toy_set, tmp_path / "st", extra=["data.stream=true", "data.workers=2"])
+    assert _strip(_rows(tmp_path / "mem" / "metrics.csv")) == _strip(_rows(tmp_path / "st" / "metrics.csv"))
+    assert _rows(tmp_path / "mem" / "eval.csv") == _rows(tmp_path / "st" / "eval.csv")
+    a, b = (json.loads((tmp_path / k / "metrics.json").read_text()) for k in ("mem", "st"))
+    assert a == b and a["checkpoint"] == "best.pt" and set(a["test"]) == set(a["val"])
+    cache = tmp_path / "st" / "cache"
+    sizes = sorted(p.name for p in cache.iterdir())
+    assert sizes == ["cache.json", "geometry.f32", "geometry_mask.f32", "images.f32", "textures.f32"]
+    mtime = (cache / "images.f32").stat().st_mtime_ns
+    _train(toy_set, tmp_path / "st", extra=["data.stream=true"], resume=True)  # finished: cache reused
+    assert (cache / "images.f32").stat().st_mtime_ns == mtime
+    x = np.arange(5 * 2 * 3, dtype=np.float32).reshape(5, 2, 3)
+    x.tofile(tmp_path / "x.f32")
+    f = _FileArray(tmp_path / "x.f32", x.shape)
+    t, i = torch.tensor([4, 0, 4]), torch.tensor([1, 0, 1])
+    for idx in ((t, i), (slice(None), 1), ([3, 1], 2), 2, (2, 1), slice(1, 4)):
+        assert torch.equal(Rows(f)[idx], Rows(x)[idx]), idx
+
+
 def test_nonfinite_loss_stops_and_keeps_last_good_checkpoint(toy_set, tmp_path):
     from diffcap.asset.train import TrainingDiverged
 
@@ -177,7 +227,8 @@ def test_nonfinite_loss_stops_and_keeps_last_good_checkpoint(toy_set, tmp_path):
     assert "step 5" in (tmp_path / "diverged.txt").read_text()
 
 
-def test_cli_train_stage_order_and_infer(tiny_run, toy_set, tmp_path, capsys):
+def test_cli_train_stage_order_and_infer(tiny_run, ict_set, tmp_path, capsys):
+    toy_set = ict_set
     assert main(["train", "tiny", "--data", str(toy_set), "--out", str(tmp_path / "s2"), "--stage", "2"]) == 2
     assert "train the earlier stage" in capsys.readouterr().err
     out, _ = tiny_run

@@ -91,3 +91,42 @@ def test_crop_renders_are_the_same_bytes_every_run(mi_rgb):
         digests.add(hashlib.sha256(b"".join(imgs[k].tobytes() + masks[k].tobytes() for k in sorted(imgs))).hexdigest())
         assert all(float(masks[k].max()) == 1.0 and float(imgs[k].max()) > 0 for k in imgs)
     assert len(digests) == 1
+
+
+_RENDER_DIGEST = """
+import hashlib, sys
+import numpy as np
+from diffcap.core import mitsuba_env
+mitsuba_env.init("rgb", threads=int(sys.argv[1]) or None)
+from diffcap.dataset import crops
+from diffcap.validation.synthetic import uv_sphere
+P, F, UV, N, _ = uv_sphere(0.1, 96, 192).render_arrays()
+albedo = np.random.default_rng(0).random((32, 32, 3)).astype(np.float32)
+cams = {f"v{i}": crops.look_at_camera(np.array([0.3 * np.sin(i), 0.05 * i, 0.5]), np.zeros(3), 30.0, 64) for i in range(2)}
+imgs, masks = crops.render_crops(P, F, UV, albedo, cams, spp=4, seed=3, normals=N)
+print(hashlib.sha256(b"".join(imgs[k].tobytes() + masks[k].tobytes() for k in sorted(imgs))).hexdigest())
+"""
+
+
+def test_crop_renders_are_the_same_bytes_across_processes_threads_and_load(tmp_path):
+    """Fresh processes with 1, 2 and 8 Dr.Jit threads, the last while two other processes spin
+    on the CPU: the crops are the same bytes (what run-to-run comparisons of trained assets need)."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "digest.py"
+    script.write_text(_RENDER_DIGEST)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    run = lambda th: subprocess.run([sys.executable, str(script), str(th)], env=env, check=True,  # noqa: E731
+                                    capture_output=True, text=True).stdout.split()[-1]
+    digests = {run(1), run(2)}
+    burners = [subprocess.Popen([sys.executable, "-c", "import time\nt=time.time()\nwhile time.time()-t<120: pass"])
+               for _ in range(2)]
+    try:
+        digests.add(run(8))
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
+    assert len(digests) == 1, digests

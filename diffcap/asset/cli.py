@@ -13,7 +13,8 @@ def _cmd_train(args) -> int:
         raise InputError("--resume and --force: --force removes the checkpoint --resume continues from; give one")
     prepare_out(args.out, "asset.train", args.force)
     m = train(cfg, args.data, args.out, stage=args.stage, resume=args.resume)
-    print(" ".join(f"{k}={v:.5g}" for k, v in m.items()))
+    block = "test" if "test" in m else "val"
+    print(f"{block}: " + " ".join(f"{k}={v:.5g}" for k, v in m[block].items()))
     return 0
 
 

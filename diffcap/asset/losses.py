@@ -7,6 +7,13 @@ the mesh. Distances between latents (L_cyc, L_exp, L_view, L_geo, L_pos, L_map) 
 errors: a root there has an unbounded gradient at zero that collapsed the encoders to constants. Every function
 returns a dict of *unweighted* terms; :func:`weighted_total` applies :class:`LossWeights`.
 
+Geometry and texture reconstructions are measured in *standardised* units: divided by the
+VAE's ``offset_scale`` / ``wrinkle_scale`` (RMS of the training frames' departure from the
+template / neutral). In raw units a texture residual is ~1e-3, so L_rec (~1e-3) was dwarfed by
+the latent-space terms (L_cyc, KL, O(1) units): L_cyc, which a constant latent satisfies
+exactly, collapsed the texture encoder and the VAE decoded one mean wrinkle map for every frame
+(held-out texture L1 no better than the neutral's). Standardised, L_rec is O(1) as well.
+
 Two departures from the printed equations, where they cannot mean what they say:
 - Eq. 8 reconstructs I^{t,j} from (Z_e^{t,j}, Z_v^{s,i}), which carries view i; we use
   (Z_e^{t,i}, Z_v^{t,j}) (expression swapped across views), the swap that can reconstruct I^{t,j}.
@@ -115,20 +122,21 @@ def geometry_terms(vae, G_ta, G_tb, G_sa, M_t, M_s, sample: bool = True) -> dict
     for k in range(3):
         e2 = vae.encode(rec[k] * masks[k])
         cyc = cyc + mse(e2["geo"][0], enc[k]["geo"][0]) + mse(e2["pose"][0], enc[k]["pose"][0])
+    u = vae.offset_scale
     cro = (l2(vae.decode(zg[0], zp[2]), G_ta, M_t) + l2(vae.decode(zg[0], zp[1]), G_tb, M_t)
-           + l2(vae.decode(zg[2], zp[0]), G_sa, M_s))
+           + l2(vae.decode(zg[2], zp[0]), G_sa, M_s)) / u
     kl = sum(kl_divergence(*e["geo"]) + kl_divergence(*e["pose"]) for e in enc) / 3
-    return {"geom.rec": sum(l2(r, x, m) for r, x, m in zip(rec, maps, masks)) / 3, "geom.cyc": cyc / 3,
+    return {"geom.rec": sum(l2(r, x, m) for r, x, m in zip(rec, maps, masks)) / (3 * u), "geom.cyc": cyc / 3,
             "geom.geo": mse(enc[0]["geo"][0], enc[1]["geo"][0]), "geom.pos": mse(enc[0]["pose"][0], enc[2]["pose"][0]),
             "geom.cro": cro / 3, "geom.kl": kl}
 
 
 def texture_terms(vae, T, sample: bool = True) -> dict[str, torch.Tensor]:
-    """Eqs. 14-16 + KL for stacks (B, 7, T, T)."""
+    """Eqs. 14-16 + KL for stacks (B, 7, T, T); L_rec in units of ``vae.wrinkle_scale``."""
     mu, lv = vae.encode(T)["tex"]
     rec = vae.decode(reparameterize(mu, lv, sample))
     mu2 = vae.encode(rec)["tex"][0]
-    return {"tex.rec": l1(rec, T), "tex.cyc": mse(mu2, mu), "tex.kl": kl_divergence(mu, lv)}
+    return {"tex.rec": l1(rec, T) / vae.wrinkle_scale, "tex.cyc": mse(mu2, mu), "tex.kl": kl_divergence(mu, lv)}
 
 
 def mapping_terms(mapping, ze, zg, zt) -> dict[str, torch.Tensor]:

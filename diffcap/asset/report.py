@@ -1,13 +1,15 @@
 """Held-out metrics, reconstruction previews and loss plots of a training run.
 
-Metrics (test split, un-augmented):
+Metrics (one split, ``"val"`` during training, ``"test"`` once at the end; un-augmented):
 - ``geo_rmse_vae``: RMSE over mesh texels and xyz of the geometry VAE's reconstruction
   D_g(E_g(G)) vs G, normalised [-1, 1] units (``data.GeometryNorm``).
 - ``geo_rmse_infer``: the same for Eq. 19 from every view's crop, D_g(M_e(E_e(I))) with the
   canonical pose; ``geo_rmse_infer_mm`` in millimetres.
 - ``geo_rmse_mean_shape``: the baseline predicting the mean training geometry map for every frame.
 - ``tex_l1_vae`` / ``tex_l1_infer`` / ``tex_l1_neutral``: mean absolute error of the 7-channel stack
-  (VAE reconstruction, Eq. 19 from the crops, and the neutral-texture baseline).
+  over the face texels (``data.texture_face_mask``): VAE reconstruction, Eq. 19 from the crops,
+  and the neutral-texture baseline; ``*_wrinkle``: the same over ``data.texture_wrinkle_mask``
+  (the most dynamic fifth of the face in the training frames).
 - ``expr_l1``: expression VAE reconstruction L1 of the test crops (scaled units).
 """
 from __future__ import annotations
@@ -26,27 +28,41 @@ def _rmse(a, b, m):
     return float(torch.sqrt(d2 / (m.sum() * a.shape[1]).clamp_min(1)))
 
 
+def _masked_l1(a, b, m):
+    return float(((a - b).abs() * m).sum() / (m.sum() * a.shape[0] * a.shape[1]).clamp_min(1))
+
+
+def texture_l1(T_hat: torch.Tensor, T: torch.Tensor, data) -> dict[str, float]:
+    """Face and wrinkle-region L1 of stacks (B, 7, T, T) against truth: {"face": ., "wrinkle": .}."""
+    fm, wm = data.texture_face_mask.to(T.device), data.texture_wrinkle_mask.to(T.device)
+    return {"face": _masked_l1(T_hat, T, fm), "wrinkle": _masked_l1(T_hat, T, wm)}
+
+
 @torch.no_grad()
-def evaluate(model, data, dev) -> dict[str, float]:
-    idx = data.test_idx or data.train_idx
+def evaluate(model, data, dev, split: str = "val") -> dict[str, float]:
+    """The metrics of the module doc on ``split`` (``"val"`` or ``"test"``)."""
+    idx = {"val": data.val_idx, "test": data.test_idx, "train": data.train_idx}[split]
     G, M, T = data.geometry[idx].to(dev), data.geometry_mask[idx].to(dev), data.textures[idx].to(dev)
     eg = model.geom.encode(G)
     G_vae = model.geom.decode(eg["geo"][0], eg["pose"][0])
     T_vae = model.tex.decode(model.tex.encode(T)["tex"][0])
-    mean_shape = data.geometry[data.train_idx].mean(0, keepdim=True).to(dev)
+    mean_shape = data.train_mean("geometry").to(dev)
     V = len(data.views)
     g_inf, t_inf, e_l1 = [], [], []
     for v in range(V):
         I = data.images[idx, v].to(dev)
         Gi, _, Ti = model.infer(I)
         g_inf.append(_rmse(Gi, G, M))
-        t_inf.append(float((Ti - T).abs().mean()))
+        t_inf.append(texture_l1(Ti, T, data))
         e = model.expr.encode(I)
         e_l1.append(float((model.expr.decode(e["exp"][0], e["view"][0]) - I).abs().mean()))
     out = {"geo_rmse_vae": _rmse(G_vae, G, M), "geo_rmse_infer": float(np.mean(g_inf)),
            "geo_rmse_mean_shape": _rmse(mean_shape.expand_as(G), G, M),
-           "tex_l1_vae": float((T_vae - T).abs().mean()), "tex_l1_infer": float(np.mean(t_inf)),
-           "tex_l1_neutral": float((model.tex.neutral[None] - T).abs().mean()), "expr_l1": float(np.mean(e_l1))}
+           "expr_l1": float(np.mean(e_l1))}
+    for name, res in (("vae", texture_l1(T_vae, T, data)), ("neutral", texture_l1(model.tex.neutral[None].expand_as(T), T, data)),
+                      ("infer", {k: float(np.mean([t[k] for t in t_inf])) for k in ("face", "wrinkle")})):
+        out[f"tex_l1_{name}"] = res["face"]
+        out[f"tex_l1_{name}_wrinkle"] = res["wrinkle"]
     out["geo_rmse_infer_mm"] = out["geo_rmse_infer"] * data.norm.scale * 1000.0
     return out
 
@@ -63,7 +79,7 @@ def _to8(x: torch.Tensor, kind: str) -> np.ndarray:
 @torch.no_grad()
 def save_previews(model, data, dev, path: Path, n: int = 3) -> Path:
     """Rows of [crop | expression recon | true geometry | inferred geometry | true albedo | inferred albedo]."""
-    idx = (data.test_idx or data.train_idx)[:n]
+    idx = data.val_idx[:n]
     tiles = []
     for k in idx:
         I = data.images[k, 0:1].to(dev)

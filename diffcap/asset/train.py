@@ -6,9 +6,11 @@ expression VAE frozen; geometry, texture and M_e fine-tuned jointly on L_G + L_T
 end-to-end reconstruction from the mapped latents (+ the optional differentiable-render loss).
 
 One global step counter runs through the stages. Every ``eval_interval`` steps (and at each
-stage end) the held-out metrics are computed, ``last.pt`` is written (model args, weights,
-optimizer, RNG states: resume is bit-for-bit) and ``best.pt`` when the held-out inference
-geometry RMSE improves. A non-finite loss stops the run with :class:`TrainingDiverged`; the last
+stage end) the metrics of the *validation* split are computed (:mod:`diffcap.asset.splits`),
+``last.pt`` is written (model args, weights, optimizer, RNG states: resume is bit-for-bit) and
+``best.pt`` when the validation score (:func:`selection_score`) improves. When the schedule is
+done, ``best.pt`` is evaluated once on the *test* split and ``metrics.json`` is written
+(``best_step``, ``val``, ``test``, ``split``); nothing else reads the test frames. A non-finite loss stops the run with :class:`TrainingDiverged`; the last
 good checkpoint stays. Run-folder outputs: ``metrics.csv`` (loss terms, samples/s), ``eval.csv``
 (held-out metrics), ``losses.png``, ``eval.png``, ``previews/step_XXXXXX.png``.
 """
@@ -98,6 +100,17 @@ class RenderLossConfig:
 
 
 @dataclass(frozen=True)
+class DataConfig:
+    """How frames reach the trainer (``diffcap.asset.data``)."""
+
+    stream: bool = False
+    """Memory-map the resampled frames from ``OUT/cache/`` instead of holding them in memory
+    (sets of thousands of frames)."""
+    workers: int = 0
+    """DataLoader worker processes that read and resample the frames (0 = in the trainer)."""
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """A training preset (``train/*.toml``)."""
 
@@ -113,6 +126,8 @@ class TrainConfig:
     """Loss weights."""
     render: RenderLossConfig = field(default_factory=RenderLossConfig)
     """Render-loss settings (active when loss.render > 0)."""
+    data: DataConfig = field(default_factory=DataConfig)
+    """Frame loading (in memory or memory-mapped, reader workers)."""
     seed: int = 0
     """Seed of weights, triplet sampling and VAE noise."""
     threads: int = 0
@@ -188,25 +203,28 @@ class Trainer:
         m = cfg.model
         norm = GeometryNorm(**ck["norm"]) if ck else None
         self.data = AssetData(self.ts, m.image_size, m.geometry_size, m.texture_size, norm=norm,
-                              image_scale=ck["image_scale"] if ck else None)
+                              image_scale=ck["image_scale"] if ck else None,
+                              cache=self.out / "cache" if cfg.data.stream else None, workers=cfg.data.workers)
         torch.manual_seed(cfg.seed)
         self.model = FacialAsset(m, self.data.neutral).to(self.dev)
         if ck is None:  # data statistics the residual decoders are built on (restored on resume)
-            tr = self.data.train_idx
-            tmpl = self.data.geometry[tr].mean(0, keepdim=True)
-            M = self.data.geometry_mask[tr]
-            dev_g = ((self.data.geometry[tr] - tmpl) ** 2 * M).sum() / (M.sum() * 3)
+            d = self.data
+            tmpl = d.train_mean("geometry")
+            chunks = [d.train_idx[a:a + 32] for a in range(0, len(d.train_idx), 32)]
+            sq = sum(float(((d.geometry[c] - tmpl) ** 2 * d.geometry_mask[c]).sum()) for c in chunks)
+            dev_g = math.sqrt(sq / (sum(float(d.geometry_mask[c].sum()) for c in chunks) * 3))
             self.model.geom.template.copy_(tmpl)
-            self.model.geom.offset_scale.fill_(float(dev_g.sqrt().clamp_min(1e-4)))
-            dev_t = (self.data.textures[tr] - self.data.neutral).pow(2).mean().sqrt()
-            self.model.tex.wrinkle_scale.fill_(float(dev_t.clamp_min(1e-4)))
+            self.model.geom.offset_scale.fill_(max(dev_g, 1e-4))
+            sq_t = sum(float((d.textures[c] - d.neutral).pow(2).sum()) for c in chunks)
+            dev_t = math.sqrt(sq_t / (len(d.train_idx) * d.neutral.numel()))
+            self.model.tex.wrinkle_scale.fill_(max(dev_t, 1e-4))
         self.gen = torch.Generator().manual_seed(cfg.seed + 1)
-        self.step, self.best = 0, math.inf
+        self.step, self.best, self.best_metrics = 0, math.inf, None
         self.opt, self.opt_stage, self.tables = None, None, None
         self._opt_state = None
         if ck:
             self.model.load_state_dict(ck["model"])
-            self.step, self.best = ck["step"], ck["best"]
+            self.step, self.best, self.best_metrics = ck["step"], ck["best"], ck.get("best_metrics")
             self.gen.set_state(ck["gen"])
             torch.set_rng_state(ck["rng"])
             self._opt_state = (ck["opt_stage"], ck["optimizer"])
@@ -254,7 +272,7 @@ class Trainer:
         pg, pt = mdl.map(ze)
         G_hat = mdl.geom.decode(pg)  # the inference path of Eq. 19: canonical pose (fixed in stage 3)
         T_hat = mdl.tex.decode(pt)
-        terms["e2e.e2e"] = L.l2(G_hat, Gt, Mt) + L.l1(T_hat, Tt)
+        terms["e2e.e2e"] = L.l2(G_hat, Gt, Mt) / mdl.geom.offset_scale + L.l1(T_hat, Tt) / mdl.tex.wrinkle_scale
         if self.cfg.loss.render > 0 and (self.step % self.cfg.render.every == 0):
             terms["render.render"] = self._render_term(t, v, pg, pt)
         return terms
@@ -345,12 +363,11 @@ class Trainer:
             if self.step % sch.eval_interval == 0 or stage_end or self.step == target:
                 metrics = self.evaluate()
                 evalf.write({"step": self.step, "stage": st, **metrics})
-                self.save("last.pt")
-                score = metrics["geo_rmse_infer"] if st >= 2 else math.inf
+                score = selection_score(metrics) if st >= 2 else math.inf
                 if score < self.best:
-                    self.best = score
+                    self.best, self.best_metrics = score, metrics
                     self.save("best.pt")
-                    self.save("last.pt")
+                self.save("last.pt")
                 self.model.train()
         bar.close()
         logf.close()
@@ -360,20 +377,47 @@ class Trainer:
         from .report import plot_run
 
         plot_run(self.out)
-        self.run_folder.finish(exclude=("manifest.json", "last.pt", "best.pt"))
-        return metrics
+        result = {"val": metrics}
+        if self.step >= b[2]:
+            result = self.final_test()
+        cache = [f"cache/{p.name}" for p in (self.out / "cache").glob("*")]
+        self.run_folder.finish(exclude=("manifest.json", "last.pt", "best.pt", *cache))
+        return result
+
+    def final_test(self) -> dict:
+        """Evaluate ``best.pt`` (``last.pt`` when no checkpoint was ever scored) on the test split
+        once and write ``metrics.json``; a finished run's existing metrics.json is returned as is."""
+        import json
+
+        from ..core.atomic import write_text
+        from .report import evaluate
+
+        p = self.out / "metrics.json"
+        if p.is_file():
+            return json.loads(p.read_text())
+        name = "best.pt" if (self.out / "best.pt").is_file() else "last.pt"
+        ck = torch.load(self.out / name, map_location="cpu", weights_only=False)
+        model = FacialAsset(self.cfg.model, self.data.neutral).to(self.dev)
+        model.load_state_dict(ck["model"])
+        model.eval()
+        if not self.data.test_idx:
+            raise InputError(f"training set {self.ts.root}: no test segment to report")
+        result = {"checkpoint": name, "best_step": ck["step"], "val": ck.get("best_metrics") or {},
+                  "test": evaluate(model, self.data, self.dev, "test"), "split": self.data.split.to_json(self.ts)}
+        write_text(p, json.dumps(result, indent=1))
+        return result
 
     # -- evaluation and checkpoints ------------------------------------------------------------
     @torch.no_grad()
     def evaluate(self) -> dict[str, float]:
-        """Held-out metrics on the test split (see :func:`diffcap.asset.report.evaluate`)."""
+        """Metrics on the validation split (see :func:`diffcap.asset.report.evaluate`)."""
         from .report import evaluate, save_previews
 
         self.model.eval()
         if stage_of(self.step - 1, self.cfg.schedule) < 3:  # fixed during stage 3 (its e2e term uses it)
             tables = _latent_tables(self.model, self.data, self.dev)
             self.model.geom.canonical_pose.copy_(tables["zp"][self.data.train_idx].mean(0))
-        m = evaluate(self.model, self.data, self.dev)
+        m = evaluate(self.model, self.data, self.dev, "val")
         save_previews(self.model, self.data, self.dev, self.out / "previews" / f"step_{self.step:06d}.png")
         return m
 
@@ -381,12 +425,12 @@ class Trainer:
         from ..core.atomic import atomic_path
 
         ck = {"model_args": model_args(self.cfg.model), "model": self.model.state_dict(), "step": self.step,
-              "best": self.best, "gen": self.gen.get_state(), "rng": torch.get_rng_state(),
+              "best": self.best, "best_metrics": self.best_metrics, "gen": self.gen.get_state(), "rng": torch.get_rng_state(),
               "opt_stage": self.opt_stage, "optimizer": self.opt.state_dict() if self.opt else None,
               "norm": asdict(self.data.norm), "image_scale": self.data.image_scale, "views": self.data.views,
               "config": to_dict(self.cfg), "neutral_full": self.data.neutral_full.half(),
               "template": _template(self.ts), "geometry_uv_box": list(self.ts.geometry_uv_box),
-              "geometry_mask": (self.data.geometry_mask[self.data.train_idx].mean(0)[0] > 0.5).float()}
+              "geometry_mask": (self.data.train_mean("geometry_mask")[0, 0] > 0.5).float()}
         p = self.out / name
         with atomic_path(p) as tmp:
             torch.save(ck, tmp)
@@ -413,7 +457,14 @@ ALL_TERMS = [f"{n}.{t}" for n, ts in (("expr", ("rec", "cyc", "exp", "view", "cr
                                       ("tex", ("rec", "cyc", "kl")), ("map", ("map",)), ("e2e", ("e2e",)),
                                       ("render", ("render",))) for t in ts]
 EVAL_KEYS = ["geo_rmse_vae", "geo_rmse_infer", "geo_rmse_mean_shape", "geo_rmse_infer_mm", "tex_l1_vae",
-             "tex_l1_infer", "tex_l1_neutral", "expr_l1"]
+             "tex_l1_infer", "tex_l1_neutral", "tex_l1_vae_wrinkle", "tex_l1_infer_wrinkle", "tex_l1_neutral_wrinkle",
+             "expr_l1"]
+
+
+def selection_score(m: dict[str, float]) -> float:
+    """Validation score best.pt minimises: inference geometry RMSE over the mean shape's plus
+    inference texture L1 over the neutral's (each 1.0 for a model no better than its baseline)."""
+    return m["geo_rmse_infer"] / max(m["geo_rmse_mean_shape"], 1e-12) + m["tex_l1_infer"] / max(m["tex_l1_neutral"], 1e-12)
 
 
 class _CsvLog:
@@ -441,5 +492,6 @@ class _CsvLog:
 
 
 def train(cfg: TrainConfig, data_dir, out, stage: str = "all", resume: bool = False, stop_at: int | None = None) -> dict:
-    """Train (or resume) a run; returns the final held-out metrics."""
+    """Train (or resume) a run. Returns ``{"val": last validation metrics}``, and when the
+    schedule is done the contents of metrics.json (``best_step``, ``val``, ``test``, ``split``)."""
     return Trainer(cfg, data_dir, out, resume=resume).run(stage, stop_at)

@@ -19,7 +19,7 @@ landmark vertices and zoomed so that ``crop_extent`` metres span the crop
 (:func:`~diffcap.dataset.crops.aligned_crop_camera`); since only the rotation and intrinsics
 change, the crop is the homography ``K_mv R_mv R_crop^T K_crop^-1`` of the image (OpenCV
 ``warpPerspective``). The mask is the warped foreground mask. Frames are split into segments of
-``segment_length`` consecutive frames; the last ``test_fraction`` of segments form the test split.
+``segment_length`` consecutive frames; ``layout.segment_splits`` picks the val and test segments.
 Recovered textures carry no roughness: the neutral roughness is the constant ``roughness``.
 """
 from __future__ import annotations
@@ -37,7 +37,7 @@ from ..recover import mapfiles
 from ..recover.geometry.run import fitted_template, positions_path, read_fit, read_geometry_map
 from ..core.runfolder import progress
 from ..core.structures import PBRMaps
-from .layout import CROP_SIZE, GEOMETRY_SIZE, TEXTURE_SIZE, Camera, TrainingSetWriter
+from .layout import CROP_SIZE, GEOMETRY_SIZE, TEXTURE_SIZE, Camera, TrainingSetWriter, segment_splits
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,10 @@ class RecoveredBuildConfig:
     segment_length: int = 8
     """Frames per segment."""
     test_fraction: float = 0.25
-    """Fraction of segments (at least one, the last ones) held out for testing."""
+    """Fraction of segments (at least one) held out for testing, spread over the frames
+    (``layout.segment_splits``)."""
+    val_fraction: float = 0.2
+    """Fraction of segments held out for model selection (0 = none)."""
     roughness: float = 0.35
     """Constant GGX roughness of the neutral textures (not recovered)."""
     mask_level: float = 0.03
@@ -103,8 +106,7 @@ def build_from_recovered(geometry_dir, stabilized_dir, capture_dir, out, cfg: Re
     if len(segs) < 2:
         raise InputError(f"{len(frames)} frames make {len(segs)} segment(s); need >= 2 for a train/test split "
                          f"(lower segment_length, now {cfg.segment_length})")
-    n_test = max(1, int(round(cfg.test_fraction * len(segs))))
-    test = [name for name, _ in segs[-n_test:]]
+    val, test = segment_splits([name for name, _ in segs], cfg.val_fraction, cfg.test_fraction)
     cams = {c.name: c for c in cap.mv}
     bad = [v for v in cfg.views if v not in cams]
     if bad:
@@ -155,4 +157,4 @@ def build_from_recovered(geometry_dir, stabilized_dir, capture_dir, out, cfg: Re
                         textures=(_resize(a, TEXTURE_SIZE), n.astype(np.float32), _resize(s, TEXTURE_SIZE)), cameras=ccams)
     return w.close(test, extra={"builder": "diffcap.dataset.from_recovered", "geometry": str(gdir.resolve()),
                                 "stabilized": str(sdir.resolve()), "capture": str(Path(capture_dir).resolve()),
-                                "mv_views": list(cfg.views)})
+                                "mv_views": list(cfg.views)}, val_segments=val)

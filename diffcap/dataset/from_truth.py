@@ -23,7 +23,7 @@ from ..core.errors import InputError
 from ..core.runfolder import progress
 from ..core.structures import Mesh, PBRMaps
 from . import crops as crops_mod
-from .layout import CROP_SIZE, GEOMETRY_SIZE, TEXTURE_SIZE, PointLight, TrainingSetWriter
+from .layout import CROP_SIZE, GEOMETRY_SIZE, TEXTURE_SIZE, PointLight, TrainingSetWriter, segment_splits
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,10 @@ class BuildConfig:
     segment_length: int = 8
     """Frames per segment when the run does not name its segments."""
     test_fraction: float = 0.25
-    """Fraction of segments (at least one, the last ones) held out for testing."""
+    """Fraction of segments (at least one) held out for testing, spread over the performance
+    (``layout.segment_splits``)."""
+    val_fraction: float = 0.2
+    """Fraction of segments (at least one) held out for model selection (0 = none)."""
     max_frames: int = 0
     """Use only the first N frames (0 = all)."""
 
@@ -138,8 +141,7 @@ def build_from_truth(run, out: str | Path, cfg: BuildConfig = BuildConfig(), see
     if len(segs) < 2:
         raise InputError(f"{n} frames make {len(segs)} segment(s); need >= 2 for a train/test split "
                          f"(lower segment_length, now {cfg.segment_length})")
-    n_test = max(1, int(round(cfg.test_fraction * len(segs))))
-    test = [name for name, _ in segs[-n_test:]]
+    val, test = segment_splits([name for name, _ in segs], cfg.val_fraction, cfg.test_fraction)
     views = [f"v{k:02d}" for k in range(len(cfg.views))]
     centres = {v: _view_centre(az, el, cfg.distance) for v, (az, el) in zip(views, cfg.views)}
     neutral = run.neutral_mesh()
@@ -163,7 +165,8 @@ def build_from_truth(run, out: str | Path, cfg: BuildConfig = BuildConfig(), see
             R, t = run.pose(f)
             w.add_frame(f, f / fps, name, crops=crops, masks=masks, geometry=G, geometry_mask=Gm, R=R, t=t,
                         textures=_texture_triplet(maps, TEXTURE_SIZE), cameras=cams)
-    return w.close(test, extra={"builder": "diffcap.dataset.from_truth", "performer": type(run).__name__})
+    return w.close(test, extra={"builder": "diffcap.dataset.from_truth", "performer": type(run).__name__},
+                   val_segments=val)
 
 
 def open_performer(path: str, frames: int = 0, seed: int = 0):

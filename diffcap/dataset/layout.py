@@ -67,7 +67,7 @@ class FrameRecord:
         id: frame id (int, the performance frame number).
         time: seconds from the start of the performance.
         segment: name of the performance segment the frame belongs to.
-        split: ``"train"`` or ``"test"`` (decided per segment).
+        split: ``"train"``, ``"val"`` or ``"test"`` (decided per segment, :func:`segment_splits`).
     """
 
     id: int
@@ -79,6 +79,33 @@ class FrameRecord:
 def texture_stack(albedo: np.ndarray, normal: np.ndarray, specular: np.ndarray) -> np.ndarray:
     """(H, W, 3), (H, W, 3), (H, W) -> float32 (H, W, 7) stack: albedo 3, normal 3, specular 1."""
     return np.concatenate([albedo, normal, specular[..., None]], axis=-1).astype(np.float32)
+
+
+def segment_splits(names: Sequence[str], val_fraction: float, test_fraction: float) -> tuple[list[str], list[str]]:
+    """(val, test) segment names of a performance whose segments are ``names`` in time order.
+
+    The first segment (the neutral) always trains. Of the others, ``max(1, round(f * len(names)))``
+    go to test and to val (``val_fraction`` 0 = no val; fewer val when the segments run out),
+    spread evenly over the performance (test at the centres of equal parts, val between test
+    segments), so each split holds kinds of segments from the whole script (speech, emotions,
+    extremes) rather than its tail. Raises InputError for fewer than 2 segments.
+    """
+    rest = list(names)[1:]
+    if not rest:
+        raise InputError(f"{len(names)} segment(s): need >= 2 for a train/test split")
+    n_test = min(len(rest), max(1, int(round(test_fraction * len(names)))))
+    n_val = max(1, int(round(val_fraction * len(names)))) if val_fraction > 0 else 0
+    n_val = min(n_val, len(rest) - n_test)
+    test_pos = [int((k + 0.5) * len(rest) / n_test) for k in range(n_test)]
+    test = [rest[p] for p in test_pos]
+    left = [s for s in rest if s not in test]
+    val_pos = [int((k + 0.75) * len(left) / n_val) % len(left) for k in range(n_val)]
+    val = []
+    for p in val_pos:  # distinct even with rounding collisions
+        while left[p] in val:
+            p = (p + 1) % len(left)
+        val.append(left[p])
+    return val, test
 
 
 def _json_dump(path: Path, obj) -> None:
@@ -208,15 +235,20 @@ class TrainingSetWriter:
         self.frames.append({"id": fid, "time": float(time), "segment": str(segment),
                             "cameras": cameras is not None})
 
-    def close(self, test_segments: Iterable[str], extra: Mapping | None = None) -> Path:
-        """Write ``index.json`` (last). ``test_segments`` go to the test split, the rest to train."""
+    def close(self, test_segments: Iterable[str], extra: Mapping | None = None,
+              val_segments: Iterable[str] = ()) -> Path:
+        """Write ``index.json`` (last). ``test_segments`` go to the test split, ``val_segments`` to
+        the validation split (model selection), the rest to train."""
         if not self.has_neutral:
             raise InputError("training set: set_neutral() was never called")
         if not self.frames:
             raise InputError("training set: no frames added")
         segs = sorted({f["segment"] for f in self.frames})
         test = sorted(set(test_segments))
-        unknown = [s for s in test if s not in segs]
+        val = sorted(set(val_segments))
+        if set(val) & set(test):
+            raise InputError(f"segment(s) {sorted(set(val) & set(test))} in both the val and test splits")
+        unknown = [s for s in test + val if s not in segs]
         if unknown:
             raise InputError(f"test segment(s) {unknown} not among the frames' segments {segs}")
         index = {
@@ -225,7 +257,7 @@ class TrainingSetWriter:
             "lights": self.has_lights, **self.meta,
             "frames": sorted(({k: f[k] for k in ("id", "time", "segment")} | {"cameras": f["cameras"]}
                               for f in self.frames), key=lambda f: f["id"]),
-            "split": {"train": [s for s in segs if s not in test], "test": test},
+            "split": {"train": [s for s in segs if s not in test and s not in val], "val": val, "test": test},
             **dict(extra or {}),
         }
         path = self.out / "index.json"
@@ -250,7 +282,7 @@ class TrainingSet:
         self.crop_size = int(index["crop_size"])
         self.geometry_size = int(index["geometry_size"])
         self.texture_size = int(index["texture_size"])
-        seg_split = {s: "train" for s in index["split"]["train"]} | {s: "test" for s in index["split"]["test"]}
+        seg_split = {s: k for k in ("train", "val", "test") for s in index["split"].get(k, [])}
         self.frames = [FrameRecord(int(f["id"]), float(f["time"]), str(f["segment"]), seg_split[f["segment"]])
                        for f in index["frames"]]
         self._by_id = {f.id: f for f in self.frames}
@@ -280,12 +312,13 @@ class TrainingSet:
                 raise InputError(f"{ip}: missing key {key!r}")
         if index["source"] not in SOURCES:
             raise InputError(f"{ip}: source {index['source']!r} not one of {SOURCES}")
-        train, test = set(index["split"].get("train", [])), set(index["split"].get("test", []))
-        if train & test:
-            raise InputError(f"{ip}: segment(s) {sorted(train & test)} in both train and test splits")
+        train, val, test = (set(index["split"].get(k, [])) for k in ("train", "val", "test"))
+        for a, b, na, nb in ((train, test, "train", "test"), (train, val, "train", "val"), (val, test, "val", "test")):
+            if a & b:
+                raise InputError(f"{ip}: segment(s) {sorted(a & b)} in both {na} and {nb} splits")
         segs = {f["segment"] for f in index["frames"]}
-        if segs - train - test:
-            raise InputError(f"{ip}: segment(s) {sorted(segs - train - test)} in no split")
+        if segs - train - val - test:
+            raise InputError(f"{ip}: segment(s) {sorted(segs - train - val - test)} in no split")
         ids = [f["id"] for f in index["frames"]]
         if len(ids) != len(set(ids)):
             raise InputError(f"{ip}: duplicate frame ids")
@@ -316,7 +349,8 @@ class TrainingSet:
         return self._by_id[fid]
 
     def split_ids(self, split: str) -> list[int]:
-        """Frame ids of ``"train"`` or ``"test"``, sorted."""
+        """Frame ids of ``"train"``, ``"val"`` or ``"test"``, sorted (as stored in index.json; the
+        asset uses :func:`diffcap.asset.splits.split_frames`, which also covers sets without val)."""
         return [f.id for f in self.frames if f.split == split]
 
     def crop(self, fid: int, view: str) -> tuple[np.ndarray, np.ndarray]:
