@@ -212,7 +212,7 @@ def test_streaming_loader_trains_the_same_bits_with_workers(toy_set, tmp_path):
     x.tofile(tmp_path / "x.f32")
     f = _FileArray(tmp_path / "x.f32", x.shape)
     t, i = torch.tensor([4, 0, 4]), torch.tensor([1, 0, 1])
-    for idx in ((t, i), (slice(None), 1), ([3, 1], 2), 2, (2, 1), slice(1, 4)):
+    for idx in ((t, i), (slice(None), 1), ([3, 1], 1), 2, (2, 1), slice(1, 4)):
         assert torch.equal(Rows(f)[idx], Rows(x)[idx]), idx
 
 

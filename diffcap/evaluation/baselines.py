@@ -35,16 +35,9 @@ from ..asset.nets import Decoder, Encoder, GaussianHead, kl_divergence, reparame
 
 def split_indices(data) -> tuple[list[int], list[int], list[int]]:
     """(fit, validation, test) frame indices of an :class:`~diffcap.asset.data.AssetData`: the
-    validation frames are the last training segment (or the last fifth of the training frames
-    when there is one segment), fit = the other training frames, test = the set's test split."""
-    tr = list(data.train_idx)
-    segs = [data.segments[k] for k in tr]
-    last = segs[-1]
-    val = [k for k, s in zip(tr, segs) if s == last]
-    if len(val) == len(tr):
-        val = tr[-max(1, len(tr) // 5):]
-    fit = [k for k in tr if k not in set(val)]
-    return fit, val, list(data.test_idx)
+    asset's own split (:func:`diffcap.asset.splits.split_frames`: train, val, test by segment),
+    so the baselines select on the frames the asset selects on and are tested on the same."""
+    return list(data.train_idx), list(data.val_idx), list(data.test_idx)
 
 
 def masked_rmse(a: torch.Tensor, b: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
