@@ -84,13 +84,19 @@ def test_tiny_losses_fall(tiny_run):
     assert all(float(r["samples_per_s"]) > 0 for r in rows)
 
 
-def test_tiny_heldout_geometry_beats_mean_shape(tiny_run):
+def test_tiny_heldout_vaes_beat_mean_shape_and_neutral_texture(tiny_run):
+    """Test split of the ICT performer, reported once from best.pt (selected on val). Measured
+    with this schedule, set and seed: geometry VAE 0.414x the mean shape, texture VAE 0.625x the
+    neutral over the face and 0.561x in the wrinkle region (before the standardised L_rec the
+    texture VAE was at the neutral's level). The run is bit-for-bit repeatable (seeded, one torch
+    thread, crops the same bytes under load): the bounds leave room for other seeds, not noise."""
     out, result = tiny_run
     m = result["test"]
+    assert result["checkpoint"] == "best.pt" and result["best_step"] >= 250  # selected in stage 2 or 3
+    assert set(result["split"]["test"]["frames"]).isdisjoint(result["split"]["val"]["frames"])
     assert m["geo_rmse_vae"] < 0.6 * m["geo_rmse_mean_shape"], m
-    # The texture VAE beats the neutral baseline only by ~5 % on the shortened schedule (measured
-    # 0.00294 vs 0.00308), and one CI run gave 0.0039: that comparison lives in the slow test.
-    assert m["tex_l1_vae"] < 2.0 * m["tex_l1_neutral"], m
+    assert m["tex_l1_vae"] < 0.8 * m["tex_l1_neutral"], m
+    assert m["tex_l1_vae_wrinkle"] < 0.75 * m["tex_l1_neutral_wrinkle"], m
     for name in ("config.toml", "manifest.json", "metrics.csv", "eval.csv", "losses.png", "eval.png", "last.pt", "best.pt",
                  "metrics.json"):
         assert (out / name).is_file(), name
@@ -102,7 +108,7 @@ def test_full_tiny_preset_inference_beats_mean_shape(toy_set, tmp_path):
     """Eq. 19 from single crops of held-out segments: geometry and textures beat the baselines."""
     from diffcap.asset.train import load_config, train
 
-    m = train(load_config("tiny"), toy_set, tmp_path)
+    m = train(load_config("tiny"), toy_set, tmp_path)["test"]
     assert m["geo_rmse_infer"] < 0.85 * m["geo_rmse_mean_shape"], m
     assert m["tex_l1_infer"] < m["tex_l1_neutral"], m
     view_ratio, cosines = _swap_measurements(tmp_path / "last.pt", toy_set)

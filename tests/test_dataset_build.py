@@ -99,7 +99,7 @@ import numpy as np
 from diffcap.core import mitsuba_env
 mitsuba_env.init("rgb", threads=int(sys.argv[1]) or None)
 from diffcap.dataset import crops
-from diffcap.validation.synthetic import uv_sphere
+from diffcap.testing.scenes import uv_sphere
 P, F, UV, N, _ = uv_sphere(0.1, 96, 192).render_arrays()
 albedo = np.random.default_rng(0).random((32, 32, 3)).astype(np.float32)
 cams = {f"v{i}": crops.look_at_camera(np.array([0.3 * np.sin(i), 0.05 * i, 0.5]), np.zeros(3), 30.0, 64) for i in range(2)}
