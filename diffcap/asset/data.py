@@ -3,7 +3,7 @@
 :class:`AssetData` reads a :class:`diffcap.dataset.layout.TrainingSet` once, resampled to the
 model's sizes, into arrays held in memory or in raw files of a cache folder read row by row
 (sets of thousands of frames: bounded memory). Each array is exposed as :class:`Rows`, indexed like a tensor and
-returning float32 tensors of just the indexed frames:
+returning float32 tensors of just the indexed frames (in memory they are plain tensors):
 
 - ``images``: float32 (F, V, 3, S, S) masked crops times ``image_scale`` (linear RGB).
 - ``geometry``: float32 (F, 3, G, G) head-frame geometry, normalised by :class:`GeometryNorm`;
@@ -282,6 +282,9 @@ class AssetData:
         self.geometry = _Normalised(arrays["geometry"], arrays["geometry_mask"], norm)
         self.geometry_mask = Rows(arrays["geometry_mask"])
         self.textures = Rows(arrays["textures"])
+        if cache is None:  # in memory: plain tensors (the same values a Rows row gives)
+            self.images, self.geometry, self.geometry_mask, self.textures = (
+                r[:] for r in (self.images, self.geometry, self.geometry_mask, self.textures))
         nm = ts.neutral_maps()
         self.neutral_full = torch.from_numpy(texture_stack(nm.albedo, nm.normal, nm.specular)).permute(2, 0, 1).contiguous()
         self.neutral = _resize(self.neutral_full[None], texture_size)[0].contiguous()
