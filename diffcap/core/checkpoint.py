@@ -27,9 +27,14 @@ def save_checkpoint(path: str | os.PathLike, data: dict[str, Any]) -> Path:
 
 
 def _refusal(exc: BaseException) -> str:
+    """``GLOBAL posix.system`` (the object a refused file names), else the error's last line."""
+    import re
+
+    m = re.search(r"GLOBAL\s+([\w.]+)", str(exc))
+    if m:
+        return f"GLOBAL {m.group(1).rstrip('.')}"
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    why = next((ln for ln in lines if "GLOBAL" in ln or "Unsupported" in ln), lines[-1] if lines else type(exc).__name__)
-    return why.rstrip(".")
+    return (lines[-1] if lines else type(exc).__name__).rstrip(".")
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str = "cpu", what: str = "checkpoint") -> Any:
