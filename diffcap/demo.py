@@ -149,16 +149,15 @@ def _print_metrics(out: Path) -> None:
         for name, line, p in lines:
             if line:
                 print(f"  on {name}: {line}   [{p}]")
-    e = out / "train" / "eval.csv"
+    e = out / "train" / "metrics.json"
     if e.is_file():
-        import csv
+        import json
 
-        rows = list(csv.DictReader(e.open()))
-        if rows and "geo_rmse_infer" in rows[-1]:
-            r = rows[-1]
-            print(f"neural asset (held-out, from single images): geometry-map RMSE {float(r['geo_rmse_infer']):.4f} "
-                  f"vs mean shape {float(r['geo_rmse_mean_shape']):.4f}; texture L1 {float(r['tex_l1_infer']):.4f} "
-                  f"vs neutral {float(r['tex_l1_neutral']):.4f}   [{e}]")
+        r = json.loads(e.read_text()).get("test") or {}
+        if "geo_rmse_infer" in r:
+            print(f"neural asset (test split, from single images): geometry-map RMSE {r['geo_rmse_infer']:.4f} "
+                  f"vs mean shape {r['geo_rmse_mean_shape']:.4f}; texture L1 {r['tex_l1_infer']:.4f} "
+                  f"vs neutral {r['tex_l1_neutral']:.4f}   [{e}]")
 
 
 def register(groups) -> None:

@@ -79,7 +79,7 @@ def _to8(x: torch.Tensor, kind: str) -> np.ndarray:
 @torch.no_grad()
 def save_previews(model, data, dev, path: Path, n: int = 3) -> Path:
     """Rows of [crop | expression recon | true geometry | inferred geometry | true albedo | inferred albedo]."""
-    idx = data.val_idx[:n]
+    idx = (data.val_idx or data.train_idx)[:n]
     tiles = []
     for k in idx:
         I = data.images[k, 0:1].to(dev)

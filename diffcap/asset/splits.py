@@ -38,8 +38,11 @@ class Split:
 def split_frames(ts: TrainingSet, val_fraction: float = 0.2) -> Split:
     """The split of ``ts`` (see module doc); ``val_fraction`` only applies to sets without val.
 
+    A set of too few segments for a val split (fewer than 3 train segments and none stored) gets
+    an empty ``val``: the trainer then selects nothing (``best.pt`` is the final model).
+
     Raises:
-        InputError: no training frames, or no validation frames could be formed.
+        InputError: no training frames.
     """
     order = list(dict.fromkeys(f.segment for f in ts.frames))  # segments in time order
     of = {f.segment: f.split for f in ts.frames}
@@ -52,7 +55,4 @@ def split_frames(ts: TrainingSet, val_fraction: float = 0.2) -> Split:
     idx = {k: [i for i, f in enumerate(ts.frames) if of[f.segment] == k] for k in ("train", "val", "test")}
     if not idx["train"]:
         raise InputError(f"training set {ts.root}: no training frames")
-    if not idx["val"]:
-        raise InputError(f"training set {ts.root}: no validation segment (segments: {order}); "
-                         f"rebuild it with more frames or shorter segments")
     return Split(idx["train"], idx["val"], idx["test"], segs)

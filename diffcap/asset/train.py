@@ -363,7 +363,7 @@ class Trainer:
             if self.step % sch.eval_interval == 0 or stage_end or self.step == target:
                 metrics = self.evaluate()
                 evalf.write({"step": self.step, "stage": st, **metrics})
-                score = selection_score(metrics) if st >= 2 else math.inf
+                score = selection_score(metrics) if st >= 2 and self.data.val_idx else math.inf
                 if score < self.best:
                     self.best, self.best_metrics = score, metrics
                     self.save("best.pt")
@@ -378,6 +378,8 @@ class Trainer:
 
         plot_run(self.out)
         result = {"val": metrics}
+        if self.step >= b[2] and not self.data.val_idx and not (self.out / "best.pt").is_file():
+            self.save("best.pt")  # no val split: no selection, the final model
         if self.step >= b[2]:
             result = self.final_test()
         cache = [f"cache/{p.name}" for p in (self.out / "cache").glob("*")]
@@ -410,14 +412,15 @@ class Trainer:
     # -- evaluation and checkpoints ------------------------------------------------------------
     @torch.no_grad()
     def evaluate(self) -> dict[str, float]:
-        """Metrics on the validation split (see :func:`diffcap.asset.report.evaluate`)."""
+        """Metrics on the validation split (the train split for a set too small to have one, where
+        nothing is selected; see :func:`diffcap.asset.report.evaluate`)."""
         from .report import evaluate, save_previews
 
         self.model.eval()
         if stage_of(self.step - 1, self.cfg.schedule) < 3:  # fixed during stage 3 (its e2e term uses it)
             tables = _latent_tables(self.model, self.data, self.dev)
             self.model.geom.canonical_pose.copy_(tables["zp"][self.data.train_idx].mean(0))
-        m = evaluate(self.model, self.data, self.dev, "val")
+        m = evaluate(self.model, self.data, self.dev, "val" if self.data.val_idx else "train")
         save_previews(self.model, self.data, self.dev, self.out / "previews" / f"step_{self.step:06d}.png")
         return m
 
