@@ -398,7 +398,9 @@ class Trainer:
         if p.is_file():
             return json.loads(p.read_text())
         name = "best.pt" if (self.out / "best.pt").is_file() else "last.pt"
-        ck = torch.load(self.out / name, map_location="cpu", weights_only=False)
+        from ..core.checkpoint import load_checkpoint
+
+        ck = load_checkpoint(self.out / name, "cpu", "training checkpoint")
         model = FacialAsset(self.cfg.model, self.data.neutral).to(self.dev)
         model.load_state_dict(ck["model"])
         model.eval()
