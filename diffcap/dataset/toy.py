@@ -34,11 +34,26 @@ def _smooth(x):
     return x * x * (3 - 2 * x)
 
 
-def toy_positions(n: int, w: np.ndarray) -> np.ndarray:
-    """Head-frame vertex grid float64 (n, n, 3) for expression weights ``w`` (3,)."""
+SKIN = (0.62, 0.42, 0.33)
+
+
+def identity_params(identity: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Shape (cap depth, nose height, nose width factors) and skin albedo (linear RGB) of toy
+    identity ``identity``; 0 is the original toy face (all factors 1, :data:`SKIN`)."""
+    if not identity:
+        return (1.0, 1.0, 1.0), SKIN
+    rng = np.random.default_rng([int(identity), 0x70E])
+    shape = tuple(float(v) for v in rng.uniform((0.75, 0.5, 0.7), (1.25, 1.6, 1.5)))
+    skin = tuple(float(v) for v in np.asarray(SKIN) * rng.uniform(0.6, 1.2, 3))
+    return shape, skin
+
+
+def toy_positions(n: int, w: np.ndarray, shape: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> np.ndarray:
+    """Head-frame vertex grid float64 (n, n, 3) for expression weights ``w`` (3,) and identity
+    ``shape`` factors (:func:`identity_params`)."""
     X, Y = _grid(n)
-    Z = 0.07 * np.sqrt(np.maximum(0.0, 1 - (X / 0.11) ** 2 - (Y / 0.14) ** 2))
-    Z += 0.02 * np.exp(-(X ** 2 + (Y + 0.005) ** 2) / (2 * 0.012 ** 2))
+    Z = 0.07 * shape[0] * np.sqrt(np.maximum(0.0, 1 - (X / 0.11) ** 2 - (Y / 0.14) ** 2))
+    Z += 0.02 * shape[1] * np.exp(-(X ** 2 + (Y + 0.005) ** 2) / (2 * (0.012 * shape[2]) ** 2))
     jaw = _smooth((-0.03 - Y) / 0.07)
     mouth = np.exp(-((Y + 0.05) ** 2) / (2 * 0.015 ** 2)) * np.exp(-(X ** 2) / (2 * 0.04 ** 2))
     brow = _smooth((Y - 0.03) / 0.05)
@@ -48,15 +63,15 @@ def toy_positions(n: int, w: np.ndarray) -> np.ndarray:
     return np.stack([X + dx, Y + dy, Z + dz], axis=-1)
 
 
-def toy_maps(size: int, w: np.ndarray) -> PBRMaps:
-    """Toy PBR textures (size x size), UV images with row 0 at v = 1."""
+def toy_maps(size: int, w: np.ndarray, skin: tuple[float, float, float] = SKIN) -> PBRMaps:
+    """Toy PBR textures (size x size), UV images with row 0 at v = 1; ``skin``: base albedo."""
     j, i = np.meshgrid(np.arange(size), np.arange(size))
     u = (j + 0.5) / size
     v = 1 - (i + 0.5) / size
     x = (u - 0.5) * 2 * HALF_W
     y = (v - 0.5) * 2 * HALF_H
     alb = np.empty((size, size, 3))
-    alb[:] = (0.62, 0.42, 0.33)
+    alb[:] = skin
     for ex in (-0.035, 0.035):
         eye = np.exp(-(((x - ex) / 0.012) ** 2 + ((y - 0.03) / 0.006) ** 2))
         alb *= 1 - 0.8 * eye[..., None]
@@ -101,8 +116,11 @@ class ToyPerformer:
     pose_deg: float = 4.0
     pose_m: float = 0.004
     fps: float = 24.0
+    identity: int = 0
+    """Face shape and skin of another toy person (:func:`identity_params`; 0 = the original)."""
 
     def __post_init__(self):
+        self._shape, self._skin = identity_params(self.identity)
         rng = np.random.default_rng(self.seed)
         n_seg = (self.n_frames + self.segment_length - 1) // self.segment_length
         self._w = np.zeros((self.n_frames, 3))
@@ -147,28 +165,28 @@ class ToyPerformer:
                     {"skin": np.arange(len(self._faces), dtype=np.int32)})
 
     def neutral_mesh(self) -> Mesh:
-        return self._mesh(toy_positions(self.grid, np.zeros(3)))
+        return self._mesh(toy_positions(self.grid, np.zeros(3), self._shape))
 
     def head_mesh(self, f: int) -> Mesh:
         """Frame f's mesh in the head frame (no pose)."""
-        return self._mesh(toy_positions(self.grid, self._w[f]))
+        return self._mesh(toy_positions(self.grid, self._w[f], self._shape))
 
     def mesh(self, f: int) -> Mesh:
         """Frame f's mesh, world frame (posed)."""
         R, t = self.pose(f)
-        P = toy_positions(self.grid, self._w[f]).reshape(-1, 3) @ R.T + t
+        P = toy_positions(self.grid, self._w[f], self._shape).reshape(-1, 3) @ R.T + t
         return self._mesh(P)
 
     def maps(self, f: int) -> PBRMaps:
-        return toy_maps(self.texture_size, self._w[f])
+        return toy_maps(self.texture_size, self._w[f], self._skin)
 
     def neutral_maps(self) -> PBRMaps:
-        return toy_maps(self.texture_size, np.zeros(3))
+        return toy_maps(self.texture_size, np.zeros(3), self._skin)
 
     def geometry_map(self, f: int | None, with_mask: bool = False, size: int = 256):
         """Positions float32 (size, size, 3) of the un-posed (head-frame) surface, metres, and with
         ``with_mask`` the mask float32 (size, size); ``f=None``: the neutral."""
-        P = toy_positions(self.grid, np.zeros(3) if f is None else self._w[f])
+        P = toy_positions(self.grid, np.zeros(3) if f is None else self._w[f], self._shape)
         j, i = np.meshgrid(np.arange(size), np.arange(size))
         u = (j + 0.5) / size
         v = 1 - (i + 0.5) / size

@@ -1,0 +1,1 @@
+"""Applications of a trained asset (Sec. 6): video-driven assets, cross-identity retargeting, editing."""
