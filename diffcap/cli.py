@@ -37,6 +37,7 @@ GROUPS = {
     "synth": "synthetic performers and rendered captures",
     "recover": "capture math: photometric maps, geometry, texture stabilization",
     "dataset": "the neural asset's training set",
+    "apply": "applications of a trained asset: video-driven, retargeting, editing",
 }
 # Modules that register commands; a stage not yet present is skipped.
 COMMAND_MODULES = [
@@ -49,6 +50,7 @@ COMMAND_MODULES = [
     "diffcap.dataset.cli",
     "diffcap.asset.cli",
     "diffcap.evaluation.cli",
+    "diffcap.apps.cli",
     "diffcap.demo",
 ]
 

@@ -6,7 +6,7 @@ import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "diffcap"
-ORDER = ["core", "stage", "performer", "capture", "recover", "validation", "dataset", "asset", "evaluation"]
+ORDER = ["core", "stage", "performer", "capture", "recover", "validation", "dataset", "asset", "evaluation", "apps"]
 BRIDGE = {"asset/render_bridge.py"}
 
 

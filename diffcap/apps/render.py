@@ -1,19 +1,22 @@
 """Mitsuba renders of application results from a chosen view and lighting (torch-free).
 
-Goes through the dataset crop renderer's shading model (:func:`diffcap.dataset.crops.render_crops`:
-diffuse albedo texture, point lights, ``direct`` integrator); the caller sets the variant
-(``diffcap.core.mitsuba_env.init("rgb")``). Meshes are in the head frame (the asset ignores pose),
-so the camera orbits the head-frame origin.
+Everything goes through THE asset renderer (:mod:`diffcap.asset.renderer`): the full PBR stack
+(albedo, specular, roughness, tangent-space normal) as the capture's skin material, under one
+:class:`~diffcap.asset.renderer.LightSpec`, seen by an orbit camera around the head. Meshes are
+in the head frame (the asset ignores pose). The caller sets an RGB variant
+(``diffcap.core.mitsuba_env.init("rgb")``).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
-from ..core.structures import Mesh
-from ..dataset import crops
-from ..dataset.layout import PointLight
+from ..asset import renderer
+from ..capture.content import SceneContent, ShapeSpec
+from ..capture.materials import part_materials
+from ..core.structures import Mesh, PBRMaps
 
 
 @dataclass(frozen=True)
@@ -25,40 +28,47 @@ class ViewConfig:
     elevation: float = 5.0
     """Camera elevation, degrees."""
     distance: float = 0.5
-    """Camera distance from the target, metres."""
+    """Camera distance from the mesh's bounding-box centre, metres."""
     fov: float = 30.0
-    """Vertical field of view, degrees."""
+    """Field of view, degrees."""
     size: int = 256
     """Image side, pixels."""
-    spp: int = 16
+    spp: int = 32
     """Samples per pixel."""
-    light_azimuth: float = 0.0
-    """Rotation of the crop renderer's default two point lights around +y, degrees."""
-    light_scale: float = 1.0
-    """Intensity factor of the lights."""
+    light: Literal["point", "area", "envmap"] = "area"
+    """Light kind (asset renderer); envmap uses ``envmap``."""
+    light_position: list[float] = field(default_factory=lambda: [0.3, 0.4, 0.8])
+    """point / area light position, metres."""
+    light_intensity: float = 6.0
+    """point: W/sr per channel; area: radiance W/(sr m^2) per channel."""
+    envmap: str = ""
+    """An HDR lat-long EXR for light = envmap."""
 
 
-def _rot_y(deg: float) -> np.ndarray:
-    a = np.radians(deg)
-    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+def light_of(view: ViewConfig) -> renderer.LightSpec:
+    i = float(view.light_intensity)
+    return renderer.LightSpec(view.light, position=tuple(float(x) for x in view.light_position), intensity=(i, i, i),
+                              path=view.envmap)
 
 
-def lights_of(view: ViewConfig) -> list[PointLight]:
-    R = _rot_y(view.light_azimuth)
-    return [PointLight(tuple(R @ np.asarray(L.position)), tuple(view.light_scale * np.asarray(L.intensity)))
-            for L in crops.DEFAULT_LIGHTS]
+def mesh_content(mesh: Mesh, maps: PBRMaps, name: str = "skin") -> SceneContent:
+    """A mesh (split at UV seams, smooth normals of the unsplit mesh) with ``maps`` as the skin material."""
+    P, F, UV, N, _ = mesh.render_arrays()
+    return SceneContent((ShapeSpec(name, part_materials(maps, ("skin",))["skin"], P, F, UV, N),))
 
 
-def render_mesh(mesh: Mesh, albedo: np.ndarray, view: ViewConfig, target: np.ndarray | None = None, seed: int = 0) -> np.ndarray:
-    """Render ``mesh`` (head frame, metres) with ``albedo`` float32 (H, W, 3) linear RGB ->
-    float32 (size, size, 3) linear RGB; the camera looks at ``target`` (default: the mesh's
-    bounding-box centre)."""
+def render_mesh(mesh: Mesh, maps: PBRMaps, view: ViewConfig, target: np.ndarray | None = None, seed: int = 0) -> np.ndarray:
+    """Render ``mesh`` (head frame, metres) with ``maps`` -> float32 (size, size, 3) linear
+    radiance; the camera looks at ``target`` (default: the mesh's bounding-box centre)."""
     P = mesh.positions.astype(np.float64)
     tgt = 0.5 * (P.min(0) + P.max(0)) if target is None else np.asarray(target, np.float64)
-    a, e = np.radians(view.azimuth), np.radians(view.elevation)
-    c = tgt + view.distance * np.array([np.sin(a) * np.cos(e), np.sin(e), np.cos(a) * np.cos(e)])
-    cam = crops.look_at_camera(c, tgt, view.fov, view.size)
-    Pr, Fr, UV, N, _ = mesh.render_arrays()
-    img, _ = crops.render_crops(Pr, Fr, UV, np.ascontiguousarray(albedo, np.float32), {"v": cam}, lights_of(view),
-                                spp=view.spp, seed=seed, normals=N)
-    return img["v"]
+    cam = renderer.orbit_camera(tgt, view.distance, view.azimuth, view.elevation, view.fov, view.size)
+    return renderer.render(mesh_content(mesh, maps), cam, light_of(view), spp=view.spp, seed=seed).rgb
+
+
+def pbr_maps(stack: np.ndarray, roughness: np.ndarray) -> PBRMaps:
+    """A (H, W, 7) texture stack (albedo, normal, specular) + roughness (H, W) -> PBRMaps
+    (albedo and specular clipped at 0, normals unit)."""
+    n = stack[..., 3:6] / np.maximum(np.linalg.norm(stack[..., 3:6], axis=-1, keepdims=True), 1e-8)
+    f = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
+    return PBRMaps(f(np.clip(stack[..., :3], 0, None)), f(np.clip(stack[..., 6], 0, None)), f(roughness), f(n))

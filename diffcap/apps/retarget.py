@@ -146,7 +146,7 @@ def finetune_expression(asset: Asset, data: AssetData, driver: torch.Tensor, cfg
         total.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
-        last = {k: float(v) for k, v in terms.items()}
+        last = {k: float(v.detach()) for k, v in terms.items()}
         if log is not None:
             log(step, last)
     asset.model.eval()
@@ -168,6 +168,8 @@ def retarget(checkpoint, driver, out, cfg: RetargetConfig = RetargetConfig(), da
                                           **asdict(cfg)}, cfg.seed, inputs={"checkpoint": checkpoint},
                    extra={"crop_method": method, "driver_frames": int(len(crops))})
     tcfg = from_dict(TrainConfig, ck["config"], "checkpoint config")
+    if tcfg.threads:
+        torch.set_num_threads(tcfg.threads)
     m = tcfg.model
     ts = TrainingSet.open(data_dir)
     adata = AssetData(ts, m.image_size, m.geometry_size, m.texture_size, norm=asset.norm, image_scale=float(ck["image_scale"]))

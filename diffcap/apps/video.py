@@ -32,7 +32,7 @@ from ..core.runfolder import RunFolder, config_matches, progress
 from . import export
 from .footage import face_crops, read_footage
 from .predict import Asset
-from .render import ViewConfig, render_mesh
+from .render import ViewConfig, pbr_maps, render_mesh
 
 FRAME_FILES = ("mesh.ply", "mesh.obj", "geometry.exr", "textures.exr", "wrinkles.exr")
 
@@ -152,8 +152,9 @@ def apply_video(checkpoint, footage, out, cfg: VideoConfig = VideoConfig(), devi
     export.write_mp4(out / "preview.mp4", pv, fo.fps)
     preview.write_png(out / "crops.png", preview.contact_sheet([p for p in pv[:: max(1, len(pv) // 12)]], 3))
     rk = len(V) // 2 if cfg.render_frame < 0 else min(cfg.render_frame, len(V) - 1)
-    albedo = asset.full_textures(W[rk])[0][..., :3]
-    img = render_mesh(asset.template.with_positions(V[rk]), np.clip(albedo, 0, None), cfg.view)
+    stack = asset.full_textures(W[rk])[0]
+    img = render_mesh(asset.template.with_positions(V[rk]), pbr_maps(stack, np.full(stack.shape[:2], cfg.roughness, np.float32)),
+                      cfg.view)
     exr.write_exr(out / "render.exr", {"rgb": img}, components={"rgb": "RGB"})
     preview.write_png(out / "render.png", preview.linear_to_srgb8(img, preview.auto_exposure(img)))
     rigid = asset.rigid_vertices(cfg.rigid_fraction)

@@ -1,0 +1,238 @@
+"""Applications (Sec. 6) on a tiny trained asset: video-driven asset, editing, retargeting.
+
+One toy training set and one tiny checkpoint (the shortened schedule of test_asset_train) are
+shared by every test here. Footage is rendered by diffcap (Mitsuba) with a known camera, so the
+geometry truth of every frame is known.
+"""
+from __future__ import annotations
+
+import json
+import struct
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from diffcap.cli import main
+
+SHORT = ["schedule.stage1_steps=200", "schedule.stage2_steps=50", "schedule.stage3_steps=100",
+         "schedule.eval_interval=100"]
+RUN = dict(n_frames=40, segment_length=4, seed=3)
+
+
+@pytest.fixture(scope="session")
+def app_set(tmp_path_factory, mi_rgb):
+    from diffcap.dataset.from_truth import BuildConfig, build_from_truth
+    from diffcap.dataset.toy import ToyPerformer
+
+    out = tmp_path_factory.mktemp("app_set")
+    build_from_truth(ToyPerformer(**RUN), out, BuildConfig(spp=4))
+    return out
+
+
+@pytest.fixture(scope="session")
+def app_ckpt(app_set, tmp_path_factory):
+    from diffcap.asset.train import load_config, train
+
+    out = tmp_path_factory.mktemp("app_run")
+    train(load_config("tiny", SHORT), app_set, out)
+    return out / "last.pt"
+
+
+@pytest.fixture(scope="session")
+def footage(tmp_path_factory, mi_rgb):
+    """12 held-out frames of the training performer, filmed by a fixed camera (lossless AVI)."""
+    from diffcap.dataset import crops
+    from diffcap.dataset.toy import ToyPerformer
+    from diffcap.testing.footage import render_footage
+
+    run = ToyPerformer(**RUN)
+    cam = crops.look_at_camera(np.array([0.03, 0.02, 0.6]), np.array([0.0, 0.0, 0.05]), 40.0, 160)
+    frames = list(range(28, 40))
+    path = render_footage(run, tmp_path_factory.mktemp("footage") / "clip.avi", cam, frames, spp=8)
+    truth = np.stack([run.head_mesh(f).positions for f in frames])
+    return path, truth, run
+
+
+def _glb_json(path):
+    data = path.read_bytes()
+    magic, version, total = struct.unpack("<III", data[:12])
+    n, kind = struct.unpack("<II", data[12:20])
+    assert (magic, version, total, kind) == (0x46546C67, 2, len(data), 0x4E4F534A)
+    return json.loads(data[20:20 + n])
+
+
+def test_video_round_trip_exports_load_back(app_ckpt, footage, tmp_path, capsys):
+    import trimesh
+
+    from diffcap.apps.predict import Asset
+    from diffcap.core import exr
+
+    path, truth, run = footage
+    out = tmp_path / "video"
+    assert main(["apply", "video", str(app_ckpt), str(path), "--out", str(out), "--set", "view.spp=4",
+                 "--set", "view.size=96"]) == 0
+    assert "12 frame(s) (known_camera crops)" in capsys.readouterr().out
+    asset = Asset.load(app_ckpt)
+    tm = asset.template
+    n_split = len(tm.render_arrays()[0])
+    frames = sorted((out / "frames").iterdir())
+    assert len(frames) == 12
+    V = []
+    for d in frames:
+        ply = trimesh.load(d / "mesh.ply", process=False)
+        obj = trimesh.load(d / "mesh.obj", process=False)
+        assert ply.vertices.shape == (tm.n_vertices, 3) and obj.vertices.shape == (n_split, 3)
+        assert np.array_equal(ply.faces, tm.faces)
+        V.append(np.asarray(ply.vertices))
+    scene = trimesh.load(out / "sequence.glb")
+    assert len(scene.geometry) == 12
+    assert {g.vertices.shape for g in scene.geometry.values()} == {(n_split, 3)}
+    g0 = scene.geometry["frame_000000"]
+    assert np.allclose(np.sort(g0.vertices, 0), np.sort(V[0][tm.render_arrays()[4]], 0), atol=1e-6)
+    js = _glb_json(out / "sequence.glb")
+    anim = js["animations"][0]
+    assert len(anim["channels"]) == 12 and {s["interpolation"] for s in anim["samplers"]} == {"STEP"}
+    # decoded geometry is the performer's: closer to the truth than the neutral face is
+    V = np.stack(V)
+    err = np.sqrt(((V - truth) ** 2).sum(-1).mean()) * 1000
+    base = np.sqrt(((run.neutral_mesh().positions[None] - truth) ** 2).sum(-1).mean()) * 1000
+    assert err < 0.8 * base, (err, base)  # measured 4.4 mm vs 7.0 mm
+    # full-resolution texture sets, wrinkle maps apart
+    full = asset.neutral_full.shape[-1]
+    tex = exr.read_layers(frames[0] / "textures.exr", {"albedo": "RGB", "normal": "XYZ", "specular": None, "roughness": None})
+    wr = exr.read_layers(frames[0] / "wrinkles.exr", {"albedo": "RGB", "normal": "XYZ", "specular": None})
+    assert tex["albedo"].shape == (full, full, 3) and wr["albedo"].shape == (full, full, 3)
+    assert np.allclose(np.linalg.norm(tex["normal"], axis=-1), 1.0, atol=2e-3)
+    n_alb = asset.neutral_full[:3].permute(1, 2, 0).numpy()
+    assert np.abs(tex["albedo"] - (n_alb + wr["albedo"])).max() < 2e-3  # half precision
+    cap = cv2.VideoCapture(str(out / "preview.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 12
+    ok, f0 = cap.read()
+    assert ok and f0.shape == (128, 3 * 128, 3)
+    img = exr.read_layers(out / "render.exr", {"rgb": "RGB"})["rgb"]
+    assert img.shape == (96, 96, 3) and np.isfinite(img).all() and (img.sum(-1) > 0).mean() > 0.1
+    jit = json.loads((out / "jitter.json").read_text())
+    assert jit["n_pairs"] == 11 and 0 < jit["rigid_rms_mm"] < jit["all_rms_mm"]
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["status"] == "complete" and man["crop_method"] == "known_camera"
+
+
+def test_smooth_boxes_fills_and_averages():
+    from diffcap.apps.footage import smooth_boxes
+
+    b = np.array([[10, 20, 30], [np.nan] * 3, [14, 24, 34], [16, 26, 36], [np.nan] * 3], float)
+    s = smooth_boxes(b, 1)
+    assert np.allclose(s[:, 0], [10, 12, 14, 16, 16])
+    s3 = smooth_boxes(b, 3)
+    assert np.allclose(s3[:, 0], [(10 + 10 + 12) / 3, 12, 14, (14 + 16 + 16) / 3, 16])
+
+
+def _write_video(path, frames):
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 24.0, frames[0].shape[1::-1])
+    for f in frames:
+        vw.write(f)
+    vw.release()
+
+
+def test_bad_input_one_line_exit_2(app_ckpt, footage, tmp_path, capsys):
+    bad = tmp_path / "broken.mp4"
+    bad.write_bytes(b"not a video at all")
+    noise = tmp_path / "noface.avi"
+    rng = np.random.default_rng(0)
+    _write_video(noise, [rng.integers(0, 255, (120, 160, 3), dtype=np.uint8) for _ in range(4)])
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    cases = [(["apply", "video", str(app_ckpt), str(bad)], "not a video OpenCV can read"),
+             (["apply", "video", str(app_ckpt), str(noise)], "no face found"),
+             (["apply", "video", str(other), str(footage[0])], "not a diffcap asset checkpoint"),
+             (["apply", "retarget", str(other), "--driver", str(footage[0])], "not a diffcap asset checkpoint")]
+    for k, (argv, msg) in enumerate(cases):
+        assert main(argv + ["--out", str(tmp_path / f"o{k}")]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert msg in err and len(err.splitlines()) == 1, err
+    nouv = tmp_path / "nouv.obj"
+    nouv.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    tex = tmp_path / "t.exr"
+    assert main(["apply", "edit", str(app_ckpt), str(footage[0]), "--character", str(nouv), "--textures", str(tex),
+                 "--out", str(tmp_path / "e")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "has no UVs" in err and len(err.splitlines()) == 1
+
+
+def _character(tmp_path, grid=None):
+    """A stylized toy character: a wider face with a longer nose, painted albedo, bumpier normals."""
+    from diffcap.apps import export
+    from diffcap.core import exr
+    from diffcap.dataset.toy import ToyPerformer
+
+    run = ToyPerformer(**RUN) if grid is None else ToyPerformer(**RUN, grid=grid)
+    m = run.neutral_mesh()
+    P = m.positions * np.array([1.15, 1.0, 1.0], np.float32)
+    P[:, 2] += 0.01 * np.exp(-(P[:, 0] ** 2 + P[:, 1] ** 2) / 2e-4)
+    mesh = m.with_positions(P.astype(np.float32))
+    export.write_obj(tmp_path / "char.obj", mesh)
+    n = run.neutral_maps()
+    alb = n.albedo * np.array([0.6, 0.9, 1.3], np.float32)
+    alb[100:140, :, :] = (0.2, 0.6, 0.2)  # a painted stripe
+    nrm = n.normal.copy()
+    nrm[..., 0] += 0.2 * np.sin(np.arange(nrm.shape[1]) / 3.0)[None]
+    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    exr.write_exr(tmp_path / "char.exr", {"albedo": alb, "normal": nrm, "specular": n.specular * 1.5,
+                                           "roughness": n.roughness * 0.5}, components={"normal": "XYZ"})
+    return tmp_path / "char.obj", tmp_path / "char.exr"
+
+
+def test_edit_preserves_offsets_and_adds_wrinkles(app_ckpt, footage, tmp_path):
+    import trimesh
+
+    from diffcap.apps.edit import Character, EditConfig, apply_edit, edited_textures, load_character_maps, load_character_mesh
+    from diffcap.apps.predict import Asset
+    from diffcap.apps.render import ViewConfig
+
+    obj, tex = _character(tmp_path)
+    char = Character(load_character_mesh(obj), load_character_maps(tex, 0.35))
+    cfg = EditConfig(max_frames=4, renders=2, view=ViewConfig(size=64, spp=4))
+    r = apply_edit(app_ckpt, footage[0], tmp_path / "edit", char, cfg)
+    assert r.path == "topology"
+    neutral = char.mesh.positions.astype(np.float64)
+    # edited - edited neutral == predicted - neutral (float64 arithmetic; float32 files)
+    assert np.abs((r.vertices - neutral[None]) - r.predicted_offsets).max() < 1e-12
+    assert np.abs(r.predicted_offsets).max() > 1e-4  # the footage does move the face
+    back = trimesh.load(tmp_path / "edit" / "frames" / "000002" / "mesh.ply", process=False).vertices
+    assert np.abs((back - neutral) - r.predicted_offsets[2]).max() < 2e-7
+    asset = Asset.load(app_ckpt)
+    W = asset.decode(asset.encode(asset.images(np.zeros((1, 32, 32, 3), np.float32))))[1][0]
+    stack, wup = edited_textures(char.maps, W, asset)
+    assert np.abs(stack[..., :3] - char.maps.albedo - wup[..., :3]).max() < 1e-6
+    assert np.abs(stack[..., 6] - char.maps.specular - wup[..., 6]).max() < 1e-6
+    assert (tmp_path / "edit" / "renders.png").is_file()
+    assert len(trimesh.load(tmp_path / "edit" / "sequence.glb").geometry) == 4
+
+
+def test_edit_uv_transfer_and_wrinkle_transfer_between_assets(app_ckpt, footage, tmp_path):
+    from diffcap.apps.edit import Character, EditConfig, apply_edit, load_character_maps, load_character_mesh
+    from diffcap.apps.render import ViewConfig
+
+    obj, tex = _character(tmp_path, grid=17)  # another tessellation of the same UV layout
+    char = Character(load_character_mesh(obj), load_character_maps(tex, 0.35))
+    cfg = EditConfig(max_frames=3, renders=1, view=ViewConfig(size=48, spp=2), transfer_size=256)
+    r = apply_edit(app_ckpt, footage[0], tmp_path / "uv", char, cfg)
+    assert r.path == "uv" and r.vertices.shape == (3, 17 * 17, 3)
+    # grid-17 vertex (i, j) sits at the UV of grid-33 vertex (2i, 2j): the transfer gives its offset
+    k17 = np.arange(17 * 17).reshape(17, 17)
+    k33 = np.arange(33 * 33).reshape(33, 33)[::2, ::2]
+    d = r.offsets[:, k17.ravel()] - r.predicted_offsets[:, k33.ravel()]
+    assert np.abs(d).max() < 0.02 * np.abs(r.predicted_offsets).max() + 1e-7, np.abs(d).max()
+    # wrinkle transfer onto an asset's own neutral reproduces the asset's own inference
+    assert main(["apply", "edit", str(app_ckpt), str(footage[0]), "--character-asset", str(app_ckpt),
+                 "--out", str(tmp_path / "self"), "--set", "max_frames=2", "--set", "renders=1",
+                 "--set", "view.size=48", "--set", "view.spp=2"]) == 0
+    assert main(["apply", "video", str(app_ckpt), str(footage[0]), "--out", str(tmp_path / "v"),
+                 "--set", "max_frames=2", "--set", "view.size=48", "--set", "view.spp=2"]) == 0
+    import trimesh
+
+    a = trimesh.load(tmp_path / "self" / "frames" / "000001" / "mesh.ply", process=False).vertices
+    b = trimesh.load(tmp_path / "v" / "frames" / "000001" / "mesh.ply", process=False).vertices
+    assert np.abs(a - b).max() < 1e-6
