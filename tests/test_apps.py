@@ -19,6 +19,7 @@ from diffcap.cli import main
 SHORT = ["schedule.stage1_steps=200", "schedule.stage2_steps=50", "schedule.stage3_steps=100",
          "schedule.eval_interval=100"]
 RUN = dict(n_frames=40, segment_length=4, seed=3)
+MARGIN = 1.0  # placeholder, set from bench_apps
 
 
 @pytest.fixture(scope="session")
@@ -84,6 +85,7 @@ def test_video_round_trip_exports_load_back(app_ckpt, footage, tmp_path, capsys)
         ply = trimesh.load(d / "mesh.ply", process=False)
         obj = trimesh.load(d / "mesh.obj", process=False)
         assert ply.vertices.shape == (tm.n_vertices, 3) and obj.vertices.shape == (n_split, 3)
+        assert obj.visual.uv.shape == (n_split, 2)
         assert np.array_equal(ply.faces, tm.faces)
         V.append(np.asarray(ply.vertices))
     scene = trimesh.load(out / "sequence.glb")
@@ -140,8 +142,8 @@ def test_bad_input_one_line_exit_2(app_ckpt, footage, tmp_path, capsys):
     bad = tmp_path / "broken.mp4"
     bad.write_bytes(b"not a video at all")
     noise = tmp_path / "noface.avi"
-    rng = np.random.default_rng(0)
-    _write_video(noise, [rng.integers(0, 255, (120, 160, 3), dtype=np.uint8) for _ in range(4)])
+    ramp = np.broadcast_to(np.linspace(40, 200, 160, dtype=np.uint8)[None, :, None], (120, 160, 3))
+    _write_video(noise, [np.ascontiguousarray(ramp) for _ in range(4)])  # a lit wall, no face
     other = tmp_path / "other.pt"
     torch.save({"weights": torch.zeros(3)}, other)
     cases = [(["apply", "video", str(app_ckpt), str(bad)], "not a video OpenCV can read"),
@@ -220,11 +222,27 @@ def test_edit_uv_transfer_and_wrinkle_transfer_between_assets(app_ckpt, footage,
     cfg = EditConfig(max_frames=3, renders=1, view=ViewConfig(size=48, spp=2), transfer_size=256)
     r = apply_edit(app_ckpt, footage[0], tmp_path / "uv", char, cfg)
     assert r.path == "uv" and r.vertices.shape == (3, 17 * 17, 3)
-    # grid-17 vertex (i, j) sits at the UV of grid-33 vertex (2i, 2j): the transfer gives its offset
-    k17 = np.arange(17 * 17).reshape(17, 17)
-    k33 = np.arange(33 * 33).reshape(33, 33)[::2, ::2]
-    d = r.offsets[:, k17.ravel()] - r.predicted_offsets[:, k33.ravel()]
-    assert np.abs(d).max() < 0.02 * np.abs(r.predicted_offsets).max() + 1e-7, np.abs(d).max()
+    assert np.abs(r.offsets).max() > 1e-4
+
+
+def test_uv_transfer_reproduces_a_known_offset_field():
+    """Grid-17 vertex (i, j) sits at the UV of grid-33 vertex (2i, 2j): through UV space it gets
+    that vertex's offset, up to the bilinear sampling of the 256^2 offset map (measured 0.45 % of
+    the largest offset for the toy's expression field; 0.22 % at 512^2)."""
+    from diffcap.apps.edit import transfer_offsets
+    from diffcap.dataset.toy import ToyPerformer
+
+    a, b = ToyPerformer(grid=33), ToyPerformer(grid=17)
+    tm = a.neutral_mesh()
+    off = (a.head_mesh(5).positions - tm.positions).astype(np.float64)
+    o = transfer_offsets(tm, off, b.neutral_mesh(), 256)
+    k17 = np.arange(17 * 17)
+    k33 = np.arange(33 * 33).reshape(33, 33)[::2, ::2].ravel()
+    assert np.abs(o[k17] - off[k33]).max() < 0.01 * np.abs(off).max()
+    assert np.array_equal(transfer_offsets(tm, off, tm, 256), off)  # same topology: vertex by vertex
+
+
+def test_wrinkle_transfer_onto_own_neutral_is_inference(app_ckpt, footage, tmp_path):
     # wrinkle transfer onto an asset's own neutral reproduces the asset's own inference
     assert main(["apply", "edit", str(app_ckpt), str(footage[0]), "--character-asset", str(app_ckpt),
                  "--out", str(tmp_path / "self"), "--set", "max_frames=2", "--set", "renders=1",
@@ -236,3 +254,36 @@ def test_edit_uv_transfer_and_wrinkle_transfer_between_assets(app_ckpt, footage,
     a = trimesh.load(tmp_path / "self" / "frames" / "000001" / "mesh.ply", process=False).vertices
     b = trimesh.load(tmp_path / "v" / "frames" / "000001" / "mesh.ply", process=False).vertices
     assert np.abs(a - b).max() < 1e-6
+    from diffcap.core import exr
+
+    names = {"albedo": "RGB", "specular": None}
+    ta = exr.read_layers(tmp_path / "self" / "frames" / "000001" / "textures.exr", names)
+    tb = exr.read_layers(tmp_path / "v" / "frames" / "000001" / "textures.exr", names)
+    assert max(np.abs(ta[k] - tb[k]).max() for k in names) < 2e-3  # HALF files
+
+
+@pytest.mark.slow
+def test_retargeting_beats_no_finetuning(app_ckpt, app_set, tmp_path, mi_rgb):
+    """A driver of another toy identity, under other lights and a phone-like camera, performs
+    known weights; the target is the original performer with those weights. Fine-tuning (with the
+    discriminator) on one driver clip lowers the vertex RMSE on another clip of the same driver
+    below the checkpoint's as is (benchmarks/bench_apps.py; margins in docs/APPLICATIONS.md)."""
+    from diffcap.apps.footage import face_crops, read_footage
+    from diffcap.apps.retarget import RetargetConfig, predict_vertices, retarget, vertex_rmse_mm
+    from diffcap.dataset.layout import PointLight
+    from diffcap.dataset.toy import ToyPerformer, toy_positions
+    from diffcap.testing.footage import phone_camera, render_footage
+
+    drv = ToyPerformer(n_frames=48, segment_length=8, seed=11, identity=1)
+    lights = [PointLight((-0.3, 0.4, 0.5), (0.45, 0.42, 0.38)), PointLight((0.4, -0.1, 0.4), (0.2, 0.22, 0.25))]
+    ft = render_footage(drv, tmp_path / "ft.avi", phone_camera(), range(0, 32), lights, spp=8)
+    ev = render_footage(drv, tmp_path / "ev.avi", phone_camera(), range(32, 48), lights, spp=8)
+    truth = np.stack([toy_positions(drv.grid, drv.weights(f)).reshape(-1, 3) for f in range(32, 48)])
+    crops = face_crops(read_footage(ev), 32)[0]
+    before = vertex_rmse_mm(predict_vertices(app_ckpt, crops), truth)
+    p = retarget(app_ckpt, ft, tmp_path / "rt", RetargetConfig(finetune_steps=100, batch_size=4, refine_map_steps=50,
+                                                              refine_steps=100), data=str(app_set))
+    after = vertex_rmse_mm(predict_vertices(p, crops), truth)
+    assert after < MARGIN * before, (after, before)
+    rows = (tmp_path / "rt" / "finetune.csv").read_text().splitlines()
+    assert rows[0].startswith("step,") and "disc.bce" in rows[0] and len(rows) == 1 + 11

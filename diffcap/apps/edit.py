@@ -102,9 +102,10 @@ def load_character_maps(path: str | Path, roughness: float) -> PBRMaps:
         raise InputError(f"{p}: character textures not found")
     ch = exr.read_exr(p)
     lay = exr.read_layers(p, {"albedo": "RGB", "normal": "XYZ", "specular": None})
-    rough = ch["roughness"] if "roughness" in ch else np.full(lay["specular"].shape, roughness, np.float32)
+    spec = lay["specular"].reshape(lay["albedo"].shape[:2])
+    rough = ch["roughness"] if "roughness" in ch else np.full(spec.shape, roughness, np.float32)
     f = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
-    return PBRMaps(f(lay["albedo"]), f(lay["specular"]), f(rough), f(lay["normal"]))
+    return PBRMaps(f(lay["albedo"]), f(spec), f(rough), f(lay["normal"]))
 
 
 def asset_character(asset: Asset, roughness: float) -> Character:
@@ -141,7 +142,7 @@ def transfer_offsets(template: Mesh, offsets: np.ndarray, character: Mesh, size:
     from ..performer.geomap import sample_map_masked
 
     m, mask = offset_map(template, offsets, size)
-    return sample_map_masked(m, mask.astype(np.float32), vertex_uv(character), (0.0, 0.0, 1.0, 1.0)).astype(np.float64)
+    return sample_map_masked(m, mask, vertex_uv(character), (0.0, 0.0, 1.0, 1.0)).astype(np.float64)
 
 
 def edited_textures(char_maps: PBRMaps, W: torch.Tensor, asset: Asset) -> tuple[np.ndarray, np.ndarray]:

@@ -32,8 +32,10 @@ def write_obj(path: Path, mesh: Mesh) -> None:
 
     P, F, UV, N, _ = mesh.render_arrays()
     tm = trimesh.Trimesh(P, F, vertex_normals=N, visual=trimesh.visual.TextureVisuals(uv=UV), process=False)
+    text, _ = trimesh.exchange.obj.export_obj(tm, include_texture=True, include_normals=True, return_texture=True)
+    text = "\n".join(ln for ln in text.splitlines() if not ln.startswith(("mtllib", "usemtl"))) + "\n"
     with atomic_path(path) as tmp:
-        tmp.write_text(trimesh.exchange.obj.export_obj(tm, include_texture=False, include_normals=True))
+        tmp.write_text(text)
 
 
 def write_ply(path: Path, mesh: Mesh) -> None:

@@ -59,7 +59,10 @@ class RetargetConfig:
     adversarial: float = 0.1
     """Weight of the discriminator loss (and of the reversed gradient the encoder gets)."""
     disc_hidden: int = 64
-    """Hidden width of the discriminator MLP (two hidden layers)."""
+    """Hidden width of the discriminator MLP (two hidden layers); it sees Z_e standardised by
+    the mapping MLP's training statistics (Z_e varies by a few percent of its magnitude)."""
+    disc_lr: float = 1e-3
+    """Adam learning rate of the discriminator."""
     max_frames: int = 0
     """Use at most this many driver frames (0 = all)."""
     smooth_window: int = 5
@@ -119,8 +122,12 @@ def finetune_expression(asset: Asset, data: AssetData, driver: torch.Tensor, cfg
     for p in vae.parameters():
         p.requires_grad_(True)
     disc = IdentityDiscriminator(asset.model.cfg.z_exp, cfg.disc_hidden).to(asset.device)
-    params = list(vae.parameters()) + (list(disc.parameters()) if cfg.discriminator else [])
-    opt = torch.optim.Adam(params, lr=cfg.lr)
+    groups = [{"params": list(vae.parameters()), "lr": cfg.lr}]
+    if cfg.discriminator:
+        groups.append({"params": list(disc.parameters()), "lr": cfg.disc_lr})
+    params = [p for g in groups for p in g["params"]]
+    opt = torch.optim.Adam(groups)
+    zm, zs = asset.model.map.ze_mean, asset.model.map.ze_scale  # the discriminator sees standardised Z_e
     bce = nn.BCEWithLogitsLoss()
     B, last = cfg.batch_size, {}
     asset.model.train()
@@ -136,7 +143,7 @@ def finetune_expression(asset: Asset, data: AssetData, driver: torch.Tensor, cfg
         total = total + cfg.driver_rec * terms["driver.rec"] + weights.kl * terms["driver.kl"]
         if cfg.discriminator:
             ze_o = vae.encode(I[0])["exp"][0]
-            z = reverse_grad(torch.cat([ze_o, e["exp"][0]]), 1.0)
+            z = reverse_grad((torch.cat([ze_o, e["exp"][0]]) - zm) / zs, 1.0)
             lab = torch.cat([torch.zeros(B), torch.ones(B)]).to(z.device)
             terms["disc.bce"] = bce(disc(z), lab)
             total = total + cfg.adversarial * terms["disc.bce"]
