@@ -202,7 +202,7 @@ def test_edit_preserves_offsets_and_adds_wrinkles(app_ckpt, footage, tmp_path):
     # edited - edited neutral == predicted - neutral (float64 arithmetic; float32 files)
     assert np.abs((r.vertices - neutral[None]) - r.predicted_offsets).max() < 1e-12
     assert np.abs(r.predicted_offsets).max() > 1e-4  # the footage does move the face
-    back = trimesh.load(tmp_path / "edit" / "frames" / "000002" / "mesh.ply", process=False).vertices
+    back = trimesh.load(tmp_path / "edit" / "frames" / "f0002" / "mesh.ply", process=False).vertices
     assert np.abs((back - neutral) - r.predicted_offsets[2]).max() < 2e-7
     asset = Asset.load(app_ckpt)
     W = asset.decode(asset.encode(asset.images(np.zeros((1, 32, 32, 3), np.float32))))[1][0]
@@ -251,14 +251,14 @@ def test_wrinkle_transfer_onto_own_neutral_is_inference(app_ckpt, footage, tmp_p
                  "--set", "max_frames=2", "--set", "view.size=48", "--set", "view.spp=2"]) == 0
     import trimesh
 
-    a = trimesh.load(tmp_path / "self" / "frames" / "000001" / "mesh.ply", process=False).vertices
-    b = trimesh.load(tmp_path / "v" / "frames" / "000001" / "mesh.ply", process=False).vertices
+    a = trimesh.load(tmp_path / "self" / "frames" / "f0001" / "mesh.ply", process=False).vertices
+    b = trimesh.load(tmp_path / "v" / "frames" / "f0001" / "mesh.ply", process=False).vertices
     assert np.abs(a - b).max() < 1e-6
     from diffcap.core import exr
 
     names = {"albedo": "RGB", "specular": None}
-    ta = exr.read_layers(tmp_path / "self" / "frames" / "000001" / "textures.exr", names)
-    tb = exr.read_layers(tmp_path / "v" / "frames" / "000001" / "textures.exr", names)
+    ta = exr.read_layers(tmp_path / "self" / "frames" / "f0001" / "textures.exr", names)
+    tb = exr.read_layers(tmp_path / "v" / "frames" / "f0001" / "textures.exr", names)
     assert max(np.abs(ta[k] - tb[k]).max() for k in names) < 2e-3  # HALF files
 
 

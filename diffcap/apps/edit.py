@@ -29,6 +29,7 @@ import torch
 
 from ..core import exr, preview
 from ..core.errors import InputError
+from ..core.frames import frame_dir
 from ..core.runfolder import RunFolder, progress
 from ..core.structures import Mesh, PBRMaps
 from ..dataset.layout import texture_stack
@@ -190,7 +191,7 @@ def apply_edit(checkpoint, footage, out, character: Character, cfg: EditConfig =
     pick = sorted(set(np.linspace(0, len(Vc) - 1, max(1, cfg.renders)).round().astype(int).tolist()))
     sheet = []
     for k in progress(range(len(Vc)), desc="apply edit"):
-        d = out / "frames" / f"{k:06d}"
+        d = frame_dir(out, k)
         mesh = character.mesh.with_positions(Vc[k].astype(np.float32))
         export.write_obj(d / "mesh.obj", mesh)
         export.write_ply(d / "mesh.ply", mesh)

@@ -11,7 +11,7 @@ Footage is a video file OpenCV reads (mp4, avi, ...) or a folder of images (png,
        "head_centre": [x, y, z], "crop_extent": 0.25}
 
   The crop is the square of side ``crop_extent`` metres at the head centre's depth, centred on
-  its projection (``camera`` is an OpenCV camera, :class:`diffcap.dataset.layout.Camera`).
+  its projection (``camera`` is an OpenCV pinhole camera, a ``cameras.json`` record of docs/TRAINING_SET.md).
 - **Detected** (other footage): OpenCV's Haar frontal-face cascade from ``cv2.data`` (shipped
   with OpenCV, nothing downloaded), the largest detection per frame; frames without one take
   the box interpolated from their neighbours; the box centre and side are then smoothed over
@@ -29,7 +29,8 @@ import cv2
 import numpy as np
 
 from ..core.errors import InputError
-from ..dataset.layout import Camera
+from ..dataset.layout import camera_from_json, camera_to_json
+from ..stage.cameras import Camera
 
 CALIBRATION_FORMAT = "diffcap.footage_calibration"
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -120,7 +121,7 @@ def read_calibration(path: Path) -> Calibration:
     try:
         centre = np.asarray(d["head_centre"], np.float64)
         extent = float(d["crop_extent"])
-        cam = Camera.from_json(d["camera"], str(path))
+        cam = camera_from_json(d["camera"], str(path), name="footage")
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path}: bad calibration ({type(exc).__name__}: {exc})") from None
     if centre.shape != (3,) or not extent > 0:
@@ -131,7 +132,7 @@ def read_calibration(path: Path) -> Calibration:
 def write_calibration(path: Path, cal: Calibration) -> None:
     from ..core.atomic import write_text
 
-    write_text(path, json.dumps({"format": CALIBRATION_FORMAT, "camera": cal.camera.to_json(),
+    write_text(path, json.dumps({"format": CALIBRATION_FORMAT, "camera": camera_to_json(cal.camera),
                                  "head_centre": cal.head_centre.tolist(), "crop_extent": cal.crop_extent}, indent=1))
 
 

@@ -4,10 +4,10 @@
 (:mod:`diffcap.apps.footage`: the known camera of diffcap-rendered footage, else OpenCV's Haar
 cascade with temporal smoothing), runs Eq. 19 per frame and writes into the run folder ``out``::
 
-    frames/NNNNNN/mesh.ply, mesh.obj     per-frame meshes (PLY: template topology; OBJ: UVs, split at seams)
-    frames/NNNNNN/geometry.exr           decoded geometry map, P.XYZ head-frame metres + mask
-    frames/NNNNNN/textures.exr           full-resolution albedo, normal, specular, roughness (HALF)
-    frames/NNNNNN/wrinkles.exr           the wrinkle maps W apart, upsampled to full resolution
+    frames/fNNNN/mesh.ply, mesh.obj     per-frame meshes (PLY: template topology; OBJ: UVs, split at seams)
+    frames/fNNNN/geometry.exr           decoded geometry map, P.XYZ head-frame metres + mask
+    frames/fNNNN/textures.exr           full-resolution albedo, normal, specular, roughness (HALF)
+    frames/fNNNN/wrinkles.exr           the wrinkle maps W apart, upsampled to full resolution
     sequence.glb                         animated glTF 2.0 (one mesh per frame, STEP scale animation)
     preview.mp4                          crop | decoded geometry (normals) | albedo, per frame (mp4v)
     render.exr, render.png               Mitsuba render of one frame from ``cfg.view``
@@ -28,6 +28,7 @@ import numpy as np
 from ..core import exr, preview
 from ..core.atomic import write_text
 from ..core.errors import ConfigError
+from ..core.frames import frame_dir
 from ..core.runfolder import RunFolder, config_matches, progress
 from . import export
 from .footage import face_crops, read_footage
@@ -130,7 +131,7 @@ def apply_video(checkpoint, footage, out, cfg: VideoConfig = VideoConfig(), devi
     rough = None
     pv = []
     for k in progress(range(len(V)), desc="apply video"):
-        d = out / "frames" / f"{k:06d}"
+        d = frame_dir(out, k)
         mesh = asset.template.with_positions(V[k])
         full = None
         needed = FRAME_FILES if cfg.textures else FRAME_FILES[:3]

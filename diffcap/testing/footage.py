@@ -16,7 +16,8 @@ import numpy as np
 from ..apps.footage import Calibration, calibration_path, write_calibration
 from ..core import preview
 from ..dataset import crops
-from ..dataset.layout import Camera, PointLight
+from ..dataset.layout import PointLight
+from ..stage.cameras import Camera
 
 
 def phone_camera(centre=(0.04, 0.03, 0.45), target=(0.0, 0.0, 0.05), fov: float = 45.0, size: int = 128) -> Camera:
