@@ -59,7 +59,7 @@ def retarget_table(ck, data, out: Path, seed: int, args) -> dict[str, float]:
     crops = face_crops(read_footage(ev), 32)[0]
     res = {"neutral_face": vertex_rmse_mm(np.repeat(toy_positions(drv.grid, np.zeros(3)).reshape(1, -1, 3), len(truth), 0), truth),
            "no_finetune": vertex_rmse_mm(predict_vertices(ck, crops), truth)}
-    base = dict(seed=seed, finetune_steps=args.finetune_steps, batch_size=args.batch,
+    base = dict(seed=seed, finetune_steps=args.finetune_steps, batch_size=args.batch, adversarial=args.adversarial,
                 refine_map_steps=args.refine_map_steps, refine_steps=args.refine_steps)
     variants = {"refine_only": {"finetune_steps": 0}, "finetune_no_disc": {"discriminator": False}, "finetune_disc": {}}
     for name in args.variants:
@@ -97,6 +97,7 @@ def main() -> None:
     ap.add_argument("--refine-map-steps", type=int, default=50)
     ap.add_argument("--refine-steps", type=int, default=100)
     ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--adversarial", type=float, default=0.1, help="weight of the discriminator loss")
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--data", default=None)
     ap.add_argument("--skip-retarget", action="store_true")
