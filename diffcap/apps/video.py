@@ -15,7 +15,7 @@ cascade with temporal smoothing), runs Eq. 19 per frame and writes into the run 
     crops.png, config.toml, manifest.json
 
 A frame folder whose files all exist is skipped when the job is re-run with the same config
-(resume); another config in the same folder is refused.
+(resume); another config in the same folder is refused (:class:`diffcap.core.runfolder.RunFolder`).
 """
 from __future__ import annotations
 
@@ -27,9 +27,8 @@ import numpy as np
 
 from ..core import exr, preview
 from ..core.atomic import write_text
-from ..core.errors import ConfigError
 from ..core.frames import frame_dir
-from ..core.runfolder import RunFolder, config_matches, progress
+from ..core.runfolder import RunFolder, progress
 from . import export
 from .footage import face_crops, read_footage
 from .predict import Asset
@@ -117,13 +116,11 @@ def apply_video(checkpoint, footage, out, cfg: VideoConfig = VideoConfig(), devi
     """Run the video-driven asset (module doc); returns the vertices, boxes and jitter."""
     out = Path(out)
     config = {"checkpoint": str(checkpoint), "footage": str(footage), **asdict(cfg)}
-    if not config_matches(out, config):
-        raise ConfigError(f"{out}: holds a run with another config; choose a new --out")
     asset = Asset.load(checkpoint, device)
     fo = read_footage(footage, cfg.max_frames)
     crops, boxes, method = face_crops(fo, asset.model.cfg.image_size, cfg.smooth_window, cfg.detect_scale)
     rf = RunFolder(out, "apps.video", config, inputs={"checkpoint": checkpoint},
-                   extra={"crop_method": method, "n_frames": int(len(crops))})
+                   extra={"crop_method": method, "n_frames": int(len(crops))}, resumable=True)
     ze = asset.encode(asset.images(crops))
     gmaps, W = asset.decode(ze)
     V = asset.vertices(gmaps)
