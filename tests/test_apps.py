@@ -298,8 +298,9 @@ def test_retargeted_driver_animates_the_performer(retargeted):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured (bench_apps, seeds 0-2): fine-tuning does not beat the checkpoint "
-                                       "as is on the tiny set-up (docs/APPLICATIONS.md)")
+@pytest.mark.xfail(strict=True, reason="measured (bench_apps, seeds 0-2): fine-tuning with the discriminator "
+                                       "does not beat the checkpoint as is on the tiny set-up (seed 0: 5.883 vs "
+                                       "5.733 mm; docs/APPLICATIONS.md)")
 def test_retargeting_beats_no_finetuning(retargeted):
     _, before, after = retargeted
     assert after < 0.95 * before, (after, before)
