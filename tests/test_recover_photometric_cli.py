@@ -69,9 +69,8 @@ def test_recover_refuses_truth_layers_and_needs_geometry(capture_dir, tmp_path, 
     assert main(args + ["--preset", "photometric_sphere", "--geometry", "truth"]) == 2  # layer = "radiance"
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "layer = 'radiance'" in err[0] and "validate" in err[0]
-    with pytest.raises(SystemExit) as exc:  # --geometry is required (argparse: usage + exit 2)
-        main(args)
-    assert exc.value.code == 2
+    assert main(args) == 2  # --geometry is required (argparse: usage + exit code 2, returned by main)
+    assert "the following arguments are required: --geometry" in capsys.readouterr().err
 
 
 def _copy(capture_dir, tmp_path):
