@@ -62,7 +62,8 @@ def write_report(path: Path, res: dict, cfg) -> Path:
           "truth and prediction through the same code path (diffcap/asset/renderer.py). Metrics on the face mask "
           "of the truth; PSNR/SSIM/LDR-FLIP on the sRGB pair at the truth's exposure, HDR-FLIP on the linear pair. "
           "PSNR of identical images is capped at 100 dB. `truth_reseeded` is the truth rendered with other "
-          "samples: the Monte Carlo noise floor of these numbers.", ""]
+          "samples: what Monte Carlo noise alone costs when samples are not shared. Every method is rendered with "
+          "the truth's own samples, so its differences to the truth are mostly the asset's.", ""]
     L += ["### Overall (mean over lightings, views and frames)", ""]
     L += _table(["method", "PSNR (dB)", "SSIM", "FLIP LDR", "FLIP HDR"],
                 [[m, _f(v["psnr"]), _f(v["ssim"]), _f(v["flip_ldr"]), _f(v["flip_hdr"])] for m, v in rl["overall"].items()])

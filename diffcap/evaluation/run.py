@@ -412,7 +412,8 @@ def _relight(cfg, pred, data, run, ts, figs: Path, methods: list[str]) -> dict:
         by_view.setdefault(m, {}).setdefault(v, []).extend(xs)
     return {"frames": [data.frame_ids[k] for k in frames], "lights": [L.label for L in lights],
             "size": rc.size, "spp": rc.spp,
-            "noise_floor": "truth_reseeded: the truth rendered with other samples (Monte Carlo noise alone)",
+            "noise_reference": "truth_reseeded: the truth rendered with other samples (Monte Carlo noise alone, "
+                               "unshared samples); the methods share the truth's samples",
             "by_light": {m: {L: agg(x) for L, x in d.items()} for m, d in by_light.items()},
             "by_view": {m: {v: agg(x) for v, x in d.items()} for m, d in by_view.items()},
             "overall": {m: agg([x for xs in d.values() for x in xs]) for m, d in by_light.items()}}
