@@ -73,8 +73,10 @@ def _series(rows, col, stage):
     return [float(r[col]) for r in rows if r["stage"] == str(stage) and r[col] != ""]
 
 
-def test_tiny_losses_fall(tiny_run):
-    out, _ = tiny_run
+def test_tiny_losses_fall(toy_run):
+    """On the toy set (where the geometry VAE starts far from the truth); on the ICT set the
+    geometry VAE starts at the training mean, and its held-out test is the one below."""
+    out = toy_run
     rows = _rows(out / "metrics.csv")
     for col in ("expr.rec", "expr.cro", "geom.rec", "geom.cro", "tex.rec"):
         s = _series(rows, col, 1)
