@@ -10,7 +10,8 @@ with OpenCV's Haar face detector.
 """
 from __future__ import annotations
 
-from ..core.cliargs import add_set
+from ..core.cliargs import add_out, add_set
+from ..core.runfolder import prepare_out
 
 
 def _cfg(cls, sets, where):
@@ -32,6 +33,7 @@ def _cmd_video(args) -> int:
     from .video import VideoConfig, apply_video
 
     cfg = _cfg(VideoConfig, args.set, "apply video")
+    prepare_out(args.out, "apps.video", args.force)
     _init_mitsuba()
     r = apply_video(args.checkpoint, args.footage, args.out, cfg, device=args.device)
     j = r.jitter
@@ -47,6 +49,7 @@ def _cmd_retarget(args) -> int:
     from .video import VideoConfig, apply_video
 
     cfg = _cfg(RetargetConfig, args.set, "apply retarget")
+    prepare_out(args.out, "apps.retarget", args.force)
     _init_mitsuba()
     p = retarget(args.checkpoint, args.driver, args.out, cfg, data=args.data, device=args.device)
     r = apply_video(p, args.driver, Path(args.out) / "driven", VideoConfig(max_frames=cfg.max_frames), device=args.device)
@@ -60,6 +63,7 @@ def _cmd_edit(args) -> int:
     from .predict import Asset
 
     cfg = _cfg(EditConfig, args.set, "apply edit")
+    prepare_out(args.out, "apps.edit", args.force)
     if args.character_asset:
         char = asset_character(Asset.load(args.character_asset), cfg.roughness)
         src = {"character_asset": args.character_asset}
@@ -79,7 +83,7 @@ def register(groups) -> None:
     p = g.add_parser("video", help="video-driven asset (Sec. 6.1): footage -> meshes, glTF, 4K textures, preview, render")
     p.add_argument("checkpoint", help="best.pt / last.pt of an asset training run")
     p.add_argument("footage", help="video file (mp4, avi) or image folder")
-    p.add_argument("--out", required=True, help="run folder to write")
+    add_out(p)
     p.add_argument("--device", default="cpu", help="torch device")
     add_set(p)
     p.set_defaults(func=_cmd_video)
@@ -87,7 +91,7 @@ def register(groups) -> None:
     q.add_argument("checkpoint", help="the original performer's asset checkpoint")
     q.add_argument("--driver", required=True, help="the driver's footage (video or image folder)")
     q.add_argument("--data", default=None, help="the original training set (default: the one the training run names)")
-    q.add_argument("--out", required=True, help="run folder to write")
+    add_out(q)
     q.add_argument("--device", default="cpu", help="torch device")
     add_set(q)
     q.set_defaults(func=_cmd_retarget)
@@ -97,7 +101,7 @@ def register(groups) -> None:
     e.add_argument("--character", default=None, help="the character's neutral mesh, OBJ with UVs")
     e.add_argument("--textures", default=None, help="the character's neutral textures EXR (albedo, normal, specular[, roughness])")
     e.add_argument("--character-asset", default=None, help="another asset checkpoint as the character (wrinkle transfer)")
-    e.add_argument("--out", required=True, help="run folder to write")
+    add_out(e)
     e.add_argument("--device", default="cpu", help="torch device")
     add_set(e)
     e.set_defaults(func=_cmd_edit)
