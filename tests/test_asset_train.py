@@ -41,7 +41,7 @@ def toy_set(tmp_path_factory):
 def ict_set(tmp_path_factory):
     perf = tmp_path_factory.mktemp("ict_perf")
     out = tmp_path_factory.mktemp("ict_set")
-    assert main(["synth", "performer", "performer_tiny", "--out", str(perf), "--frames", "24", "--seed", "7"]) == 0
+    assert main(["synth", "performer", "performer_tiny", "--out", str(perf), "--frames", ":24", "--seed", "7"]) == 0
     assert main(["dataset", "build", "--performer", str(perf), "--out", str(out), "--spp", "8"]) == 0
     return out
 
