@@ -235,11 +235,10 @@ def test_nonfinite_loss_stops_and_keeps_last_good_checkpoint(toy_set, tmp_path):
     assert "step 5" in (tmp_path / "diverged.txt").read_text()
 
 
-def test_cli_train_stage_order_and_infer(tiny_run, ict_set, tmp_path, capsys):
-    toy_set = ict_set
+def test_cli_train_stage_order_and_infer(toy_run, toy_set, tmp_path, capsys):
     assert main(["train", "tiny", "--data", str(toy_set), "--out", str(tmp_path / "s2"), "--stage", "2"]) == 2
     assert "train the earlier stage" in capsys.readouterr().err
-    out, _ = tiny_run
+    out = toy_run
     assert main(["infer", str(out / "best.pt"), str(toy_set), "--out", str(tmp_path / "inf")]) == 0
     from diffcap.core import exr
     from diffcap.dataset.layout import TrainingSet
