@@ -15,7 +15,7 @@ The merge runs ``--frames`` times: the first frame of a process pays the Dr.Jit 
 
 Run:  .venv/bin/python benchmarks/bench_recover.py [--size 4096] [--scale 1.0] [--backend drjit|numpy]
       [--compare-numpy] [--image-maps] [--frames N]
-Goal: <= 10 s on 2 CPU cores (issue 5). Prints seconds, the ratio to the goal and peak RSS (MB).
+Goal: <= 10 s on 2 CPU cores (the 4K merge goal). Prints seconds, the ratio to the goal and peak RSS (MB).
 """
 from __future__ import annotations
 

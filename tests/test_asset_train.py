@@ -214,7 +214,7 @@ def test_streaming_loader_trains_the_same_bits_with_workers(toy_set, tmp_path):
     sizes = sorted(p.name for p in cache.iterdir())
     assert sizes == ["cache.json", "geometry.f32", "geometry_mask.f32", "images.f32", "textures.f32"]
     mtime = (cache / "images.f32").stat().st_mtime_ns
-    _train(toy_set, tmp_path / "st", extra=["data.stream=true"], resume=True)  # finished: cache reused
+    _train(toy_set, tmp_path / "st", extra=["data.stream=true", "data.workers=2"], resume=True)  # finished: cache reused
     assert (cache / "images.f32").stat().st_mtime_ns == mtime
     x = np.arange(5 * 2 * 3, dtype=np.float32).reshape(5, 2, 3)
     x.tofile(tmp_path / "x.f32")

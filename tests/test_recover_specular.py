@@ -5,7 +5,7 @@ by the three high-speed cameras of diffcap.capture.fast at 1/32 size, noise-free
 
 - the model predicts the fast renderer's separated specular (parallel - cross group, through
   the analyzer) per pattern: full-pattern ratio within 3 % (median), gradient direction within 2 deg;
-- issue 15's goals per camera: noise-free, specular normal mean <= 4 deg and specular intensity
+- the specular goals per camera: noise-free, specular normal mean <= 4 deg and specular intensity
   bias within +-5 % on trusted pixels, where the closed forms ('uniform') miss them; through the
   capture's sensor model (shot + read noise, quantization), <= 6 deg, +-10 %, diffuse normals <= 3 deg.
 """

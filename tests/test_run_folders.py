@@ -1,4 +1,4 @@
-"""Nothing lost, no tracebacks (issue 16): run folders carry their kind and refuse to be clobbered,
+"""Nothing lost, no tracebacks: run folders carry their kind and refuse to be clobbered,
 ``--force`` replaces only after removing, a rerun with fewer frames leaves nothing stale, bad input
 is one line with exit code 2, outputs respect the umask, and the CLI's interface is consistent.
 Real runs: the built-in head's performer (2-3 frames), real RunFolders, real checkpoints."""

@@ -191,6 +191,10 @@ class Trainer:
         self.dev = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else
                                 ("cpu" if cfg.device == "auto" else cfg.device))
         self.ts = TrainingSet.open(data_dir)
+        # the run folder first: --out is checked before anything (the streaming cache) is written into it
+        self.run_folder = RunFolder(self.out, "asset.train", cfg, cfg.seed, resumable=True,
+                                    inputs={"training_set_index": self.ts.root / "index.json"},
+                                    extra={"data": str(self.ts.root), "device": str(self.dev)})
         ck = None
         if resume:
             from ..core.checkpoint import load_checkpoint
@@ -229,9 +233,6 @@ class Trainer:
             torch.set_rng_state(ck["rng"])
             self._opt_state = (ck["opt_stage"], ck["optimizer"])
         self.render_loss = None
-        self.run_folder = RunFolder(self.out, "asset.train", cfg, cfg.seed, resumable=True,
-                                    inputs={"training_set_index": self.ts.root / "index.json"},
-                                    extra={"data": str(self.ts.root), "device": str(self.dev)})
 
     # -- one step per stage --------------------------------------------------------------------
     def _geometry_batch(self, t, s):
