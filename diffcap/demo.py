@@ -151,8 +151,6 @@ def _print_metrics(out: Path) -> None:
                 print(f"  on {name}: {line}   [{p}]")
     e = out / "train" / "metrics.json"
     if e.is_file():
-        import json
-
         r = json.loads(e.read_text()).get("test") or {}
         if "geo_rmse_infer" in r:
             print(f"neural asset (test split, from single images): geometry-map RMSE {r['geo_rmse_infer']:.4f} "
