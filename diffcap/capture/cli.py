@@ -6,6 +6,7 @@ import time
 
 from ..core.cliargs import add_frames, add_out, add_set, parse_frames
 from ..core.config import from_dict, resolve_preset
+from ..core.raytasks import add_ray
 
 
 def load_capture_config(preset: str, overrides=(), renderer: str | None = None):
@@ -26,7 +27,8 @@ def _capture(args) -> int:
     cfg = load_capture_config(args.preset, args.set or (), args.renderer)
     prepare_out(args.out, "synth.capture", args.force)
     t0 = time.perf_counter()
-    run = capture(cfg, args.performer, args.out, parse_frames(args.frames), extra={"preset": str(args.preset)})
+    run = capture(cfg, args.performer, args.out, parse_frames(args.frames), extra={"preset": str(args.preset)},
+                  ray=args.ray, ray_cpus=args.ray_cpus)
     print(f"wrote {run.path} ({time.perf_counter() - t0:.1f} s)")
     return 0
 
@@ -52,6 +54,7 @@ def register(groups) -> None:
     add_out(p, "capture folder to write")
     add_frames(p, "the preset\'s frames")
     p.add_argument("--renderer", choices=("fast", "reference"), default=None, help="override the preset's renderer")
+    add_ray(p)
     add_set(p)
     p.set_defaults(func=_capture)
     p = sy.add_parser("check", help="verify a capture folder: missing, corrupt or mismatched files (exit 2 if any)")

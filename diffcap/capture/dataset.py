@@ -153,23 +153,47 @@ class CaptureJob:
     def _maps_frame(self, f: int) -> int:
         return int(min(self.run.n_frames - 1, round(self.frame_start(f) * self.run.fps)))
 
+    def camera_names(self) -> list[str]:
+        """Every camera of the capture (machine-vision first), in calibration order."""
+        return [c.name for c in list(self.mv) + list(self.hs)]
+
     def render_frame(self, f: int, bar=None) -> None:
         """Render and write every file of frame f, ``frame.json`` last."""
+        self.finish_frame(f, self.render_cameras(f, self.camera_names(), bar))
+
+    def finish_frame(self, f: int, files: dict[str, str]) -> None:
+        """Write frame f's ``frame.json`` (it marks the frame complete) listing ``files`` (rel -> SHA-256)."""
+        w = _FrameWriter(self.root, f)
+        w.files = dict(files)
+        w.finish({"format": FORMAT, "frame": f, "time_s": self.frame_start(f),
+                  "performer_maps_frame": self._maps_frame(f), "renderer": self.cfg.renderer,
+                  "static": self.cfg.static})
+
+    def render_cameras(self, f: int, names, bar=None) -> dict[str, str]:
+        """Render and write frame f's files of the cameras ``names``; returns their {rel: SHA-256}.
+
+        A camera's images depend only on (seed, frame, camera, subframe), not on which other
+        cameras one call renders, so cameras may be rendered in separate processes
+        (:func:`capture` with ``ray``) and give the bytes one process gives.
+        """
         from .content import performer_source
 
         cfg = self.cfg
+        names = set(names)
+        mv = [c for c in self.mv if c.name in names]
+        hs = [c for c in self.hs if c.name in names]
         src = performer_source(self.run, maps=self.run.maps(self._maps_frame(f)))
         start = self.frame_start(f)
         w = _FrameWriter(self.root, f)
-        gt = self._render_gt(src, start)
+        gt = self._render_gt(src, start, mv + hs)
         if cfg.renderer == "fast":
-            hs_img, mv_img = self._render_fast(src, start, bar)
+            hs_img, mv_img = self._render_fast(src, start, bar, mv, hs)
         else:
-            hs_img, mv_img = self._render_reference(src, start, bar)
+            hs_img, mv_img = self._render_reference(src, start, bar, mv, hs)
         cam_index = {c.name: i for i, c in enumerate(list(self.mv) + list(self.hs))}
         mv_slot = self.dome.config.timing.machine_vision_slot
         exposure = _preview_exposure(cfg)
-        for cam in self.mv:
+        for cam in mv:
             dif, spe = mv_img[cam.name]
             rec = camera_model.record(dif + spe, cam, cfg.sensor, (cfg.seed, f, cam_index[cam.name], mv_slot))
             meta = {"frame": f, "time_s": start + self.subs[mv_slot].time_offset, "pattern": "full", "group": "both",
@@ -177,7 +201,7 @@ class CaptureJob:
             w.exr(f"mv/{cam.name}.exr", _image_layers(rec, dif, spe, cfg.components), metadata=meta)
             if cfg.previews:
                 w.png(f"previews/{cam.name}.png", linear_to_srgb8(rec, exposure))
-        for cam in self.hs:
+        for cam in hs:
             thumbs = []
             for s in self.subs:
                 dif, spe = hs_img[(cam.name, s.index)]
@@ -189,7 +213,7 @@ class CaptureJob:
                 thumbs.append(linear_to_srgb8(rec, exposure))
             if cfg.previews:
                 w.png(f"previews/{cam.name}_subframes.png", contact_sheet(thumbs, cols=10))
-        for cam in list(self.mv) + list(self.hs):
+        for cam in mv + hs:
             layers, comps = _gt_layers(gt[cam.name])
             w.exr(f"gt/{cam.name}.exr", layers, components=comps,
                   metadata={"frame": f, "time_s": start, "camera": cam.name,
@@ -203,10 +227,9 @@ class CaptureJob:
                 dep[~m] = 0
                 w.png(f"previews/gt_{cam.name}.png", contact_sheet(
                     [linear_to_srgb8(g["albedo"]), normals_to_rgb8(g["normal"], g["alpha"]), dep], cols=3))
-        w.finish({"format": FORMAT, "frame": f, "time_s": start, "performer_maps_frame": self._maps_frame(f),
-                  "renderer": cfg.renderer, "static": cfg.static})
+        return w.files
 
-    def _render_gt(self, src, start):
+    def _render_gt(self, src, start, cams):
         from ..core import mitsuba_env
         from .content import content_at
         from .fast import FastRenderer
@@ -215,7 +238,7 @@ class CaptureJob:
         c = content_at(src, start)
         out = {}
         r = None
-        for cam in list(self.mv) + list(self.hs):
+        for cam in cams:
             if r is None:
                 r = FastRenderer(self.dome, cam, c, spp=self.cfg.spp, seed=self.cfg.seed)
             r.camera = cam
@@ -228,7 +251,7 @@ class CaptureJob:
             by_t.setdefault(start if self.cfg.static else start + s.time_offset, []).append(s)
         return by_t
 
-    def _render_fast(self, src, start, bar):
+    def _render_fast(self, src, start, bar, mv, hs):
         from ..core import mitsuba_env
         from .content import content_at
         from .fast import FastRenderer, spec_key
@@ -241,17 +264,17 @@ class CaptureJob:
         for t, group in self._times(start).items():
             c = content_at(src, t)
             if r is None:
-                r = FastRenderer(self.dome, (self.hs or self.mv)[0], c, spp=cfg.spp, seed=cfg.seed)
+                r = FastRenderer(self.dome, (hs or mv)[0], c, spp=cfg.spp, seed=cfg.seed)
             else:
                 r.set_content(c)
-            for cam in self.hs:
+            for cam in hs:
                 r.camera = cam
                 res = self._subsurface(r.render([s.spec for s in group], gt=cfg.subsurface.enabled), cam)
                 for s in group:
                     k = spec_key(s.spec)
                     hs_img[(cam.name, s.index)] = (res["diffuse"][k], res["specular"][k])
             if any(s.index == mv_slot for s in group):
-                for cam in self.mv:
+                for cam in mv:
                     r.camera = cam
                     spec = self.subs[mv_slot].spec
                     res = self._subsurface(r.render([spec], gt=cfg.subsurface.enabled), cam)
@@ -274,7 +297,7 @@ class CaptureJob:
         dif = {k: screen_space_diffusion(v, g["albedo"], skin, mpp, sss) for k, v in res["diffuse"].items()}
         return {**res, "diffuse": dif}
 
-    def _render_reference(self, src, start, bar):
+    def _render_reference(self, src, start, bar, mv, hs):
         from ..core import mitsuba_env
         from .content import content_at
         from .reference import render_reference
@@ -296,11 +319,11 @@ class CaptureJob:
         hs_img, mv_img = {}, {}
         for t, group in self._times(start).items():
             c = content_at(src, t)
-            for cam in self.hs:
+            for cam in hs:
                 for s in group:
                     hs_img[(cam.name, s.index)] = one(cam, c, s.spec, s.index)
             if any(s.index == mv_slot for s in group):
-                for cam in self.mv:
+                for cam in mv:
                     mv_img[cam.name] = one(cam, c, self.subs[mv_slot].spec, mv_slot)
             if bar is not None:
                 bar.update(len(group))
@@ -314,8 +337,48 @@ def _previous_frames(root: Path) -> list[int]:
         return []
 
 
-def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None) -> RunFolder:
-    """Render (or resume) a capture: frames ``frames`` (iterable of ints; default ``range(cfg.frames)``)."""
+_JOBS: dict[tuple, CaptureJob] = {}
+"""per worker process: the CaptureJob of each capture it renders (built once, reused by its tasks)"""
+
+
+def _render_view(item) -> tuple[int, dict[str, str]]:
+    """A Ray task: render and write frame f of one camera; returns (f, {rel: SHA-256})."""
+    cfg, performer_dir, out, f, name = item
+    key = (out, performer_dir, repr(cfg))
+    job = _JOBS.get(key)
+    if job is None:
+        _JOBS.clear()
+        job = _JOBS[key] = CaptureJob(cfg, performer_dir, out)
+    return f, job.render_cameras(f, [name])
+
+
+def _render_on_ray(job: CaptureJob, todo: list[int], ray: str, ray_cpus: int) -> None:
+    """Frames x cameras as Ray tasks; each frame's ``frame.json`` once its last camera is back."""
+    from ..core.raytasks import map_tasks
+
+    names = job.camera_names()
+    items = [(job.cfg, str(job.performer_dir), str(job.root.resolve()), f, n) for f in todo for n in names]
+    files: dict[int, dict[str, str]] = {f: {} for f in todo}
+    left = {f: len(names) for f in todo}
+    with progress(total=len(items), desc=f"capture {job.root.name} (ray)", unit="view") as bar:
+        def done(_item, result):
+            f, fl = result
+            files[f].update(fl)
+            left[f] -= 1
+            if left[f] == 0:
+                job.finish_frame(f, files[f])
+            bar.update(1)
+
+        map_tasks(_render_view, items, address=ray, num_cpus=ray_cpus, on_result=done)
+
+
+def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None, ray: str | None = None,
+            ray_cpus: int = 1) -> RunFolder:
+    """Render (or resume) a capture: frames ``frames`` (iterable of ints; default ``range(cfg.frames)``).
+
+    ``ray``: None renders here; ``"local"`` or a cluster address farms frames x cameras out as
+    Ray tasks of ``ray_cpus`` CPUs (:mod:`diffcap.core.raytasks`); the folder is the same bytes.
+    """
     root = Path(out)
     cfg_dict = to_dict(cfg)
     if root.exists() and not config_matches(root, cfg_dict):
@@ -323,6 +386,10 @@ def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None) 
     job = CaptureJob(cfg, performer_dir, root)
     frames = list(frames if frames is not None else range(cfg.frames))
     job.check_frames(frames)
+    if ray is not None:  # before anything is written
+        from ..core.raytasks import connect
+
+        connect(ray)
     if root.exists():
         clean_temporaries(root)
     all_frames = sorted(set(frames) | set([] if will_replace(root) else _previous_frames(root)))
@@ -331,10 +398,12 @@ def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None) 
                     extra={"format": FORMAT, "frames": all_frames, **(extra or {})})
     job.write_static()
     todo = [f for f in frames if not frame_complete(root, f)]
-    total = len(todo) * len(job.subs)
-    with progress(total=total, desc=f"capture {root.name}", unit="subframe") as bar:
-        for f in todo:
-            job.render_frame(f, bar)
+    if ray is not None:
+        _render_on_ray(job, todo, ray, ray_cpus)
+    else:
+        with progress(total=len(todo) * len(job.subs), desc=f"capture {root.name}", unit="subframe") as bar:
+            for f in todo:
+                job.render_frame(f, bar)
     run.finish()
     return run
 

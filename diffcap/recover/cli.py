@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ..core.cliargs import add_frames, add_out, add_set, parse_frames
 from ..core.config import from_dict, resolve_preset
+from ..core.raytasks import add_ray
 
 DEFAULT_PRESET = "photometric_head"
 
@@ -42,7 +43,7 @@ def _photometric(args) -> int:
     t0 = time.perf_counter()
     geometry = geometry_arg(args.capture, args.geometry)
     run = run_photometric(args.capture, args.out, cfg, parse_frames(args.frames), geometry, preset=str(args.preset),
-                          template=args.template)
+                          template=args.template, ray=args.ray, ray_cpus=args.ray_cpus)
     if geometry is not args.geometry:
         print(f"NOTE: {geometry.label}")
     print(f"wrote {run.path} ({time.perf_counter() - t0:.1f} s)")
@@ -67,6 +68,7 @@ def register(groups) -> None:
                         "'truth': the performer's ground-truth meshes, for validation only (the manifest says so)")
     p.add_argument("--template", default=None, help="face template for topology/UVs: ICT-FaceKit folder, 'builtin' or a head mesh "
                                                     "(default: the one the geometry run fitted)")
+    add_ray(p)
     add_set(p)
     p.set_defaults(func=_photometric)
 

@@ -315,8 +315,39 @@ def geometry_label(geometry) -> str:
     return getattr(geometry, "label", None) or str(Path(geometry).resolve())
 
 
+def recover_and_write(cap: CaptureFolder, out: Path, f: int, cfg: PhotometricConfig, ctx: Context, geometry, tmpl,
+                      layout=None):
+    """Recover frame f and write its files (``maps.exr`` last); returns the texel layout used
+    (topology only: the same for every frame, so it is built once and passed back in)."""
+    mesh = load_geometry(f, geometry, tmpl)
+    if layout is None:
+        layout = texel_layout(mesh, cfg.merge.size, cfg.merge.parts)
+    maps, _ = recover_frame(cap, f, cfg, ctx, mesh, layout=layout,
+                            on_image=lambda cam, im: mapfiles.write_view(out, f, cam, im))
+    write_frame(out, f, maps, {})
+    return layout
+
+
+_WORKER: dict[tuple, tuple] = {}
+"""per Ray worker process: (capture, context, template, layout) of the run its tasks belong to"""
+
+
+def _recover_task(item) -> int:
+    """A Ray task: recover and write one frame (its own files, ``maps.exr`` last, all atomic)."""
+    capture, out, cfg, f, geometry, tmpl = item
+    key = (str(getattr(capture, "root", capture)), out, repr(cfg))
+    if key not in _WORKER:
+        _WORKER.clear()
+        cap = capture if isinstance(capture, CaptureFolder) else CaptureFolder(capture)
+        _WORKER[key] = (cap, Context.build(cap.dome, cfg.recovery), None)
+    cap, ctx, layout = _WORKER[key]
+    layout = recover_and_write(cap, Path(out), f, cfg, ctx, geometry, tmpl, layout)
+    _WORKER[key] = (cap, ctx, layout)
+    return f
+
+
 def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=None, preset: str = "",
-                    template=None):
+                    template=None, ray: str | None = None, ray_cpus: int = 1):
     """``diffcap recover photometric``: every requested frame, with a progress bar; returns the RunFolder.
 
     Args:
@@ -328,6 +359,9 @@ def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=
 
     Resumable: rerun into the same ``out`` with the same config and it skips the frames already
     complete (``maps.exr`` is each frame's last file); a different config is refused.
+
+    ``ray``: None recovers here; ``"local"`` or a cluster address runs one Ray task of
+    ``ray_cpus`` CPUs per frame (:mod:`diffcap.core.raytasks`), writing the same files.
     """
     from ...core.config import to_dict
     from ...core.runfolder import RunFolder, config_matches, progress
@@ -348,6 +382,10 @@ def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=
     out = Path(out)
     if out.exists() and not config_matches(out, cfg):
         raise ConfigError(f"{out}: holds a recovery with a different config.toml; use a new --out for this one")
+    if ray is not None:  # before anything is written
+        from ...core.raytasks import connect
+
+        connect(ray)
     tmpl = None if callable(geometry) else load_template(template or fitted_template(geometry))
     cams = [c.name for c in cap.hs]
     label = geometry_label(geometry)
@@ -357,16 +395,17 @@ def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=
     run = RunFolder(out, "recover.photometric", to_dict(cfg), inputs={"calibration": cap.root / "calibration.yml"},
                     extra=extra, resumable=True)
     todo = [f for f in frames if not frame_done(out, f, cams, cfg.image_maps)]  # resume: finished frames stay
-    ctx = Context.build(cap.dome, cfg.recovery)
-    layout = None
-    with progress(total=len(todo), desc=f"recover {cap.root.name}", unit="frame") as bar:
-        for f in todo:
-            mesh = load_geometry(f, geometry, tmpl)
-            if layout is None:
-                layout = texel_layout(mesh, cfg.merge.size, cfg.merge.parts)
-            maps, _ = recover_frame(cap, f, cfg, ctx, mesh, layout=layout,
-                                    on_image=lambda cam, im, f=f: mapfiles.write_view(out, f, cam, im))
-            write_frame(out, f, maps, {})
-            bar.update(1)
+    with progress(total=len(todo), desc=f"recover {cap.root.name}" + (" (ray)" if ray else ""), unit="frame") as bar:
+        if ray is not None:
+            from ...core.raytasks import map_tasks
+
+            src = capture if isinstance(capture, CaptureFolder) else str(cap.root.resolve())
+            items = [(src, str(out.resolve()), cfg, f, geometry, tmpl) for f in todo]
+            map_tasks(_recover_task, items, address=ray, num_cpus=ray_cpus, on_result=lambda *_: bar.update(1))
+        else:
+            ctx, layout = Context.build(cap.dome, cfg.recovery), None
+            for f in todo:
+                layout = recover_and_write(cap, out, f, cfg, ctx, geometry, tmpl, layout)
+                bar.update(1)
     run.finish()
     return run
