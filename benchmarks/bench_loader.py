@@ -38,8 +38,9 @@ def replicate(src: Path, n: int, out: Path) -> Path:
     out.mkdir(parents=True)
     for name in ("neutral",):
         shutil.copytree(src / name, out / name, copy_function=os.link)
-    if (src / "lights.json").is_file():
-        os.link(src / "lights.json", out / "lights.json")
+    for name in ("lights.json", "dome.toml"):
+        if (src / name).is_file():
+            os.link(src / name, out / name)
     new = []
     for k in range(n):
         f = frames[k % len(frames)]

@@ -292,3 +292,28 @@ def test_render_loss_sends_gradients_to_geometry_and_texture(toy_set, tmp_path):
     assert gmap is not None and float(gmap.abs().sum()) > 0
     assert tr.model.expr.enc.net[0].weight.grad is None  # the expression network is frozen in stage 3
     del g
+
+
+def test_render_loss_in_a_short_real_training(toy_set, tmp_path, capsys):
+    """The full PBR render term runs inside a real training (stage 3 of the tiny preset, every
+    step) on the set's stored lights; a set without lights.json is refused in one line, before
+    the run folder is written."""
+    import json
+    import shutil
+
+    _train(toy_set, tmp_path / "r", extra=["loss.render=1.0", "render.size=16", "render.spp=2"])
+    rows = [r for r in _rows(tmp_path / "r" / "metrics.csv") if r["stage"] == "3"]
+    vals = [float(r["render.render"]) for r in rows]
+    assert len(vals) == 4 and all(math.isfinite(x) and x > 0 for x in vals), vals
+    for r in rows:  # the term is part of the optimised total
+        assert float(r["loss"]) >= float(r["render.render"])
+    old = tmp_path / "old"
+    shutil.copytree(toy_set, old)
+    (old / "lights.json").unlink()
+    idx = json.loads((old / "index.json").read_text())
+    (old / "index.json").write_text(json.dumps({**idx, "lights": False}))
+    capsys.readouterr()
+    assert main(["train", "tiny", "--data", str(old), "--out", str(tmp_path / "o"), "--set", "loss.render=0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no lights.json" in err[0], err
+    assert not (tmp_path / "o").exists()

@@ -49,6 +49,12 @@ def test_build_matches_performer_truth(built):
             rgb, mask = ts.crop(f, v)
             assert mask[int(round(c[1])), int(round(c[0]))] == 1.0
             assert 0.2 < mask.mean() < 0.9 and rgb[mask > 0.99].mean() > 0.01
+    # the crops' lights are stored in the renderer's format (the crop renderer's point lights)
+    from diffcap.dataset.crops import DEFAULT_LIGHTS
+
+    assert [(L.kind, L.position, L.intensity) for L in ts.lights()] == [("point", L.position, L.intensity)
+                                                                        for L in DEFAULT_LIGHTS]
+    assert ts.dome() is None
     assert (out / "previews" / "crops.png").is_file()
     man = json.loads((out / "manifest.json").read_text())
     assert man["status"] == "complete"

@@ -104,3 +104,35 @@ def test_writer_rejects_bad_frames(tmp_path):
     assert not (tmp_path / "index.json").exists()
     with pytest.raises(InputError, match="source"):
         TrainingSetWriter(tmp_path, "guessed", ["a"])
+
+
+def test_lights_round_trip_dome_and_old_files(tmp_path):
+    """lights.json holds the renderer's LightSpec records; dome lights carry the dome (dome.toml);
+    a set from before the format's name (``point_lights``) reads as point lights; bad files are named."""
+    from diffcap.stage.dome import load_dome
+    from diffcap.stage.lighting import LightSpec
+
+    _write(tmp_path)
+    ts = TrainingSet.open(tmp_path)
+    assert ts.lights() == [LightSpec("point", position=(0.0, 0.0, 1.0), intensity=(1.0, 1.0, 1.0))]
+    assert ts.dome() is None
+    dome = load_dome("fastage")
+    lights = [LightSpec("dome", pattern="full", group="both"), LightSpec("olat", led=7, scale=0.5)]
+    w = TrainingSetWriter(tmp_path, "ground_truth", ["a"])
+    w.set_lights(lights, dome)
+    assert ts.lights() == lights
+    assert ts.dome().config == dome.config and ts.dome().n_leds == dome.n_leds
+    with pytest.raises(InputError, match="need the dome"):
+        w.set_lights(lights)
+    with pytest.raises(InputError, match="envmap"):
+        w.set_lights([LightSpec("envmap", path="x.exr")])
+    p = tmp_path / "lights.json"
+    p.write_text(json.dumps({"point_lights": [{"position": [0, 1, 2], "intensity": [3, 3, 3]}]}))
+    assert ts.lights() == [LightSpec("point", position=(0.0, 1.0, 2.0), intensity=(3.0, 3.0, 3.0))]
+    p.write_text(json.dumps({"format": "diffcap.crop_lights", "lights": [{"kind": "dome", "pattern": 3}]}))
+    with pytest.raises(InputError, match="lights.json light 0.pattern"):
+        ts.lights()
+    (tmp_path / "dome.toml").unlink()
+    p.write_text(json.dumps({"format": "diffcap.crop_lights", "lights": [{"kind": "dome"}]}))
+    with pytest.raises(InputError, match="no dome.toml"):
+        ts.lights()

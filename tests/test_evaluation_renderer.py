@@ -7,8 +7,8 @@
   and p Fresnel reflectances); with both groups lit the two orthogonal polarizations average out,
   so the masked mean must agree to 1 %, and per pixel the squared difference to the capture must
   be what Monte Carlo noise explains (estimated from two independent seeds), within 25 %.
-- The bridge's texture gradients match finite differences; its forward pass matches the
-  evaluation render of the same content.
+- The bridge's forward pass matches the evaluation render of the same content (its gradients
+  against finite differences: tests/test_asset_render_bridge.py).
 - Geometry-map sampling equals the training loss's ``grid_sample``; environment maps round-trip.
 """
 import numpy as np
@@ -116,27 +116,6 @@ def bridge(toy):
                                                                           maps.normal)))
     r = PBRRenderer(F, UV, P, small, cam, R.LightSpec("point", intensity=(0.3, 0.3, 0.3)), spp=16, vertex_grad=False)
     return r, P, F, UV, small, cam
-
-
-def test_bridge_texture_gradients_match_finite_differences(bridge):
-    r, P, F, UV, m, cam = bridge
-    V = torch.from_numpy(P)
-    ins = {k: torch.from_numpy(np.ascontiguousarray(getattr(m, k))) for k in ("albedo", "specular", "roughness", "normal")}
-    W = torch.linspace(0.2, 1.0, 24)[None, :, None].expand(24, 24, 3)
-    rng = np.random.default_rng(1)
-    for name, h, tol in (("albedo", 0.05, 0.03), ("specular", 0.05, 0.03), ("roughness", 0.02, 0.05)):
-        x = {k: v.clone().requires_grad_(k == name) for k, v in ins.items()}
-        (r.render(V, **x, seed=5) * W).mean().backward()
-        # one-signed directions: the adjoint pass draws its own samples (seed_grad), so a zero-mean
-        # direction would leave a derivative below its Monte Carlo noise
-        delta = torch.from_numpy(rng.uniform(0.5, 1.0, ins[name].shape).astype(np.float32))
-        g = float((x[name].grad * delta).sum())
-        with torch.no_grad():
-            lp = float((r.render(V, **{**ins, name: ins[name] + h * delta}, seed=5) * W).mean())
-            lm = float((r.render(V, **{**ins, name: ins[name] - h * delta}, seed=5) * W).mean())
-        fd = (lp - lm) / (2 * h)
-        assert abs(fd) > 1e-6, name
-        assert abs(g - fd) <= tol * abs(fd), (name, g, fd)
 
 
 def test_bridge_forward_matches_the_evaluation_render(bridge):

@@ -111,9 +111,24 @@ def test_chain_runs_on_a_capture_without_truth(stripped):
                  "--set", "net.iterations=5"]) == 0
     assert main(["dataset", "build", "--recovered", str(r / "geo"), str(r / "stab"), "--capture", cap,
                  "--out", str(r / "ts"), "--set", "segment_length=1", "--set", f"views={json.dumps(MV)}"]) == 0
+    from diffcap.capture.layout import CaptureFolder
+    from diffcap.dataset.layout import TrainingSet
+    from diffcap.stage.lighting import LightSpec
+
+    ts = TrainingSet.open(r / "ts")  # the crops' light: the machine-vision slot's full-on pattern, with its dome
+    assert ts.lights() == [LightSpec("dome", pattern="full", group="both")]
+    assert ts.dome().config == CaptureFolder(cap).dome.config
+    # the PBR render loss under those dome lights, for real, in stage 3
     assert main(["train", "tiny", "--data", str(r / "ts"), "--out", str(r / "train"),
                  "--set", "schedule.stage1_steps=4", "--set", "schedule.stage2_steps=4",
-                 "--set", "schedule.stage3_steps=4", "--set", "schedule.eval_interval=4"]) == 0
+                 "--set", "schedule.stage3_steps=4", "--set", "schedule.eval_interval=4",
+                 "--set", "schedule.log_interval=1", "--set", "loss.render=1.0", "--set", "render.size=16",
+                 "--set", "render.spp=2"]) == 0
+    with open(r / "train" / "metrics.csv") as f:
+        import csv
+
+        rend = [float(row["render.render"]) for row in csv.DictReader(f) if row["stage"] == "3"]
+    assert len(rend) == 4 and all(np.isfinite(rend)) and min(rend) > 0, rend
     assert main(["infer", str(r / "train" / "best.pt"), str(r / "ts"), "--out", str(r / "infer")]) == 0
     for d in ("geo", "pho", "stab", "train", "infer"):
         assert json.loads((r / d / "manifest.json").read_text())["status"] == "complete", d

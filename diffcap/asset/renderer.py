@@ -13,7 +13,8 @@ stack (rho_d, rho_s, alpha, tangent-space normal) as the capture's skin material
 (:func:`diffcap.capture.materials.part_materials`: ``pplastic`` GGX coat of IOR 1.4 over a
 Lambertian base, inside Mitsuba's ``normalmap``).
 
-Lighting (:class:`LightSpec`, one per render):
+Lighting (:class:`~diffcap.stage.lighting.LightSpec`, re-exported here; one per render, or several
+lit together: :func:`lighting_entries`):
 
 =========  =====================================================================================
 kind       meaning
@@ -41,8 +42,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
-
 import numpy as np
 
 from ..capture.content import SceneContent, ShapeSpec, shape_entries
@@ -52,59 +51,13 @@ from ..core.errors import InputError
 from ..core.structures import Mesh, PBRMaps, vertex_normals
 from ..dataset import crops
 from ..stage.cameras import Camera
+from ..stage.lighting import LIGHT_KINDS, LightSpec  # noqa: F401  (re-exported: the renderer's light type)
 
 POLARIZER_TRANSMISSION = 0.5
 """Fraction of an unpolarized LED's power an ideal linear polarizer passes."""
 
 ENVMAP_NAMES = ("sky", "studio", "sunset")
 """The procedural environment maps of :func:`procedural_envmap`."""
-
-
-LIGHT_KINDS = ("envmap", "point", "area", "dome", "olat")
-
-
-@dataclass(frozen=True)
-class LightSpec:
-    """One lighting condition (see the module table)."""
-
-    kind: Literal["envmap", "point", "area", "dome", "olat"]
-    """Which light."""
-    name: str = ""
-    """Label in reports (default: derived from the kind)."""
-    path: str = ""
-    """envmap: an EXR file with R, G, B channels (lat-long, row 0 = zenith)."""
-    scale: float = 1.0
-    """Multiplier of the light's radiance (every kind)."""
-    position: tuple[float, float, float] = (0.0, 0.3, 1.0)
-    """point / area: world position, metres."""
-    intensity: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    """point: W/sr; area: radiance W/(sr m^2)."""
-    size: float = 0.3
-    """area: side of the square, metres."""
-    pattern: str = "full"
-    """dome: a schedule pattern (full, gx, ..., olat:<unit>)."""
-    group: str = "both"
-    """dome: polarization group lit (a group name or both)."""
-    led: int = 0
-    """olat: LED index."""
-
-    def __post_init__(self):
-        if self.kind not in LIGHT_KINDS:
-            raise ValueError(f"light kind {self.kind!r} is not one of {', '.join(LIGHT_KINDS)}")
-        if self.kind == "envmap" and not self.path:
-            raise ValueError("an envmap light needs path = an .exr file")
-
-    @property
-    def label(self) -> str:
-        if self.name:
-            return self.name
-        if self.kind == "envmap":
-            return f"env_{Path(self.path).stem}"
-        if self.kind == "dome":
-            return f"dome_{self.pattern.replace(':', '')}_{self.group}"
-        if self.kind == "olat":
-            return f"olat{self.led:04d}"
-        return self.kind
 
 
 @dataclass(frozen=True)
@@ -224,6 +177,19 @@ def light_entries(light: LightSpec, dome=None) -> dict:
     raise InputError(f"unknown light kind {light.kind!r} (envmap, point, area, dome, olat)")
 
 
+def lighting_entries(light, dome=None) -> dict:
+    """Scene-dict entries of one :class:`LightSpec` or of several lit together (a sequence, e.g. a
+    training set's crop lights): each light's entries, keys prefixed ``l<k>_`` when there are several."""
+    if isinstance(light, LightSpec):
+        return light_entries(light, dome)
+    lights = list(light)
+    if not lights:
+        raise InputError("no light given")
+    if len(lights) == 1:
+        return light_entries(lights[0], dome)
+    return {f"l{k}_{key}": v for k, L in enumerate(lights) for key, v in light_entries(L, dome).items()}
+
+
 def sensor_entry(camera, spp: int, seed: int = 0) -> dict:
     """A Mitsuba sensor (RGBA film, box filter) for a stage or a virtual (crop, novel-view) camera."""
     from ..stage.scene import sensor_dict
@@ -310,14 +276,15 @@ def asset_content(template: Template, gmap: np.ndarray, maps: PBRMaps, pose=None
 
 # ---------------------------------------------------------------------------------------------
 # the render
-def scene_dict(content: SceneContent, camera, light: LightSpec, *, dome=None, spp: int = 64, seed: int = 0,
+def scene_dict(content: SceneContent, camera, light, *, dome=None, spp: int = 64, seed: int = 0,
                integrator: dict | None = None) -> dict:
     """The Mitsuba scene dict of one render (load with ``optimize=False`` to address parameters).
+    ``light``: a :class:`LightSpec` or a sequence of them lit together (:func:`lighting_entries`).
     Default integrator: ``direct`` with hidden emitters."""
     d = {"type": "scene", "integrator": integrator or {"type": "direct", "hide_emitters": True},
          "sensor": sensor_entry(camera, spp, seed)}
     d.update(shape_entries(content))
-    d.update(light_entries(light, dome))
+    d.update(lighting_entries(light, dome))
     return d
 
 

@@ -191,6 +191,10 @@ class Trainer:
         self.dev = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else
                                 ("cpu" if cfg.device == "auto" else cfg.device))
         self.ts = TrainingSet.open(data_dir)
+        if cfg.loss.render > 0:  # refuse a set without its crops' lights before anything is written
+            from .render_loss import crop_lights
+
+            crop_lights(self.ts)
         # the run folder first: --out is checked before anything (the streaming cache) is written into it
         self.run_folder = RunFolder(self.out, "asset.train", cfg, cfg.seed, resumable=True,
                                     inputs={"training_set_index": self.ts.root / "index.json"},

@@ -1,11 +1,14 @@
 """Aligned face crops rendered with Mitsuba (the ground-truth switch's stand-in for capture images).
 
-Pure scene-building functions (numpy in, Mitsuba scene dict out) shared with
-``diffcap.asset.render_bridge``, plus crop cameras aligned by projecting fixed landmark vertices.
+Pure scene-building functions (numpy in, Mitsuba scene dict out), plus crop cameras aligned by
+projecting fixed landmark vertices (also the asset renderer's crop and novel-view cameras).
 The caller sets the variant (``diffcap.core.mitsuba_env.init("rgb")``); Mitsuba is imported lazily.
 
-Shading model (also the render loss's): a diffuse BSDF with the albedo texture (linear RGB) on
-the skin mesh, lit by a few point lights, ``direct`` integrator, box pixel filter, black background.
+Shading model: a diffuse BSDF with the albedo texture (linear RGB) on the whole mesh, lit by a few
+point lights (stored with the training set, ``lights.json``), ``direct`` integrator, box pixel
+filter, black background. It is not the asset's: the stage-3 render loss renders the whole PBR
+stack with the capture's skin material (``diffcap.asset.render_loss``), so on a ground-truth set
+it compares that against these diffuse crops (no specular lobe, no normal map in them).
 """
 from __future__ import annotations
 
@@ -73,17 +76,22 @@ def face_mesh(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: 
     return mesh_object(name, positions, faces, uv, normals, diffuse_texture_bsdf(albedo))
 
 
-def scene_dict(mesh, cam: Camera, lights: Sequence[PointLight], spp: int = 16, rgba: bool = False,
+def scene_dict(mesh, cam: Camera, lights: Sequence, spp: int = 16, rgba: bool = False,
                integrator: dict | None = None) -> dict:
-    """Scene dict: ``mesh`` (from :func:`face_mesh`) under point ``lights`` seen by ``cam``."""
+    """Scene dict: ``mesh`` (from :func:`face_mesh`) under point ``lights`` (:class:`PointLight` or
+    ``point`` :class:`~diffcap.stage.lighting.LightSpec`, e.g. a training set's ``lights()``) seen by ``cam``."""
+    from ..core.errors import InputError
     from ..stage.scene import sensor_dict
 
     d = {"type": "scene", "integrator": integrator or {"type": "direct", "hide_emitters": True},
          "sensor": sensor_dict(cam, spp=spp, near_clip=CROP_NEAR_CLIP, film={"pixel_format": "rgba" if rgba else "rgb"}),
          "face": mesh}
     for k, L in enumerate(lights):
+        if getattr(L, "kind", "point") != "point":
+            raise InputError(f"the crop renderer lights with point lights only, got a {L.kind!r} light")
+        s = float(getattr(L, "scale", 1.0))
         d[f"light{k:02d}"] = {"type": "point", "position": list(map(float, L.position)),
-                              "intensity": {"type": "rgb", "value": list(map(float, L.intensity))}}
+                              "intensity": {"type": "rgb", "value": [s * float(x) for x in L.intensity]}}
     return d
 
 

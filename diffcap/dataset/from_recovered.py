@@ -21,6 +21,8 @@ change, the crop is the homography ``K_mv R_mv R_crop^T K_crop^-1`` of the image
 ``warpPerspective``). The mask is the warped foreground mask. Frames are split into segments of
 ``segment_length`` consecutive frames; ``layout.segment_splits`` picks the val and test segments.
 Recovered textures carry no roughness: the neutral roughness is the constant ``roughness``.
+The crops' light is stored with the set (``lights.json`` + ``dome.toml``, :func:`mv_lighting`): the
+dome pattern of the machine-vision slot.
 """
 from __future__ import annotations
 
@@ -37,6 +39,7 @@ from ..recover import mapfiles
 from ..recover.geometry.run import fitted_template, positions_path, read_fit, read_geometry_map
 from ..core.runfolder import progress
 from ..core.structures import PBRMaps
+from ..stage.lighting import LightSpec
 from .layout import CROP_SIZE, GEOMETRY_SIZE, TEXTURE_SIZE, Camera, TrainingSetWriter, segment_splits
 
 
@@ -59,6 +62,15 @@ class RecoveredBuildConfig:
     """Constant GGX roughness of the neutral textures (not recovered)."""
     mask_level: float = 0.03
     """Foreground threshold of the machine-vision images (see recover.geometry.run.foreground_mask)."""
+
+
+def mv_lighting(dome) -> LightSpec:
+    """The light of the machine-vision images (so of the crops): the dome pattern of the schedule's
+    machine-vision slot (``timing.machine_vision_slot``, a full-on ``both`` subframe)."""
+    from ..stage.schedule import subframes
+
+    spec = subframes(dome)[dome.config.timing.machine_vision_slot].spec
+    return LightSpec("dome", pattern=spec.pattern, group=spec.group)
 
 
 def crop_image(img: np.ndarray, cam, crop: Camera) -> np.ndarray:
@@ -132,6 +144,7 @@ def build_from_recovered(geometry_dir, stabilized_dir, capture_dir, out, cfg: Re
     template = model.neutral_mesh().with_positions(((neutral_pos - t0) @ R0).astype(np.float32))
     w.set_neutral(PBRMaps(na, ns, np.full(ns.shape, cfg.roughness, np.float32), nn), template,
                   _resize(ngeo, GEOMETRY_SIZE), (_resize(ngmask, GEOMETRY_SIZE) > 0.999).astype(np.float32))
+    w.set_lights([mv_lighting(cap.dome)], cap.dome)
     fps = float(cap.dome.config.timing.machine_vision_hz)
     for name, ids in progress(segs, desc="dataset from recovered (segments)"):
         for f in ids:

@@ -23,6 +23,7 @@ from ..core.errors import InputError
 from ..core.frames import frame_rel
 from ..core.structures import Mesh, PBRMaps
 from ..stage.cameras import Camera
+from ..stage.lighting import LightSpec
 
 FORMAT = "diffcap.training_set"
 VERSION = 1
@@ -31,6 +32,9 @@ CROP_SIZE = 256
 GEOMETRY_SIZE = 256
 TEXTURE_SIZE = 512
 TEXTURE_CHANNELS = ("albedo.R", "albedo.G", "albedo.B", "normal.X", "normal.Y", "normal.Z", "specular")
+LIGHTS_FORMAT = "diffcap.crop_lights"
+CROP_LIGHT_KINDS = ("point", "area", "dome", "olat")
+"""Kinds of :class:`~diffcap.stage.lighting.LightSpec` a ``lights.json`` may hold (no envmap: no file references)."""
 
 
 def camera_to_json(cam: Camera) -> dict:
@@ -135,7 +139,7 @@ class TrainingSetWriter:
 
         w = TrainingSetWriter(out, "ground_truth", ["v00", "v01"])
         w.set_neutral(neutral_maps, template_mesh, neutral_geometry, neutral_mask)
-        w.set_lights([PointLight(...), ...])            # optional
+        w.set_lights([LightSpec("dome", pattern="full")], dome)  # optional: what lit the crops
         w.add_frame(fid, time, segment, crops={...}, masks={...}, geometry=..., geometry_mask=...,
                     R=..., t=..., textures=(albedo, normal, specular), cameras={...})
         w.close(test_segments=["s03"])                  # writes index.json last
@@ -182,11 +186,27 @@ class TrainingSetWriter:
         self.meta["neutral_geometry"] = geometry is not None
         self.has_neutral = True
 
-    def set_lights(self, lights: Iterable[PointLight]) -> None:
-        """Store the point lights the crops were lit with (used by the render loss)."""
-        _json_dump(self.out / "lights.json",
-                   {"point_lights": [{"position": list(map(float, L.position)),
-                                      "intensity": list(map(float, L.intensity))} for L in lights]})
+    def set_lights(self, lights: Iterable[LightSpec | PointLight], dome=None) -> None:
+        """Store the lights that lit the crops, all lit together (``lights.json``), as
+        :class:`~diffcap.stage.lighting.LightSpec` records (a :class:`PointLight` becomes a ``point``
+        one); ``dome`` (a :class:`~diffcap.stage.dome.Dome`, needed by dome/olat lights) is stored
+        as ``dome.toml``. Used by the stage-3 render loss."""
+        from ..core.config import dump_toml, to_dict
+
+        specs = [LightSpec("point", position=tuple(map(float, L.position)), intensity=tuple(map(float, L.intensity)))
+                 if isinstance(L, PointLight) else L for L in lights]
+        if not specs:
+            raise InputError("set_lights: no light given")
+        bad = [L.kind for L in specs if L.kind not in CROP_LIGHT_KINDS]
+        if bad:
+            raise InputError(f"set_lights: light kind(s) {bad} cannot be stored (one of {', '.join(CROP_LIGHT_KINDS)})")
+        if any(L.needs_dome for L in specs) and dome is None:
+            raise InputError("set_lights: dome/olat lights need the dome (pass dome=)")
+        if dome is not None:
+            dump_toml(self.out / "dome.toml", dome.config)
+        recs = [{k: v for k, v in to_dict(L).items() if k != "path"} for L in specs]
+        _json_dump(self.out / "lights.json", {"format": LIGHTS_FORMAT, "lights": recs,
+                                              "dome": "dome.toml" if dome is not None else None})
         self.has_lights = True
 
     def add_frame(self, fid: int, time: float, segment: str, *, crops: Mapping[str, np.ndarray],
@@ -425,16 +445,51 @@ class TrainingSet:
         except (OSError, KeyError, ValueError) as exc:
             raise InputError(f"{p}: bad template mesh ({exc})") from None
 
-    def lights(self) -> list[PointLight] | None:
-        """The point lights of the crops, or None."""
+    def lights(self) -> list[LightSpec] | None:
+        """The lights that lit the crops (lit together), or None for a set without ``lights.json``.
+        Sets written before the format had a name hold ``point_lights`` only: read as ``point`` lights."""
         if not self.index.get("lights"):
             return None
-        d = _read_json(self.root / "lights.json")
+        p = self.root / "lights.json"
+        d = _read_json(p)
+        if "point_lights" in d and "format" not in d:
+            try:
+                return [LightSpec("point", position=tuple(map(float, L["position"])),
+                                  intensity=tuple(map(float, L["intensity"]))) for L in d["point_lights"]]
+            except (KeyError, TypeError, ValueError) as exc:
+                raise InputError(f"{p}: bad light record ({exc})") from None
+        if d.get("format") != LIGHTS_FORMAT or not isinstance(d.get("lights"), list) or not d["lights"]:
+            raise InputError(f"{p}: not a {LIGHTS_FORMAT!r} file with a non-empty 'lights' list")
+        from ..core.config import from_dict
+        from ..core.errors import ConfigError
+
+        out = []
+        for k, rec in enumerate(d["lights"]):
+            try:
+                L = from_dict(LightSpec, rec, f"{p} light {k}")
+            except ConfigError as exc:
+                raise InputError(str(exc)) from None
+            if L.kind not in CROP_LIGHT_KINDS:
+                raise InputError(f"{p} light {k}: kind {L.kind!r} is not one of {', '.join(CROP_LIGHT_KINDS)}")
+            out.append(L)
+        if any(L.needs_dome for L in out) and self.dome() is None:
+            raise InputError(f"{p}: dome/olat lights but no dome.toml in the training set")
+        return out
+
+    def dome(self):
+        """The :class:`~diffcap.stage.dome.Dome` of ``dome.toml`` (the dome that lit the crops), or None."""
+        p = self.root / "dome.toml"
+        if not p.is_file():
+            return None
+        from ..core.config import from_dict, load_toml
+        from ..core.errors import ConfigError
+        from ..stage.config import DomeConfig
+        from ..stage.dome import Dome
+
         try:
-            return [PointLight(tuple(map(float, L["position"])), tuple(map(float, L["intensity"])))
-                    for L in d["point_lights"]]
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"{self.root / 'lights.json'}: bad light record ({exc})") from None
+            return Dome(from_dict(DomeConfig, load_toml(p), str(p)))
+        except ConfigError as exc:
+            raise InputError(str(exc)) from None
 
 
 def _read_json(p: Path) -> dict:
