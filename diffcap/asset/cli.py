@@ -2,6 +2,8 @@
 ``diffcap infer CHECKPOINT IMAGES --out DIR``."""
 from __future__ import annotations
 
+import os
+
 
 def _cmd_train(args) -> int:
     from ..core.errors import InputError
@@ -11,10 +13,13 @@ def _cmd_train(args) -> int:
     cfg = load_config(args.preset, args.set or ())
     if args.resume and args.force:
         raise InputError("--resume and --force: --force removes the checkpoint --resume continues from; give one")
-    prepare_out(args.out, "asset.train", args.force)
+    main_rank = os.environ.get("RANK", "0") == "0"  # under torchrun rank 0 alone writes --out (asset.distributed)
+    if main_rank:
+        prepare_out(args.out, "asset.train", args.force)
     m = train(cfg, args.data, args.out, stage=args.stage, resume=args.resume)
-    block = "test" if "test" in m else "val"
-    print(f"{block}: " + " ".join(f"{k}={v:.5g}" for k, v in m[block].items()))
+    if main_rank:
+        block = "test" if "test" in m else "val"
+        print(f"{block}: " + " ".join(f"{k}={v:.5g}" for k, v in m[block].items()))
     return 0
 
 

@@ -29,6 +29,7 @@ from ..core.config import from_dict, to_dict
 from ..core.errors import ConfigError, DiffcapError, InputError
 from ..core.runfolder import RunFolder, progress
 from ..dataset.layout import TrainingSet
+from . import distributed as ddp
 from . import losses as L
 from .data import AssetData, GeometryNorm
 from .geometry import augment, random_rigid
@@ -190,6 +191,8 @@ class Trainer:
             torch.set_num_threads(cfg.threads)
         self.dev = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else
                                 ("cpu" if cfg.device == "auto" else cfg.device))
+        self.ranks, self.dev = ddp.setup(self.dev)  # torchrun: rank 0 alone writes the run folder
+        ddp.local_batch(cfg.optim.batch_size, self.ranks)  # a global batch that does not split: refused now
         self.ts = TrainingSet.open(data_dir)
         if cfg.loss.render > 0:  # refuse a set without its crops' lights before anything is written
             from .render_loss import crop_lights
@@ -198,7 +201,8 @@ class Trainer:
         # the run folder first: --out is checked before anything (the streaming cache) is written into it
         self.run_folder = RunFolder(self.out, "asset.train", cfg, cfg.seed, resumable=True,
                                     inputs={"training_set_index": self.ts.root / "index.json"},
-                                    extra={"data": str(self.ts.root), "device": str(self.dev)})
+                                    extra={"data": str(self.ts.root), "device": str(self.dev),
+                                           "processes": self.ranks.world}) if self.ranks.is_main else None
         ck = None
         if resume:
             from ..core.checkpoint import load_checkpoint
@@ -210,9 +214,10 @@ class Trainer:
             check_model_args(ck["model_args"], model_args(cfg.model), p)
         m = cfg.model
         norm = GeometryNorm(**ck["norm"]) if ck else None
-        self.data = AssetData(self.ts, m.image_size, m.geometry_size, m.texture_size, norm=norm,
-                              image_scale=ck["image_scale"] if ck else None,
-                              cache=self.out / "cache" if cfg.data.stream else None, workers=cfg.data.workers)
+        with ddp.main_first(self.ranks):  # the other ranks read the streaming cache rank 0 wrote
+            self.data = AssetData(self.ts, m.image_size, m.geometry_size, m.texture_size, norm=norm,
+                                  image_scale=ck["image_scale"] if ck else None,
+                                  cache=self.out / "cache" if cfg.data.stream else None, workers=cfg.data.workers)
         torch.manual_seed(cfg.seed)
         self.model = FacialAsset(m, self.data.neutral).to(self.dev)
         if ck is None:  # data statistics the residual decoders are built on (restored on resume)
@@ -236,6 +241,7 @@ class Trainer:
             self.gen.set_state(ck["gen"])
             torch.set_rng_state(ck["rng"])
             self._opt_state = (ck["opt_stage"], ck["optimizer"])
+        ddp.seed_rank(cfg.seed, self.ranks, ck.get("rng_ranks") if ck else None)
         self.render_loss = None
 
     # -- one step per stage --------------------------------------------------------------------
@@ -243,23 +249,25 @@ class Trainer:
         c, d, B = self.cfg.augment, self.data, len(t)
         Ra, ta = random_rigid(B, c.max_deg, c.max_trans, self.gen)
         Rb, tb = random_rigid(B, c.max_deg, c.max_trans, self.gen)
+        t, s, Ra, ta, Rb, tb = ddp.shard(self.ranks, t, s, Ra, ta, Rb, tb)  # this rank's slice of the batch
         Gt, Gs, Mt, Ms = (x.to(self.dev) for x in (d.geometry[t], d.geometry[s], d.geometry_mask[t], d.geometry_mask[s]))
         Ra, ta, Rb, tb = (x.to(self.dev) for x in (Ra, ta, Rb, tb))
         return augment(Gt, Mt, Ra, ta), augment(Gt, Mt, Rb, tb), augment(Gs, Ms, Ra, ta), Mt, Ms
 
     def _stage1(self, B):
         d = self.data
-        I = [x.to(self.dev) for x in d.expression_triplet(B, self.gen)]
+        I = [x.to(self.dev) for x in ddp.shard(self.ranks, *d.expression_triplet(B, self.gen))]
         terms = L.expression_terms(self.model.expr, *I)
         t, s = d.geometry_pair(B, self.cfg.augment.window, self.gen)
         terms |= L.geometry_terms(self.model.geom, *self._geometry_batch(t, s))
-        f = d.frames_batch(B, self.gen)
+        f = ddp.shard(self.ranks, d.frames_batch(B, self.gen))
         terms |= L.texture_terms(self.model.tex, d.textures[f].to(self.dev))
         return terms
 
     def _stage2(self, B):
         f = self.data.frames_batch(B, self.gen)
         v = torch.randint(len(self.data.views), (B,), generator=self.gen)
+        f, v = ddp.shard(self.ranks, f, v)
         tb = self.tables
         return L.mapping_terms(self.model.map, tb["ze"][f, v], tb["zg"][f], tb["zt"][f])
 
@@ -269,6 +277,7 @@ class Trainer:
         terms = L.geometry_terms(mdl.geom, *self._geometry_batch(t, s))
         terms |= L.texture_terms(mdl.tex, d.textures[t].to(self.dev))
         v = torch.randint(len(d.views), (B,), generator=self.gen)
+        t, v = ddp.shard(self.ranks, t, v)
         Gt, Mt, Tt = d.geometry[t].to(self.dev), d.geometry_mask[t].to(self.dev), d.textures[t].to(self.dev)
         eg = mdl.geom.encode(Gt)
         zt = mdl.tex.encode(Tt)["tex"][0]
@@ -304,6 +313,8 @@ class Trainer:
             self._fresh_stage = False
         self._opt_state = None
         self.opt_stage = stage
+        self._step = ddp.stage_step(self.model, {1: self._stage1, 2: self._stage2, 3: self._stage3}[stage],
+                                    self.ranks, self.dev)
         self.tables = _latent_tables(self.model, self.data, self.dev) if stage >= 2 else None
         if stage == 3 and self._fresh_stage:
             self.model.geom.canonical_pose.copy_(self.tables["zp"][self.data.train_idx].mean(0))
@@ -327,8 +338,9 @@ class Trainer:
                               f"train the earlier stage(s) first (--stage {int(stage) - 1}, then --resume)")
         if stop_at is not None:
             target = min(target, stop_at)
-        logf = _CsvLog(self.out / "metrics.csv", ["step", "stage", "loss", *ALL_TERMS, "samples_per_s"], self.step)
-        evalf = _CsvLog(self.out / "eval.csv", ["step", "stage", *EVAL_KEYS], self.step)
+        log = _CsvLog if self.ranks.is_main else ddp.NullLog
+        logf = log(self.out / "metrics.csv", ["step", "stage", "loss", *ALL_TERMS, "samples_per_s"], self.step)
+        evalf = log(self.out / "eval.csv", ["step", "stage", *EVAL_KEYS], self.step)
         metrics = {}
         bar = progress(total=target - self.step, desc="train")
         t0, n0 = time.perf_counter(), 0
@@ -337,15 +349,17 @@ class Trainer:
             if st != self.opt_stage:
                 self._enter_stage(st)
             B = self.cfg.optim.batch_size
-            terms = {1: self._stage1, 2: self._stage2, 3: self._stage3}[st](B)
+            terms = self._step(B)
             total = L.weighted_total(terms, self.cfg.loss)
             if self.step == self.cfg.debug_nan_step:
                 total = total * float("nan")
-            if not torch.isfinite(total):
+            total_all = ddp.mean_over_ranks(total, self.ranks)  # the global batch's loss
+            if not torch.isfinite(total_all):
                 bad = [k for k, v in terms.items() if not torch.isfinite(v)] or ["total"]
                 msg = (f"loss {', '.join(bad)} became non-finite at step {self.step} (stage {st}); stopped; "
                        f"last good checkpoint kept: {self.out / 'last.pt'}")
-                (self.out / "diverged.txt").write_text(msg + "\n")
+                if self.ranks.is_main:
+                    (self.out / "diverged.txt").write_text(msg + "\n")
                 bar.close()
                 raise TrainingDiverged(msg)
             self.opt.zero_grad(set_to_none=True)
@@ -359,11 +373,11 @@ class Trainer:
             bar.update(1)
             if self.step % sch.log_interval == 0 or self.step == target:
                 dt = time.perf_counter() - t0
-                row = {"step": self.step, "stage": st, "loss": total.item(), "samples_per_s": n0 / max(dt, 1e-9)}
-                row |= {k: v.item() for k, v in terms.items()}
+                row = {"step": self.step, "stage": st, "loss": total_all.item(), "samples_per_s": n0 / max(dt, 1e-9)}
+                row |= {k: ddp.mean_over_ranks(v, self.ranks).item() for k, v in terms.items()}
                 logf.write(row)
                 t0, n0 = time.perf_counter(), 0
-                bar.set_postfix(stage=st, loss=f"{total.item():.4f}")
+                bar.set_postfix(stage=st, loss=f"{total_all.item():.4f}")
             stage_end = self.step in b
             if self.step % sch.eval_interval == 0 or stage_end or self.step == target:
                 metrics = self.evaluate()
@@ -381,14 +395,16 @@ class Trainer:
             metrics = self.evaluate()
         from .report import plot_run
 
-        plot_run(self.out)
+        if self.ranks.is_main:
+            plot_run(self.out)
         result = {"val": metrics}
         if self.step >= b[2] and not self.data.val_idx and not (self.out / "best.pt").is_file():
             self.save("best.pt")  # no val split: no selection, the final model
-        if self.step >= b[2]:
+        if self.step >= b[2] and self.ranks.is_main:
             result = self.final_test()
-        cache = [f"cache/{p.name}" for p in (self.out / "cache").glob("*")]
-        self.run_folder.finish(exclude=("manifest.json", "last.pt", "best.pt", *cache))
+        if self.run_folder is not None:
+            cache = [f"cache/{p.name}" for p in (self.out / "cache").glob("*")]
+            self.run_folder.finish(exclude=("manifest.json", "last.pt", "best.pt", *cache))
         return result
 
     def final_test(self) -> dict:
@@ -428,7 +444,8 @@ class Trainer:
             tables = _latent_tables(self.model, self.data, self.dev)
             self.model.geom.canonical_pose.copy_(tables["zp"][self.data.train_idx].mean(0))
         m = evaluate(self.model, self.data, self.dev, "val" if self.data.val_idx else "train")
-        save_previews(self.model, self.data, self.dev, self.out / "previews" / f"step_{self.step:06d}.png")
+        if self.ranks.is_main:
+            save_previews(self.model, self.data, self.dev, self.out / "previews" / f"step_{self.step:06d}.png")
         return m
 
     def save(self, name: str) -> Path:
@@ -441,7 +458,11 @@ class Trainer:
               "config": to_dict(self.cfg), "neutral_full": self.data.neutral_full.half(),
               "template": _template(self.ts), "geometry_uv_box": list(self.ts.geometry_uv_box),
               "geometry_mask": (self.data.train_mean("geometry_mask")[0, 0] > 0.5).float()}
+        if self.ranks.active:  # every rank's noise stream (collective: all ranks save in step)
+            ck["rng_ranks"] = ddp.rng_states(self.ranks)
         p = self.out / name
+        if not self.ranks.is_main:
+            return p
         with atomic_path(p) as tmp:
             torch.save(ck, tmp)
         return p
