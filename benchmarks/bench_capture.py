@@ -11,9 +11,21 @@ ratio is taken at equal or lower RMSE: the naive spp needed to reach the fast re
 (measured if one of the tried spp reaches it, else extrapolated with RMSE ~ spp^-1/2).
 
 Then the per-frame cost (all views, all subframes) of the capture presets, estimated from
-measured per-view pass times (a full default-size frame is too slow for this 2-core box).
+measured per-view pass times.
+
+``--frame PRESET --performer DIR``: instead, WHOLE FRAMES of a capture preset, both LED paths in
+one run on the same frame and machine: ``diffcap.capture.dataset.capture`` (the real command's
+code: renders, sensor model, EXR and preview writes, frame.json) once with ``led_sampling = "all"``
+(the original path) and once with ``led_sampling = "unit"`` (at ``--new-spp``), each into its own
+run folder under ``--work``; wall and CPU seconds of each, their ratio; then the relative RMSE of
+the written ``radiance`` layers against a high-spp reference (the original exact path,
+``--ref-spp``, seed 999) on a sample of the frame's images (hs00 at ``--ref-subframes`` and the
+first MV view), luminance, over the pixels fully covered by the face (coverage > 0.999).
+``--scaling``: per-pass seconds of both paths against resolution, LED count (dome) and views.
 
     .venv/bin/python benchmarks/bench_capture.py [--performer DIR] [--width 64] [--quick]
+    .venv/bin/python benchmarks/bench_capture.py --frame capture_default --performer DIR [--work DIR]
+    .venv/bin/python benchmarks/bench_capture.py --scaling --performer DIR
 """
 from __future__ import annotations
 
@@ -46,7 +58,20 @@ def main(argv=None):
     ap.add_argument("--variant", default="mono_polarized", choices=("mono_polarized", "polarized"))
     ap.add_argument("--truth-spp", type=int, default=8192)
     ap.add_argument("--quick", action="store_true", help="fewer spp settings, lower truth spp")
+    ap.add_argument("--frame", default=None, metavar="PRESET", help="time whole frames of this capture preset")
+    ap.add_argument("--frame-index", type=int, default=0, help="which frame (--frame)")
+    ap.add_argument("--new-spp", type=int, default=None, help="spp of the unit-sampled path (default: the preset's)")
+    ap.add_argument("--ref-spp", type=int, default=32, help="spp of the reference (--frame)")
+    ap.add_argument("--ref-subframes", default="0,1,3,19", help="hs00 subframes compared with the reference")
+    ap.add_argument("--work", default="runs/bench_capture", help="folder for the run folders of --frame")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override of the --frame preset for both paths (e.g. views.high_speed_scale=0.0625)")
+    ap.add_argument("--scaling", action="store_true", help="pass cost against resolution, LEDs and views")
     args = ap.parse_args(argv)
+    if args.frame:
+        return whole_frames(args)
+    if args.scaling:
+        return scaling(args)
 
     from diffcap.capture.content import content_at, performer_source, sphere_content
     from diffcap.capture.materials import SurfaceMaterial
@@ -210,6 +235,142 @@ def frame_cost(preset, performer_dir, fallback_content):
           f"HS pass {t_hs:.3f} s (all {n} subframes: {t_hs_all:.3f} s), MV pass {t_mv:.3f} s, GT pass {t_gt:.3f} s, scene update {t_upd:.3f} s "
           f"-> ~{total:.1f} s per frame with motion ({n} x (update + {len(hs)} HS) + {len(mv)} MV + GT), "
           f"static mode ~{static:.1f} s (estimated from per-view timings)")
+
+
+def _cpu_wall(fn):
+    """(wall s, CPU s of this process over all threads, result) of one call."""
+    t, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - t, time.process_time() - c, out
+
+
+def job_views(cfg):
+    """The cameras a capture config renders (machine-vision, then high-speed)."""
+    from diffcap.capture.dataset import select_views
+    from diffcap.stage.dome import load_dome
+
+    mv, hs = select_views(load_dome(cfg.dome), cfg)
+    return list(mv) + list(hs)
+
+
+def whole_frames(args):
+    """Whole frames of a preset by the capture code, original LED path vs unit sampling (see module doc)."""
+    import dataclasses
+    import shutil
+    from pathlib import Path
+
+    from diffcap.capture.cli import load_capture_config
+    from diffcap.capture.content import content_at, performer_source
+    from diffcap.capture.dataset import CaptureJob, capture
+    from diffcap.core import exr, mitsuba_env
+    from diffcap.core.frames import frame_dir
+
+    if not args.performer:
+        raise SystemExit("--frame needs --performer DIR (a performer run folder)")
+    cfg_old = dataclasses.replace(load_capture_config(args.frame, args.set), led_sampling="all")
+    if cfg_old.renderer != "fast" or cfg_old.subsurface.enabled:
+        raise SystemExit("--frame compares the fast renderer's LED paths: a preset with renderer = 'fast', no subsurface")
+    cfg_new = dataclasses.replace(cfg_old, led_sampling="unit", spp=args.new_spp or cfg_old.spp)
+    f = args.frame_index
+    work = Path(args.work)
+    out = {}
+    for name, cfg in (("all", cfg_old), ("unit", cfg_new)):
+        d = work / f"{args.frame}_{name}_spp{cfg.spp}"
+        if d.exists():
+            shutil.rmtree(d)
+        wall, cpu, _ = _cpu_wall(lambda: capture(cfg, args.performer, d, [f]))
+        out[name] = (wall, cpu, d)
+        print(f"{args.frame} {' '.join(args.set)} frame {f}, led_sampling={name}, {cfg.spp} spp, static={cfg.static}, "
+              f"{len(job_views(cfg))} views: "
+              f"{wall:.1f} s wall, {cpu:.1f} s CPU (whole frame by diffcap.capture.dataset.capture)", flush=True)
+    (w0, c0, d0), (w1, c1, d1) = out["all"], out["unit"]
+    print(f"speed-up of the whole frame: x{w0 / w1:.1f} wall, x{c0 / c1:.1f} CPU (same run, same machine)")
+
+    # ---- error of both against a high-spp reference of the original path
+    mi = mitsuba_env.init("rgb")
+    from diffcap.capture.fast import FastRenderer, spec_key
+    from diffcap.capture.reference import luminance
+
+    job = CaptureJob(cfg_old, args.performer, d0)
+    src = performer_source(job.run, maps=job.run.maps(job._maps_frame(f)))
+    start = job.frame_start(f)
+    hs = next((c for c in job.hs if c.name == "hs00"), job.hs[0] if job.hs else None)
+    checks = []
+    if hs is not None:
+        for k in (int(x) for x in args.ref_subframes.split(",")):
+            s = job.subs[k]
+            checks.append((hs, s, f"hs/{hs.name}/{s.name}.exr", start if cfg_old.static else start + s.time_offset))
+    if job.mv:
+        s = job.subs[job.dome.config.timing.machine_vision_slot]
+        checks.append((job.mv[0], s, f"mv/{job.mv[0].name}.exr", start if cfg_old.static else start + s.time_offset))
+    errs = {"all": [], "unit": []}
+    t_ref = time.perf_counter()
+    for cam, s, rel, t in checks:
+        r = FastRenderer(job.dome, cam, content_at(src, t), spp=args.ref_spp, seed=999, compact=True)
+        res = r.render([s.spec], gt=True)
+        k = spec_key(s.spec)
+        ref = luminance(res["diffuse"][k] + res["specular"][k])
+        m = res["gt"]["alpha"] > 0.999
+        row = []
+        for name, d in (("all", d0), ("unit", d1)):
+            img = luminance(exr.read_layers(frame_dir(d, f) / rel, ["radiance"])["radiance"])
+            e = rel_rmse(img, ref, m)
+            errs[name].append(e)
+            row.append(f"{name} {e:.4f}")
+        print(f"  relRMSE vs reference ({args.ref_spp} spp), {rel}: " + ", ".join(row), flush=True)
+    print(f"  (reference renders: {time.perf_counter() - t_ref:.1f} s)")
+    e0, e1 = float(np.mean(errs["all"])), float(np.mean(errs["unit"]))
+    print(f"mean relRMSE: original {e0:.4f}, unit sampling {e1:.4f} -> "
+          f"{'equal or lower' if e1 <= e0 else 'HIGHER'}; whole-frame speed-up x{w0 / w1:.1f} (wall)")
+    return 0
+
+
+def scaling(args):
+    """Seconds of one fast pass (one pattern, hs00) for both LED paths against size, dome and views."""
+    from diffcap.capture.content import content_at, performer_source, sphere_content
+    from diffcap.capture.materials import SurfaceMaterial
+    from diffcap.core import mitsuba_env
+    from diffcap.stage.dome import load_dome
+    from diffcap.stage.schedule import subframes
+
+    mitsuba_env.init("rgb")
+    from diffcap.capture.fast import FastRenderer
+
+    if args.performer:
+        from diffcap.performer.run import PerformerRun
+
+        content = content_at(performer_source(PerformerRun.open(args.performer)), 0.0)
+    else:
+        content = sphere_content(SurfaceMaterial(albedo=(0.6, 0.45, 0.35), specular=1.0, roughness=0.25))
+    print("one pass of hs00, pattern full/both, 4 spp: seconds (wall), original / unit sampling / ratio")
+    for dome_name in ("fastage_small", "fastage"):
+        dome = load_dome(dome_name)
+        spec = subframes(dome)[0].spec
+        for width in (128, 256, 512):
+            cam = dome.camera("hs00").scaled(width / 4096)
+            ts = []
+            for kw in ({}, {"led_sampling": "unit"}):
+                r = FastRenderer(dome, cam, content, spp=4, **kw)
+                t, _ = _timeit(lambda: r.render([spec]), repeat=1)
+                ts.append(t)
+            print(f"  {dome_name} ({dome.n_leds} LEDs) {cam.width}x{cam.height}: {ts[0]:.3f} / {ts[1]:.3f} / "
+                  f"x{ts[0] / ts[1]:.1f}", flush=True)
+    dome = load_dome("fastage")
+    spec = subframes(dome)[0].spec
+    cams = [dome.camera(n).scaled(256 / 4096) for n in ("hs00", "hs01", "hs02")]
+    for nv in (1, 3):
+        ts = []
+        for kw in ({}, {"led_sampling": "unit"}):
+            r = FastRenderer(dome, cams[0], content, spp=4, **kw)
+
+            def views():
+                for c in cams[:nv]:
+                    r.camera = c
+                    r.render([spec])
+            t, _ = _timeit(views, repeat=1)
+            ts.append(t)
+        print(f"  fastage, {nv} HS view(s) at 256 wide: {ts[0]:.3f} / {ts[1]:.3f} / x{ts[0] / ts[1]:.1f}", flush=True)
+    return 0
 
 
 if __name__ == "__main__":

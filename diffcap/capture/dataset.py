@@ -240,7 +240,8 @@ class CaptureJob:
         r = None
         for cam in cams:
             if r is None:
-                r = FastRenderer(self.dome, cam, c, spp=self.cfg.spp, seed=self.cfg.seed)
+                r = FastRenderer(self.dome, cam, c, spp=self.cfg.spp, seed=self.cfg.seed,
+                                 compact=self.cfg.led_sampling == "unit")
             r.camera = cam
             out[cam.name] = r.render([], gt=True)["gt"]
         return out
@@ -264,7 +265,8 @@ class CaptureJob:
         for t, group in self._times(start).items():
             c = content_at(src, t)
             if r is None:
-                r = FastRenderer(self.dome, (hs or mv)[0], c, spp=cfg.spp, seed=cfg.seed)
+                r = FastRenderer(self.dome, (hs or mv)[0], c, spp=cfg.spp, seed=cfg.seed,
+                                 led_sampling=cfg.led_sampling)
             else:
                 r.set_content(c)
             for cam in hs:

@@ -32,6 +32,12 @@ numpy reference, diffcap.core.optics, that recovery uses.
 The kernel reads in steps (:meth:`FastRenderer._chunk` is the driver): primary hits, materials,
 shading frame, analyzer, the LED term inside a Dr.Jit loop over the lit LEDs, outputs.
 
+Two paths for the LED term (``led_sampling``, the capture config's switch of the same name):
+``"all"`` sums every lit LED at every pixel sample (the original path); ``"unit"`` sums, per sample,
+one LED of each cluster of lit LEDs sharing a unit and a polarization group (weighted by the
+cluster's size, stratified over the pixel's samples), jitters the pixel samples in strata, and
+shades only the samples that hit a surface (docs/CAPTURE_SPEED.md; benchmarks/bench_capture.py).
+
 Direct light only (one bounce, no inter-reflection, no subsurface transport). Output images
 are linear radiance, W/(sr m^2), per RGB channel, for white LEDs.
 """
@@ -45,8 +51,10 @@ import numpy as np
 
 from ..stage.schedule import Subframe, led_intensities, subframes as schedule_subframes
 from .content import ContentSource, SceneContent, content_at, shape_entries, update_positions
+from .sampling import clusters as _clusters, expander as _expander, strata as _strata
 
 LedModel = Literal["disk", "point"]
+LedSampling = Literal["all", "unit"]
 
 GT_NAMES = ("alpha", "albedo", "specular", "roughness", "normal", "geo_normal", "position", "uv", "depth", "part")
 """Ground-truth buffers of :func:`render_gt` (see its docstring for dtype, shape and units)."""
@@ -105,9 +113,11 @@ def _fresnel(mi, dr, cos_i, eta):
 
 @dataclass
 class _Primary:
-    """The camera rays of one chunk (n = pixels x spp lanes)."""
+    """The camera rays of one chunk (n = pixels x spp lanes, or the hit lanes alone when compacted)."""
 
     n: int
+    pix: object    # UInt32 global pixel index of each lane
+    s: object      # UInt32 the lane's sample number within its pixel (0 .. spp-1)
     d: object      # Vector3f: unit ray directions, world
     C: object      # Point3f: the camera centre
     ax: list       # the camera's axes (rows of R) as Vector3f: image x, image y (down), optical axis
@@ -167,17 +177,33 @@ class FastRenderer:
         pixel_centres: one ray through each pixel centre instead of jittered samples (every
             sample of a pixel is then the same ray; use ``spp=1``): images and ground-truth
             buffers see exactly the same surface point.
+        led_sampling: ``"all"`` evaluates every lit LED at every sample (exact LED sum, the
+            original path); ``"unit"`` evaluates, per sample, one LED of each cluster of lit LEDs
+            that share a unit and a polarization group, weighted by the cluster's size and
+            stratified over the pixel's samples (sample s of a pixel takes member
+            (s + o + j) mod size of cluster j, o a per-pixel hash): unbiased, and the LEDs of a
+            cluster (a few cm apart on a ring, 1.6 m away) differ little, so it adds little noise
+            for 1/size of the shading and shadow rays (benchmarks/bench_capture.py measures both).
+        compact: run the shading and the LED loop on the samples that hit a surface only
+            (default: with ``led_sampling="unit"``); the same numbers per sample, the background
+            lanes cost nothing.
     """
 
     def __init__(self, dome, camera, content: SceneContent, *, spp: int = 4, seed: int = 0,
-                 chunk_samples: int | None = None, led_model: LedModel = "disk", pixel_centres: bool = False):
+                 chunk_samples: int | None = None, led_model: LedModel = "disk", pixel_centres: bool = False,
+                 led_sampling: LedSampling = "all", compact: bool | None = None, stratified: bool | None = None):
         mi = _mi()
         self.dome, self.camera, self.spp, self.seed = dome, camera, int(spp), int(seed)
         if self.spp < 1:
             raise ValueError("spp must be >= 1")
         if led_model not in ("disk", "point"):
             raise ValueError(f"led_model must be 'disk' or 'point', got {led_model!r}")
+        if led_sampling not in ("all", "unit"):
+            raise ValueError(f"led_sampling must be 'all' or 'unit', got {led_sampling!r}")
         self.led_model, self.pixel_centres = led_model, bool(pixel_centres)
+        self.led_sampling = led_sampling
+        self.stratified = (led_sampling == "unit") if stratified is None else bool(stratified)
+        self.compact = (led_sampling == "unit") if compact is None else bool(compact)
         self.chunk = int(chunk_samples or (1 << 23 if mi.variant().startswith("cuda") else 1 << 20))
         self._content = None
         self.set_content(content)
@@ -258,6 +284,7 @@ class FastRenderer:
         """
         d = self.dome
         f32 = lambda a: np.ascontiguousarray(a, np.float32)
+        lit, clusters = _clusters(d, lit, self.led_sampling)
         pos, nrm, pol = d.led_pos[lit], d.led_normal[lit], d.led_pol_axis[lit]
         out = {
             "n": len(lit),
@@ -265,6 +292,12 @@ class FastRenderer:
             "nrm": mi.Vector3f(f32(nrm[:, 0]), f32(nrm[:, 1]), f32(nrm[:, 2])),
             "pol": mi.Vector3f(f32(pol[:, 0]), f32(pol[:, 1]), f32(pol[:, 2])),
         }
+        if clusters is not None:
+            start, size = clusters
+            out["n_loop"] = len(start)
+            out["start"], out["size"] = mi.UInt32(start.astype(np.uint32)), mi.UInt32(size.astype(np.uint32))
+        else:
+            out["n_loop"] = len(lit)
         W = Wl[:, lit]
         wdir = d.unit_dir[d.led_unit[lit]]
         g1 = (d.led_group[lit] == 1).astype(np.float64)
@@ -289,18 +322,24 @@ class FastRenderer:
     def _chunk(self, mi, dr, p0, p1, theta, led, K, want_gt):
         """Pixels [p0, p1): primary hits, materials, shading frame, analyzer, the LED loop, outputs."""
         ray = self._primary_hits(mi, dr, p0, p1)
+        sel = None
+        if self.compact:
+            # the hit lanes alone: their rays again (same jitter, same hits), all later steps on them
+            sel = dr.compress(ray.valid)
+            ray = self._primary_hits(mi, dr, p0, p1, sel)
         mat = self._materials(mi, dr, ray)
         sh = self._shading_frame(mi, dr, ray, mat)
         ana = self._analyzer(mi, dr, ray, sh, mat, theta)
         acc_d, acc_s = self._led_loop(mi, dr, ray, mat, sh, ana, led, K)
-        return self._outputs(mi, dr, p0, p1, ray, mat, sh, led, K, acc_d, acc_s, want_gt)
+        return self._outputs(mi, dr, p0, p1, ray, mat, sh, led, K, acc_d, acc_s, want_gt, sel)
 
     # ---- primary hits
-    def _primary_hits(self, mi, dr, p0, p1) -> _Primary:
-        """One camera ray per sample (jittered box filter, or the pixel centre), traced to its first hit."""
+    def _primary_hits(self, mi, dr, p0, p1, sel=None) -> _Primary:
+        """One camera ray per sample (jittered box filter, or the pixel centre), traced to its first hit;
+        ``sel`` (UInt32 sample indices within the chunk): those samples only."""
         cam, spp = self.camera, self.spp
-        n = (p1 - p0) * spp
-        idx = dr.arange(mi.UInt32, n)
+        idx = dr.arange(mi.UInt32, (p1 - p0) * spp) if sel is None else sel
+        n = dr.width(idx)
         pix = mi.UInt32(p0) + idx // spp
         row, col = pix // cam.width, pix % cam.width
         if self.pixel_centres:
@@ -309,6 +348,12 @@ class FastRenderer:
             gidx = mi.UInt32(p0 * spp) + idx
             ju = mi.sample_tea_float32(gidx, mi.UInt32(2 * self.seed + 1))
             jv = mi.sample_tea_float32(gidx, mi.UInt32(2 * self.seed + 2))
+            if self.stratified:
+                # jittered strata: sample s of a pixel lies uniformly in cell (s mod a, s div a) of an a x b grid
+                a, b = _strata(spp)
+                s = idx % spp
+                ju = (mi.Float(s % a) + ju) * (1.0 / a)
+                jv = (mi.Float(s // a) + jv) * (1.0 / b)
             x = mi.Float(col) + ju - 0.5
             y = mi.Float(row) + jv - 0.5
         Kc = cam.K
@@ -318,7 +363,7 @@ class FastRenderer:
         d = dr.normalize(ax[0] * dc.x + ax[1] * dc.y + ax[2] * dc.z)
         C = mi.Point3f(*[float(v) for v in cam.center])
         si = self._scene.ray_intersect(mi.Ray3f(C, d))
-        return _Primary(n, d, C, ax, si, si.is_valid())
+        return _Primary(n, pix, idx % spp, d, C, ax, si, si.is_valid())
 
     # ---- materials
     def _materials(self, mi, dr, ray: _Primary) -> _Hit:
@@ -428,6 +473,17 @@ class FastRenderer:
         sval = E * val * pol_term
         return dr.select(ok, dval, 0.0), dr.select(ok, sval, 0.0)
 
+    def _pick(self, mi, dr, ray: _Primary, led, j):
+        """(LED index, weight) evaluated by loop iteration j: LED j itself, or with unit sampling the
+        member (s + o + j) mod size of cluster j (o a hash of the pixel and the seed), weighted by the
+        cluster's size."""
+        if "start" not in led:
+            return j, None
+        size = dr.maximum(dr.gather(mi.UInt32, led["size"], j), 1)  # masked lanes gather 0: no division by 0
+        o = mi.sample_tea_32(ray.pix, mi.UInt32((0x9E3779B9 + self.seed) & 0xFFFFFFFF))[0]
+        r = (ray.s + o + j) % size
+        return dr.gather(mi.UInt32, led["start"], j) + r, mi.Float(size)
+
     @staticmethod
     def _led_features(mi, dr, led, j) -> list:
         """LED j's weights in the accumulated basis (see :meth:`_led_arrays`)."""
@@ -440,25 +496,30 @@ class FastRenderer:
 
     def _led_loop(self, mi, dr, ray: _Primary, mat: _Hit, sh: _Shading, ana: _Analyzer, led, K):
         """Accumulate every lit LED's term into the M basis features (a Dr.Jit loop, one LED per iteration)."""
-        n, M, nled = ray.n, led["m"], led["n"]
+        n, M, nled = ray.n, led["m"], led["n_loop"]
 
         def body(j, acc_d, acc_s):
-            dval, sval = self._led_term(mi, dr, ray, mat, sh, ana, led, j)
-            feats = self._led_features(mi, dr, led, j)
+            li, wgt = self._pick(mi, dr, ray, led, j)
+            dval, sval = self._led_term(mi, dr, ray, mat, sh, ana, led, li)
+            if wgt is not None:
+                dval, sval = dval * wgt, sval * wgt
+            feats = self._led_features(mi, dr, led, li)
             acc_d = [a + f * dval for a, f in zip(acc_d, feats)]
             acc_s = [a + f * sval for a, f in zip(acc_s, feats)]
             return j + 1, acc_d, acc_s
 
         zero = lambda: dr.zeros(mi.Float, n)  # noqa: E731
         state = (dr.zeros(mi.UInt32, n), [zero() for _ in range(M)], [zero() for _ in range(M)])
-        if K and nled:
+        if K and nled and n:
             _, acc_d, acc_s = dr.while_loop(state, lambda j, a, b: j < nled, body)
             return acc_d, acc_s
         return state[1], state[2]
 
     # ---- outputs
-    def _outputs(self, mi, dr, p0, p1, ray: _Primary, mat: _Hit, sh: _Shading, led, K, acc_d, acc_s, want_gt):
-        """Per-pattern images from the features, box-filtered to pixels, and the ground-truth buffers."""
+    def _outputs(self, mi, dr, p0, p1, ray: _Primary, mat: _Hit, sh: _Shading, led, K, acc_d, acc_s, want_gt,
+                 sel=None):
+        """Per-pattern images from the features, box-filtered to pixels, and the ground-truth buffers
+        (``sel``: the chunk's sample index of each lane when compacted; the others are zero)."""
         spp, n, si, P = self.spp, ray.n, ray.si, ray.si.p
         zero = lambda: dr.zeros(mi.Float, n)  # noqa: E731
         inv = 1.0 / spp
@@ -479,12 +540,13 @@ class FastRenderer:
         if want_gt:
             per_sample += [mat.alb, mat.rho_s, mat.alpha, sh.nrm, si.n, P, si.uv, ray.valid, mat.part]
         dr.eval(*per_sample)
+        ex = (lambda a: a) if sel is None else _expander(mi, dr, sel, (p1 - p0) * spp)
         # box filter: mean of the spp samples of each pixel
-        red = lambda a: dr.block_sum(a, spp) * inv  # noqa: E731
+        red = lambda a: dr.block_sum(ex(a), spp) * inv  # noqa: E731
         res_d = np.zeros((K, p1 - p0, 3), np.float32)
         res_s = np.zeros((K, p1 - p0, 3), np.float32)
         outs = [red(c) for k in range(K) for c in (d_out_l[k], s_out_l[k])]
-        gt_vals = self._gt_buffers(mi, dr, p0, p1, ray, mat, sh) if want_gt else {}
+        gt_vals = self._gt_buffers(mi, dr, p0, p1, ray, mat, sh, ex) if want_gt else {}
         dr.eval(outs, gt_vals)
         for k in range(K):
             res_d[k] = _np3(outs[2 * k])
@@ -497,18 +559,19 @@ class FastRenderer:
             gt_np[name] = np.ascontiguousarray(a, dtype=np.uint32 if name == "part" else np.float32)
         return res_d, res_s, gt_np
 
-    def _gt_buffers(self, mi, dr, p0, p1, ray: _Primary, mat: _Hit, sh: _Shading) -> dict:
-        """The :data:`GT_NAMES` buffers: hit-weighted means over each pixel's samples."""
+    def _gt_buffers(self, mi, dr, p0, p1, ray: _Primary, mat: _Hit, sh: _Shading, ex) -> dict:
+        """The :data:`GT_NAMES` buffers: hit-weighted means over each pixel's samples
+        (``ex``: per-lane values to the chunk's full sample width)."""
         spp, si, P = self.spp, ray.si, ray.si.p
-        vf = mi.Float(ray.valid)
+        vf = ex(mi.Float(ray.valid))
         hits = dr.block_sum(vf, spp)
-        norm_ = lambda a: dr.block_sum(a * vf, spp) / dr.maximum(hits, 1.0)  # noqa: E731
+        norm_ = lambda a: dr.block_sum(ex(a) * vf, spp) / dr.maximum(hits, 1.0)  # noqa: E731
         uvf = mi.Vector2f(si.uv.x, 1.0 - si.uv.y)
         depth = dr.dot(P - ray.C, ray.ax[2])
         return {"alpha": hits * (1.0 / spp), "albedo": norm_(mat.alb), "specular": norm_(mat.rho_s),
                 "roughness": norm_(mat.alpha), "normal": norm_(sh.nrm), "geo_normal": norm_(si.n),
                 "position": norm_(mi.Vector3f(P)), "uv": norm_(uvf), "depth": norm_(depth),
-                "part": dr.gather(mi.UInt32, mat.part, dr.arange(mi.UInt32, p1 - p0) * spp)}
+                "part": dr.gather(mi.UInt32, ex(mat.part), dr.arange(mi.UInt32, p1 - p0) * spp)}
 
 
 def _np3(c) -> np.ndarray:

@@ -70,10 +70,34 @@ def require() -> None:
 
 
 def _jit():
+    """(drjit, its array module): ``drjit.cuda`` where :func:`uses_cuda`, else ``drjit.llvm``."""
     import drjit as dr
-    from drjit import llvm
 
-    return dr, llvm
+    if uses_cuda():
+        from drjit import cuda as arrays
+    else:
+        from drjit import llvm as arrays
+    return dr, arrays
+
+
+def uses_cuda() -> bool:
+    """True where the kernels run on the GPU: Mitsuba's variant rule picks CUDA (``DIFFCAP_BACKEND=cuda``,
+    or a GPU answers and ``DIFFCAP_BACKEND`` is unset; diffcap.core.mitsuba_env.variant_name) and Dr.Jit
+    has its CUDA backend. The arrays then live on the device (inputs are copied there, outputs back)."""
+    from ...core import mitsuba_env
+
+    key = os.environ.get("DIFFCAP_BACKEND")
+    if key not in _CUDA_CHOICE:
+        use = mitsuba_env.variant_name("rgb").startswith("cuda")
+        if use:
+            import drjit as dr
+
+            use = bool(dr.has_backend(dr.JitBackend.CUDA))
+        _CUDA_CHOICE[key] = use
+    return _CUDA_CHOICE[key]
+
+
+_CUDA_CHOICE: dict = {}
 
 
 def _f32(a) -> np.ndarray:
