@@ -52,7 +52,7 @@ def _assert_close(a: um.UVMaps, b: um.UVMaps, max_deg: float, rel: float):
 def test_fused_matches_numpy_on_sphere(sphere_views, dome, recovery):
     """Three high-speed views of a rendered sphere; 'default' adds the group ratio and the analyzer's exit Fresnel."""
     mesh, views = sphere_views
-    rc = replace(PLAIN if recovery == "plain" else core.RecoveryConfig(), specular_model="uniform")
+    rc = replace(PLAIN if recovery == "plain" else core.RecoveryConfig(), specular_model="uniform", shadowing=False)
     a, b = _both(views, mesh, core.Context.build(dome, rc))
     _assert_close(a, b, max_deg=0.2, rel=2e-3)
     if recovery == "default":  # and the fused maps meet the recovery target themselves (numpy: 0.25 deg)
@@ -68,7 +68,7 @@ def test_fused_matches_numpy_with_distortion_and_options(sphere_views, dome):
     mesh, views = sphere_views
     dist = np.array([-0.08, 0.03, 4e-4, -3e-4, 0.01])
     views = [(replace(c, dist=dist), x, y) for c, x, y in views]
-    rc = replace(core.RecoveryConfig(), normal_source="blend", iterations=3, specular_model="uniform")
+    rc = replace(core.RecoveryConfig(), normal_source="blend", iterations=3, specular_model="uniform", shadowing=False)
     a, b = _both(views, mesh, core.Context.build(dome, rc), view_power=1.5, zbuffer_scale=0.5)
     _assert_close(a, b, max_deg=0.2, rel=2e-3)
     a, b = _both(views, mesh, core.Context.build(dome, replace(rc, near_field=False, normal_source="specular")))
@@ -119,7 +119,7 @@ def test_fused_rejects_mismatched_stacks(sphere_views, dome):
     cam, cross, par = views[0]
     lay = um.texel_layout(mesh, 64)
     with pytest.raises(ValueError, match=cam.name):
-        um.merge_uv([(cam, cross[:, :-1], par[:, :-1])], mesh, lay, core.Context.build(dome, replace(PLAIN, specular_model="uniform")),
+        um.merge_uv([(cam, cross[:, :-1], par[:, :-1])], mesh, lay, core.Context.build(dome, replace(PLAIN, specular_model="uniform", shadowing=False)),
                     um.MergeConfig(size=64, backend="drjit"))
 
 
@@ -129,7 +129,7 @@ def test_fused_image_recovery_matches_numpy(sphere_views, dome, recovery):
     from diffcap.recover.photometric.pipeline import recover_image, surface_image
 
     mesh, views = sphere_views
-    rc = replace(PLAIN if recovery == "plain" else core.RecoveryConfig(), specular_model="uniform")
+    rc = replace(PLAIN if recovery == "plain" else core.RecoveryConfig(), specular_model="uniform", shadowing=False)
     ctx = core.Context.build(dome, rc)
     cam, cross, par = views[1]
     pos, mask = surface_image(cam, mesh)

@@ -40,6 +40,10 @@ def _photometric(args) -> int:
 
     cfg, _ = load_eval_preset(args.preset, args.set)
     prepare_out(args.out, "recover.photometric", args.force)
+    if cfg.recovery.shadowing:  # shadow rays against the geometry (recover/photometric/visibility.py)
+        from ..core import mitsuba_env
+
+        mitsuba_env.init("rgb")
     t0 = time.perf_counter()
     geometry = geometry_arg(args.capture, args.geometry)
     run = run_photometric(args.capture, args.out, cfg, parse_frames(args.frames), geometry, preset=str(args.preset),

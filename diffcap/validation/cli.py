@@ -30,6 +30,10 @@ def _photometric(args, out: Path, frames, cfg, vcfg) -> None:
 
     rec = args.recovered
     if rec is None:
+        if cfg.recovery.shadowing:  # shadow rays against the geometry (recover/photometric/visibility.py)
+            from ..core import mitsuba_env
+
+            mitsuba_env.init("rgb")
         rec = out / "recovered"
         run_photometric(CaptureTruth(args.capture), rec, cfg, frames, geometry_arg(args.capture, args.geometry),
                         preset=str(args.preset), template=args.template)
@@ -38,7 +42,8 @@ def _photometric(args, out: Path, frames, cfg, vcfg) -> None:
     print(f"geometry: {m['geometry']}")
     for f, fm in m["frames"].items():
         for c, e in fm["cameras"].items():
-            print(f"frame {f} {c}: diffuse normal {e['diffuse_normal_g_deg']['mean']:.2f} deg, specular normal "
+            print(f"frame {f} {c}: diffuse normal (G) {e['diffuse_normal_g_deg']['mean']:.2f} deg, output normal "
+                  f"{e['normal_deg']['mean']:.2f} deg, specular normal "
                   f"{e['specular_normal_deg']['mean']:.2f} deg, albedo |rel| G {e['albedo_rel']['G']['mean']:.3f}")
         print(f"frame {f} merged: tangent normal {fm['merged']['normal_tangent_deg']['mean']:.2f} deg, "
               f"albedo |rel| G {fm['merged']['albedo_rel']['G']['mean']:.3f}")

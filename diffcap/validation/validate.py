@@ -287,15 +287,17 @@ def report_markdown(metrics: dict, frames, cams, figs) -> str:
          f"geometry: {geo or 'unknown'}.", ""]
     for f in frames:
         fm = metrics["frames"][str(f)]
-        L += [f"## Frame {f}", "", "| camera | diffuse n (G) mean/med/p95 deg | specular n mean/med/p95 (trusted %) | "
+        L += [f"## Frame {f}", "", "| camera | diffuse n (G) mean/med/p95 deg | output n mean/med/p95 deg | "
+              "specular n mean/med/p95 (trusted %) | "
               "albedo |rel| R/G/B | specular |rel| (bias) | spec leakage | diffuse contamination (bias) |",
-              "|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|"]
         for c in cams:
             e = fm["cameras"][c]
-            d, s = e["diffuse_normal_g_deg"], e["specular_normal_deg"]
+            d, s, o = e["diffuse_normal_g_deg"], e["specular_normal_deg"], e["normal_deg"]
             a = e["albedo_rel"]
             sep = e.get("separation") or {}
-            L.append(f"| {c} | {_f(d['mean'])}/{_f(d['median'])}/{_f(d['p95'])} | {_f(s['mean'])}/{_f(s['median'])}/{_f(s['p95'])} "
+            L.append(f"| {c} | {_f(d['mean'])}/{_f(d['median'])}/{_f(d['p95'])} | {_f(o['mean'])}/{_f(o['median'])}/{_f(o['p95'])} "
+                     f"| {_f(s['mean'])}/{_f(s['median'])}/{_f(s['p95'])} "
                      f"({100 * e['specular_trusted_fraction']:.0f}%) | {_f(a['R']['mean'], 3)}/{_f(a['G']['mean'], 3)}/{_f(a['B']['mean'], 3)} | "
                      f"{_f(e['specular_rel']['mean'], 3)} ({_f(e['specular_rel']['bias'], 3)}) | {_f(sep.get('specular_leakage_cross'), 4)} | "
                      f"{_f(sep.get('diffuse_contamination'), 3)} ({_f(sep.get('specular_bias'), 3)}) |")

@@ -59,6 +59,12 @@ def available() -> bool:
         return False
 
 
+def implements(cfg) -> bool:
+    """Whether these kernels implement a :class:`~diffcap.recover.photometric.samples.RecoveryConfig`: the
+    ``uniform`` specular model without shadow rays or ``diffuse_mean`` normals (those run in numpy)."""
+    return cfg.specular_model == "uniform" and not cfg.shadowing and cfg.normal_source != "diffuse_mean"
+
+
 def require() -> None:
     """Raise :class:`~diffcap.core.errors.EnvironmentProblem` (with the fix) unless :func:`available`."""
     from ...core import mitsuba_env

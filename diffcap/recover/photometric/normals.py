@@ -201,21 +201,53 @@ def lambert_response(dome, group: str, normals: np.ndarray, p: np.ndarray, led_m
     ax = dome.led_pol_axis[sel].astype(np.float32)
     acc = np.zeros((len(n), len(patterns)))
     for c0 in range(0, len(L), 64):
-        d = L[None, c0:c0 + 64, :] - p[:, None, :]
-        d2 = np.einsum("mlk,mlk->ml", d, d)
-        inv = 1.0 / np.sqrt(d2)
-        cos = np.einsum("mlk,mk->ml", d, n) * inv
-        val = np.maximum(cos, 0.0) / d2
-        if fresnel_ior is not None:
-            l = d * inv[..., None]
-            e = ax[None, c0:c0 + 64, :]
-            ep = e - l * np.einsum("mlk,mlk->ml", l, e)[..., None]
-            q = plane_fraction(ep, np.cross(n[:, None, :], l), min_s2=1e-10)
-            val = val * polarized_transmission(cos, q, fresnel_ior)
-        if led_model == "disk":
-            val = val * np.maximum(-np.einsum("mlk,lk->ml", d, ln[c0:c0 + 64]) * inv, 0.0)
+        val = _lambert_terms(L[c0:c0 + 64], ln[c0:c0 + 64], ax[c0:c0 + 64], n, p, led_model, fresnel_ior)
         acc += (val @ Wp[c0:c0 + 64]).astype(np.float64)
     return {pat: acc[:, i] / math.pi for i, pat in enumerate(patterns)}
+
+
+def _lambert_terms(L: np.ndarray, ln: np.ndarray, ax: np.ndarray, n: np.ndarray, p: np.ndarray, led_model: str,
+                   fresnel_ior: float | None) -> np.ndarray:
+    """float32 (M, l): each LED's (unit intensity, times pi) Lambertian radiance at points p with normals n
+    (the summand of :func:`lambert_response`; LED positions L, emitting normals ln, polarizer axes ax: (l, 3))."""
+    d = L[None, :, :] - p[:, None, :]
+    d2 = np.einsum("mlk,mlk->ml", d, d)
+    inv = 1.0 / np.sqrt(d2)
+    cos = np.einsum("mlk,mk->ml", d, n) * inv
+    val = np.maximum(cos, 0.0) / d2
+    if fresnel_ior is not None:
+        l = d * inv[..., None]
+        e = ax[None, :, :]
+        ep = e - l * np.einsum("mlk,mlk->ml", l, e)[..., None]
+        q = plane_fraction(ep, np.cross(n[:, None, :], l), min_s2=1e-10)
+        val = val * polarized_transmission(cos, q, fresnel_ior)
+    if led_model == "disk":
+        val = val * np.maximum(-np.einsum("mlk,lk->ml", d, ln) * inv, 0.0)
+    return val.astype(np.float32)
+
+
+def shadowed_response(leds, hidden: np.ndarray, n: np.ndarray, p: np.ndarray, led_model: str,
+                      fresnel_ior: float | None, chunk: int = 64) -> np.ndarray:
+    """float32 (M, 4): the part of the table's prediction (difference vector g, full pattern T; rho/pi = 1)
+    that the LEDs hidden from each point would have added.
+
+    Args:
+        leds: the group's :class:`diffcap.recover.photometric.specular.DomeLeds` (pattern weights in
+            ``PATTERNS`` order: full, gx, gy, gz, gxc, gyc, gzc).
+        hidden: float32 (M, L) 1 where LED l is occluded from point m (1 - visibility).
+        n: float32 (M, 3) unit normals; p: float32 (M, 3) positions, metres.
+    """
+    W = leds.weights
+    Wg = np.stack([W[:, 1] - W[:, 4], W[:, 2] - W[:, 5], W[:, 3] - W[:, 6], W[:, 0]], 1).astype(np.float32)
+    acc = np.zeros((len(n), 4), np.float32)
+    for c0 in range(0, len(leds.pos), chunk):
+        h = hidden[:, c0:c0 + chunk]
+        if not h.any():
+            continue
+        val = _lambert_terms(leds.pos[c0:c0 + chunk], leds.nrm[c0:c0 + chunk], leds.pol[c0:c0 + chunk], n, p,
+                             led_model, fresnel_ior)
+        acc += (val * h) @ Wg[c0:c0 + chunk]
+    return acc * np.float32(1.0 / math.pi)
 
 
 def _diff_and_full(resp: dict[str, np.ndarray]) -> np.ndarray:
@@ -295,44 +327,61 @@ def dome_response(dome, group: str, grid: int = 96, led_model: str = "point", de
 
 
 def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray | None = None,
-                    iterations: int = 2, full: bool = False):
+                    iterations: int = 2, full: bool = False, shadowed=None):
     """Per-channel diffuse normals from separated diffuse images of the six gradient patterns.
 
     Args:
         D: pattern name (``gx``.. ``gzc``) -> float32 (M, C) diffuse radiance (C colour channels).
         resp: the response table of the group the diffuse images come from.
         p: float32 (M, 3) surface positions (metres) for the near-field term, or None (p = 0).
-        iterations: near-field correction steps after the inverse-table start (each: subtract the
-            predicted near-field term J(n) p, scaled to the measurement, and invert the distant-light
-            table again); 0 = Ma et al.'s closed form (distant full-sphere lighting, no table).
+        iterations: correction steps after the inverse-table start (each: subtract the predicted
+            near-field term J(n) p and add back the light of the hidden LEDs, both scaled to the
+            measurement, and invert the distant-light table again); 0 = Ma et al.'s closed form
+            (distant full-sphere lighting, no table).
+        shadowed: optional callable, normals float32 (M C, 3) (sample-major, channel-minor) ->
+            float32 (M C, 4), the (g, T) that the LEDs hidden from each point would add at those
+            normals (:func:`shadowed_response`); None: every LED is visible.
 
     Returns:
         float32 (M, C, 3) unit normals, world frame; with ``full`` also the predicted full-pattern
-        radiance T(n, p) for rho/pi = 1, float32 (M, C) (from the last table lookup).
+        radiance T(n, p) for rho/pi = 1 of the visible LEDs, float32 (M, C) (from the last table lookup).
     """
     g_meas = np.stack([D[a] - D[b] for a, b in AXES_PAIRS], -1)  # (M, C, 3)
     M, C, _ = g_meas.shape
     target = normalize(g_meas.reshape(M * C, 3))
     pp = None if p is None else np.repeat(np.asarray(p, np.float32), C, axis=0)
     n = resp.initial(target) if iterations > 0 else target
-    t = None
-    if pp is not None and iterations > 0:
+    t = sh = None
+    if (pp is not None or shadowed is not None) and iterations > 0:
         g_m = g_meas.reshape(M * C, 3)
         mag = np.sqrt(np.einsum("mi,mi->m", g_m, g_m))
-        x, y, z = pp[:, 0], pp[:, 1], pp[:, 2]
-        Jp = np.empty((M * C, 3), np.float32)
+        Jp = np.zeros((M * C, 3), np.float32)
         for _ in range(iterations):
-            # remove the near-field term predicted at the current normal (scaled to the measurement),
-            # then invert the distant-light response exactly with the inverse table.
+            # remove the near-field term predicted at the current normal and add back what the
+            # hidden LEDs would give (both scaled to the measurement), then invert the
+            # distant-light response exactly with the inverse table.
             # t: the table's 16 channels as four (MC, 4) chunks (0-2 g, 3 T, 4-12 dg/dp, 13-15 dT/dp)
             t = _remap_chunks(resp.table, *_oct_map(n, resp.grid))
             c0, c1, c2, c3 = t
-            np.add(c1[:, 0] * x + c1[:, 1] * y, c1[:, 2] * z, out=Jp[:, 0])  # = near_field_terms
-            np.add(c1[:, 3] * x + c2[:, 0] * y, c2[:, 1] * z, out=Jp[:, 1])
-            np.add(c2[:, 2] * x + c2[:, 3] * y, c3[:, 0] * z, out=Jp[:, 2])
-            gp = c0[:, 0:3] + Jp
+            if pp is not None:
+                x, y, z = pp[:, 0], pp[:, 1], pp[:, 2]
+                np.add(c1[:, 0] * x + c1[:, 1] * y, c1[:, 2] * z, out=Jp[:, 0])  # = near_field_terms
+                np.add(c1[:, 3] * x + c2[:, 0] * y, c2[:, 1] * z, out=Jp[:, 1])
+                np.add(c2[:, 2] * x + c2[:, 3] * y, c3[:, 0] * z, out=Jp[:, 2])
+            corr = Jp
+            if shadowed is not None:
+                sh = shadowed(n)
+                corr = Jp - sh[:, 0:3]
+            gp = c0[:, 0:3] + corr
             k = mag / np.maximum(np.sqrt(np.einsum("mi,mi->m", gp, gp)), 1e-20)
-            n = resp.initial(normalize(g_m - k[:, None] * Jp))
+            n_new = resp.initial(normalize(g_m - k[:, None] * corr))
+            if shadowed is not None:
+                # the hidden LEDs' light moves with n too, so the plain step falls short by about the
+                # hidden share s of the irradiance: over-relax by 1 / (1 - s) (s capped at 0.75)
+                T_all = c0[:, 3] if pp is None else c0[:, 3] + c3[:, 1] * pp[:, 0] + c3[:, 2] * pp[:, 1] + c3[:, 3] * pp[:, 2]
+                s_h = np.clip(sh[:, 3] / np.maximum(T_all, 1e-20), 0.0, 0.75)
+                n_new = normalize(n + (np.float32(1.0) / (np.float32(1.0) - s_h))[:, None] * (n_new - n))
+            n = n_new.astype(np.float32)
     n = n.reshape(M, C, 3).astype(np.float32)
     if not full:
         return n
@@ -340,7 +389,9 @@ def diffuse_normals(D: dict[str, np.ndarray], resp: DomeResponse, p: np.ndarray 
         _, T = resp.predict(n.reshape(-1, 3), pp)
     else:  # the last lookup's normal differs from n by the last (sub-0.1 degree) correction
         c0, c3 = t[0], t[3]
-        T = c0[:, 3] + c3[:, 1] * pp[:, 0] + c3[:, 2] * pp[:, 1] + c3[:, 3] * pp[:, 2]
+        T = c0[:, 3] if pp is None else c0[:, 3] + c3[:, 1] * pp[:, 0] + c3[:, 2] * pp[:, 1] + c3[:, 3] * pp[:, 2]
+        if sh is not None:
+            T = T - sh[:, 3]
     return n, T.reshape(M, C).astype(np.float32)
 
 

@@ -20,7 +20,7 @@ Output (``diffcap recover photometric CAPTURE --geometry DIR --out OUT``; files:
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -174,28 +174,46 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
     return out[0], out[1]
 
 
+def fused_ok(cfg, shadow: bool) -> bool:
+    """Whether the fused kernels implement a recovery (``shadow``: shadow rays would be cast)."""
+    from . import fused
+
+    return fused.implements(replace(cfg, shadowing=shadow))
+
+
 def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.ndarray, mask: np.ndarray,
-                  ctx: Context, backend: str = "auto") -> dict[str, np.ndarray]:
+                  ctx: Context, backend: str = "auto", mesh=None, normal: np.ndarray | None = None
+                  ) -> dict[str, np.ndarray]:
     """Image-space estimates of one camera.
 
     Args:
         cross, parallel: float32 (7, H, W, 3); position: float32 (H, W, 3) surface points
             (metres); mask: bool (H, W) pixels to recover.
         backend: as ``MergeConfig.backend`` ('auto': Dr.Jit kernels where they run, else numpy).
+        mesh, normal: the frame's geometry and float32 (H, W, 3) unit surface normals facing the
+            camera (:func:`surface_image` with ``normals=True``): with ``ctx.cfg.shadowing`` each
+            pixel's LED visibility is traced against the mesh; None: no shadowing.
 
     Returns:
         name -> float32 (H, W[, C]) maps (zero outside the mask): albedo, specular, normal,
         normal_specular, normal_diffuse_r/g/b, spec_conf, diffuse_full, specular_full, mask.
     """
-    if use_fused(backend) and ctx.cfg.specular_model == "uniform":  # the dome specular model runs in numpy
+    shadow = mesh is not None and ctx.cfg.shadowing
+    if use_fused(backend) and fused_ok(ctx.cfg, shadow):  # the dome specular model, shadows, diffuse_mean: numpy
         from . import fused
 
         return fused.recover_image(camera, cross, parallel, position, mask, ctx)
     H, W = mask.shape
     m = mask.ravel()
     v = -camera.pixel_rays().reshape(-1, 3)[m].astype(np.float32)
-    rec = recover_samples(cross.reshape(7, -1, 3)[:, m], parallel.reshape(7, -1, 3)[:, m], v,
-                          position.reshape(-1, 3)[m].astype(np.float32), ctx, analyzer_axes(camera, v))
+    P = position.reshape(-1, 3)[m].astype(np.float32)
+    vis = None
+    if shadow:
+        from .visibility import Occluder, led_visibility
+
+        vis = led_visibility(Occluder(mesh), ctx.group_leds, P, normal.reshape(-1, 3)[m].astype(np.float32))
+    rec = recover_samples(cross.reshape(7, -1, 3)[:, m], parallel.reshape(7, -1, 3)[:, m], v, P, ctx,
+                          analyzer_axes(camera, v), vis)
 
     def img(vals):
         out = np.zeros((H * W,) + vals.shape[1:], np.float32)
@@ -246,8 +264,8 @@ def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: C
         def load():
             cross, par = stream_stacks(capture, f, cam, cfg)
             if cfg.image_maps:
-                pos, mask = surface_image(cam, mesh, cfg.merge.backend)
-                im = recover_image(cam, cross, par, pos, mask, ctx, cfg.merge.backend)
+                pos, mask, nrm = surface_image(cam, mesh, cfg.merge.backend, normals=True)
+                im = recover_image(cam, cross, par, pos, mask, ctx, cfg.merge.backend, mesh, nrm)
                 if on_image is None:
                     images[cam.name] = im
                 else:
@@ -261,8 +279,9 @@ def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: C
     return maps, images
 
 
-def surface_image(camera, mesh, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
-    """(position float32 (H, W, 3), mask bool (H, W)) of the mesh seen through each pixel centre.
+def surface_image(camera, mesh, backend: str = "auto", normals: bool = False):
+    """(position float32 (H, W, 3), mask bool (H, W)) of the mesh seen through each pixel centre;
+    with ``normals`` also the hit triangles' unit normals turned toward the camera, float32 (H, W, 3).
 
     Ray-plane intersection with the z-buffered triangle (depth test; Dr.Jit kernels
     (``recover.photometric.fused.nearest_triangles``) or ``performer.raster`` by ``backend``), exact for the
@@ -293,7 +312,13 @@ def surface_image(camera, mesh, backend: str = "auto") -> tuple[np.ndarray, np.n
     t = np.einsum("mi,mi->m", n, a - C) / np.where(np.abs(den) < 1e-12, 1e-12, den)
     pos = np.zeros((H * W, 3), np.float32)
     pos[flat] = C + t[:, None] * d
-    return pos.reshape(H, W, 3), mask
+    if not normals:
+        return pos.reshape(H, W, 3), mask
+    nn = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+    nn *= np.where(den > 0, -1.0, 1.0)[:, None]  # toward the camera: against the ray
+    nrm = np.zeros((H * W, 3), np.float32)
+    nrm[flat] = nn
+    return pos.reshape(H, W, 3), mask, nrm.reshape(H, W, 3)
 
 
 def write_frame(out: Path, f: int, maps: UVMaps, images: dict) -> None:

@@ -63,14 +63,16 @@ def dome_leds(dome, group: str) -> DomeLeds:
 
 
 def group_response(leds: DomeLeds, n: np.ndarray, v: np.ndarray, p: np.ndarray, analyzer: np.ndarray | None | str,
-                   alpha: float, ior: float, led_model: str = "disk", chunk: int = 48) -> np.ndarray:
+                   alpha: float, ior: float, led_model: str = "disk", chunk: int = 48,
+                   visible: np.ndarray | None = None) -> np.ndarray:
     """Specular radiance (rho_s = 1) of one group's LEDs under the 7 patterns, float32 (7, M).
 
     Per LED: ``W_k I cos(beta) / d^2 * D G / (4 cos_o) * |a . E_out|^2`` with E_out the LED's
     field after its polarizer (perpendicular to the ray), reflected with the microfacet's s/p
     Fresnel amplitudes (``|E_out|^2`` for ``analyzer=None``; ``analyzer="unpolarized"``: the
     unpolarized Fresnel reflectance (R_s + R_p) / 2 of an unpolarized LED); no LED polarizer
-    loss (recovery divides it out), no occlusion. Written per vector component on (M, l)
+    loss (recovery divides it out); occlusion by ``visible``, float32 (M, L) LED visibility
+    (:mod:`visibility`; None: every LED visible). Written per vector component on (M, l)
     float32 arrays (the (M, l, 3) einsum form was ~4x slower).
     """
     f32 = np.float32
@@ -143,20 +145,24 @@ def group_response(leds: DomeLeds, n: np.ndarray, v: np.ndarray, p: np.ndarray, 
         ok = (cos_l > 0) & (cos_o > 0) & (hl > 0)
         val = D * g_o * g_l / (f32(4.0) * np.maximum(cos_o, f32(1e-6)))
         contrib = np.where(ok, E * val * pol, f32(0.0)).astype(np.float32)
+        if visible is not None:
+            contrib *= visible[:, c0:c0 + chunk]
         acc += contrib @ leds.weights[c0:c0 + chunk]
     return acc.T
 
 
 def separated_response(cross: DomeLeds | None, parallel: DomeLeds, n, v, p, analyzer, alpha: float, ior: float,
-                       led_model: str = "disk") -> np.ndarray:
+                       led_model: str = "disk", visible: tuple | None = None) -> np.ndarray:
     """Predicted separated specular (parallel - cross group) of the reference lobe, float32 (7, M).
 
     ``cross=None``: ideal separation of unpolarized specular (the parallel group's alone).
+    ``visible``: (cross, parallel) float32 (M, L) LED visibility of each group, or None.
     """
+    vc, vp = (None, None) if visible is None else visible
     if cross is None:
-        return group_response(parallel, n, v, p, "unpolarized", alpha, ior, led_model)
-    return (group_response(parallel, n, v, p, analyzer, alpha, ior, led_model)
-            - group_response(cross, n, v, p, analyzer, alpha, ior, led_model))
+        return group_response(parallel, n, v, p, "unpolarized", alpha, ior, led_model, visible=vp)
+    return (group_response(parallel, n, v, p, analyzer, alpha, ior, led_model, visible=vp)
+            - group_response(cross, n, v, p, analyzer, alpha, ior, led_model, visible=vc))
 
 
 def _halfway(S7: np.ndarray, v: np.ndarray, p: np.ndarray, radius: float) -> np.ndarray:
@@ -173,7 +179,7 @@ def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def refine_specular_normals(n0: np.ndarray, v: np.ndarray, p: np.ndarray | None, radius: float,
                             cross: DomeLeds | None, parallel: DomeLeds, analyzer, alpha: float, ior: float,
                             led_model: str = "disk", iterations: int = 3, delta: float = 0.02,
-                            max_step: float = 0.5) -> np.ndarray:
+                            max_step: float = 0.5, visible: tuple | None = None) -> np.ndarray:
     """Normals whose predicted specular gradients point where the measured ones do.
 
     The halfway normal h(n) that the dome's response predicts for a normal n moves less than n
@@ -185,6 +191,7 @@ def refine_specular_normals(n0: np.ndarray, v: np.ndarray, p: np.ndarray | None,
     Args:
         n0: float32 (M, 3) the measured halfway normals (:func:`normals.specular_normals`).
         iterations: Gauss-Newton steps (3 response evaluations each).
+        visible: (cross, parallel) float32 (M, L) LED visibility (:func:`separated_response`), or None.
 
     Returns:
         (n, det): float32 (M, 3) refined normals (n0 where a step would turn the normal away
@@ -195,7 +202,8 @@ def refine_specular_normals(n0: np.ndarray, v: np.ndarray, p: np.ndarray | None,
     n = n0.astype(np.float32)
     det = np.zeros(len(n), np.float32)
     pp = np.zeros_like(n) if p is None else p.astype(np.float32)
-    h_of = lambda m: _halfway(separated_response(cross, parallel, m, v, pp, analyzer, alpha, ior, led_model),  # noqa: E731
+    h_of = lambda m: _halfway(separated_response(cross, parallel, m, v, pp, analyzer, alpha, ior, led_model,  # noqa: E731
+                                                 visible),
                               v, pp, radius)
     for _ in range(iterations):
         t1, t2 = _tangents(n)

@@ -31,6 +31,7 @@ from . import fused
 from . import tangent as tan
 from .normals import normalize
 from .samples import Context, analyzer_axes, recover_samples
+from .visibility import Occluder, led_visibility
 from .texels import (DepthView, MergeConfig, TexelLayout, TexelSurface, UVMaps, _check_backend, dilate_rings,
                      project, texel_layout, texel_surface)
 from .texels import depth_view as _depth_view
@@ -91,6 +92,33 @@ def sample_stack(stack: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return out[:, :m]
 
 
+class TexelLeds:
+    """LED visibility of the layout's texels (:mod:`visibility`), traced once per texel and kept (bool (M, L))."""
+
+    def __init__(self, mesh: Mesh, surf: TexelSurface, ctx: Context):
+        self.occluder = Occluder(mesh)
+        self.surf, self.leds = surf, ctx.group_leds
+        self.n0 = len(ctx.group_leds[0].pos)
+        self.vis = np.zeros((len(surf.position), self.n0 + len(ctx.group_leds[1].pos)), bool)
+        self.done = np.zeros(len(surf.position), bool)
+
+    def trace(self, idx: np.ndarray, center: np.ndarray) -> None:
+        """Trace the texels ``idx`` not traced yet (seen from a camera at ``center``: their normals are
+        turned toward it for the rays' offset)."""
+        idx = idx[~self.done[idx]]
+        if idx.size:
+            P, N = self.surf.position[idx], self.surf.normal[idx]
+            N = N * np.where(np.einsum("mi,mi->m", N, center[None, :] - P) < 0, -1.0, 1.0).astype(np.float32)[:, None]
+            vc, vp = led_visibility(self.occluder, self.leds, P, N)
+            self.vis[idx, :self.n0], self.vis[idx, self.n0:] = vc > 0, vp > 0
+            self.done[idx] = True
+
+    def of(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(cross, parallel) float32 (m, L) visibility of traced texels ``idx``."""
+        v = self.vis[idx]
+        return v[:, :self.n0].astype(np.float32), v[:, self.n0:].astype(np.float32)
+
+
 def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeConfig = MergeConfig(),
              depth_views=None, progress=None) -> UVMaps:
     """Recover and merge one frame in UV space.
@@ -104,7 +132,7 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
         depth_views: optional precomputed :class:`DepthView` per view.
         progress: optional callable(n_texels_done) for a progress bar.
     """
-    if use_fused(cfg.backend) and ctx.cfg.specular_model == "uniform":  # the dome specular model runs in numpy
+    if use_fused(cfg.backend) and fused.implements(ctx.cfg):  # the dome specular model and shadowing run in numpy
         return fused.merge(views, mesh, layout, ctx, cfg, depth_views, progress)
     S = layout.size
     surf = texel_surface(mesh, layout)
@@ -117,11 +145,15 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
     A = np.zeros((M, 22), np.float32)
 
     bounds = [(a, min(M, a + cfg.tile_texels)) for a in range(0, M, cfg.tile_texels)]
+    leds = TexelLeds(mesh, surf, ctx) if ctx.cfg.shadowing else None
     for (cam, *stacks), dv in zip(views, depth_views):
         # a view is (camera, cross, parallel) or (camera, loader) with loader() -> (cross, parallel):
         # views are processed one at a time, so only one view's images are in memory
         cross, par = stacks if len(stacks) == 2 else stacks[0]()
         ana = ctx.cfg.diffuse_fresnel or ctx.cfg.specular_model == "dome"
+        if leds is not None:  # shadow rays of the texels this view sees, before the (threaded) tiles
+            leds.trace(np.flatnonzero(visibility_weights(cam, dv, surf, slice(0, M), cfg)[0] > 0),
+                       cam.center.astype(np.float32))
 
         def tile(ab, cam=cam, dv=dv, cross=cross, par=par):
             wgt, xy, v = visibility_weights(cam, dv, surf, slice(*ab), cfg)
@@ -130,7 +162,8 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
                 s = ab[0] + np.flatnonzero(on)
                 w = wgt[on]
                 rec = recover_samples(sample_stack(cross, xy[on]), sample_stack(par, xy[on]), v[on], surf.position[s],
-                                      ctx, analyzer_axes(cam, v[on]) if ana else None)
+                                      ctx, analyzer_axes(cam, v[on]) if ana else None,
+                                      None if leds is None else leds.of(s))
                 blk = np.empty((len(s), 22), np.float32)
                 wc = w * rec.spec_conf
                 blk[:, 0] = w
