@@ -296,12 +296,17 @@ def test_render_loss_sends_gradients_to_geometry_and_texture(toy_set, tmp_path):
 
 def test_render_loss_in_a_short_real_training(toy_set, tmp_path, capsys):
     """The full PBR render term runs inside a real training (stage 3 of the tiny preset, every
-    step) on the set's stored lights; a set without lights.json is refused in one line, before
-    the run folder is written."""
+    step) on the set's stored lights, through ``diffcap train`` in a fresh process (which sets
+    the Mitsuba variant itself); a set without lights.json is refused in one line, before the run
+    folder is written."""
     import json
     import shutil
+    import subprocess
+    import sys
 
-    _train(toy_set, tmp_path / "r", extra=["loss.render=1.0", "render.size=16", "render.spp=2"])
+    sets = [a for o in MICRO + ["loss.render=1.0", "render.size=16", "render.spp=2"] for a in ("--set", o)]
+    subprocess.run([sys.executable, "-m", "diffcap", "train", "tiny", "--data", str(toy_set), "--out", str(tmp_path / "r"),
+                    *sets], check=True, capture_output=True)
     rows = [r for r in _rows(tmp_path / "r" / "metrics.csv") if r["stage"] == "3"]
     vals = [float(r["render.render"]) for r in rows]
     assert len(vals) == 4 and all(math.isfinite(x) and x > 0 for x in vals), vals
