@@ -1,25 +1,39 @@
 """``diffcap eval``: a protocol end to end on a micro-sized variant of ``protocol_tiny``.
 
-The default suite runs the micro variant (~40 s of CPU) and checks every table and figure, then a
-second run from scratch on the same training set must give the same numbers (deterministic for a
-seed); the ``slow`` tests rerun into the same folder (resume: nothing retrained) and run the full
-tiny protocol (about 5 min of CPU).
+The micro variant keeps the tiny protocol's ICT performer (synth/performer_tiny, 12 frames) and every
+training (ours and the three ablated assets, the two baselines) with a few steps each and relights three
+methods (this file's default tests: 1.5 min of CPU time, measured on the shared 2-core box under load).
+The default suite checks every table and figure, then a second run from scratch on the same performer and
+training set must give the same numbers (deterministic for a seed); the ``slow`` tests rerun into the
+same folder (resume: nothing retrained) and run the full tiny protocol.
 """
 import json
+import os
 
 import pytest
+import torch
 
+from diffcap.asset.infer import load_checkpoint
+from diffcap.asset.nets import NetConfig
+from diffcap.asset.texture import TextureVAE, compose_full, upsample_stack
 from diffcap.cli import main
 
-MICRO = ["data.frames=12", "asset.overrides=['schedule.stage1_steps=6','schedule.stage2_steps=4',"
-         "'schedule.stage3_steps=4','schedule.eval_interval=4','optim.batch_size=2']",
+MICRO_RELIT = ("ours", "no_wrinkle_maps", "mean_shape")
+"""Relit in the default suite (every method is relit in the slow full tiny protocol)."""
+HAVE_ICT = os.environ.get("DIFFCAP_ICT_PATH") != "builtin"  # conftest: no ICT files -> the built-in head
+MICRO = ["data.frames=12", "data.segment_length=3", "asset.overrides=['schedule.stage1_steps=6','schedule.stage2_steps=4',"
+         "'schedule.stage3_steps=4','schedule.eval_interval=100','optim.batch_size=2']",
          "laine.steps=6", "laine.eval_interval=3", "lombardi.vae_steps=4", "lombardi.encoder_steps=6",
          "lombardi.eval_interval=3", "relight.frames=1", "relight.size=20", "relight.spp=4",
-         "relight.envmap_height=8", "ablation.novel_views=[[50.0, 0.0]]", "ablation.crop_texels=32"]
+         "relight.envmap_height=8", "ablation.novel_views=[[50.0, 0.0]]", "ablation.crop_texels=32",
+         f"relight.methods={list(MICRO_RELIT)}"]
 
 FIGURES = ["fig19_geometry_rmse_per_frame.png", "table2_geometry_rmse.png", "geometry_first_test_frame.png",
-           "ablation_view_disentanglement.png", "ablation_pose_jitter.png", "ablation_wrinkle_maps_crops.png",
-           "relit_grid_ours.png"]
+           "ablation_view_disentanglement.png", "ablation_pose_jitter.png", "ablation_wrinkle_maps_crops_albedo.png",
+           "ablation_wrinkle_maps_crops_normal.png", "ablation_textures_per_frame.png", "relit_grid_ours.png"]
+ASSETS = ("ours", "no_wrinkle_maps", "no_disentangle", "no_pose_aug")
+RELIT = ("ours", "ours_static_tex", "no_wrinkle_maps", "no_disentangle", "no_pose_aug", "laine", "lombardi",
+         "mean_shape")
 
 
 def _numbers(res):
@@ -41,52 +55,113 @@ def micro(tmp_path_factory):
     return out, _run(out)
 
 
-def test_micro_protocol_writes_every_table_and_figure(micro):
-    out, res = micro
+def _check_tables_and_figures(out, res, relit):
+    """Every table of results.json and report.md and every figure, for the methods ``relit`` relit."""
     ratio = res["table2"]["mean_shape"]["geo_rmse_mm"] / res["table2"]["mean_shape"]["geo_rmse"]
-    for m in ("ours", "no_disentangle", "no_pose_aug", "laine", "lombardi", "mean_shape"):
+    for m in (*ASSETS, "laine", "lombardi", "mean_shape"):
         assert res["table2"][m]["geo_rmse"] > 0
         # one normalisation for every method: mm = normalised x (scale in m) x 1000
         assert res["table2"][m]["geo_rmse_mm"] == pytest.approx(res["table2"][m]["geo_rmse"] * ratio, rel=1e-9)
+        assert res["maps"][m]["geo_rmse"] == pytest.approx(res["table2"][m]["geo_rmse"], rel=1e-9)
     assert res["table2"]["laine"]["paper"] == 0.015061 and res["table2"]["ours"]["paper"] == 0.010205
-    assert len(res["fig19"]["frame_ids"]) == len(res["split"]["test_frames"]) == 4
+    assert res["table2"]["lombardi"]["paper"] == 0.012564
+    assert res["performer"]["kind"] == ("ict" if HAVE_ICT else "builtin")
+    assert res["fig19"]["frame_ids"] == res["split"]["test_frames"]
     rl = res["relit"]
     assert rl["lights"] == ["dome_full", rl["lights"][1], "env_sky", "env_studio", "env_sunset", "point", "area"]
-    for m in ("ours", "ours_static_tex", "ours_direct_tex", "laine", "lombardi", "mean_shape"):
+    assert set(rl["overall"]) == {"truth_reseeded", *relit}
+    for m in relit:
         for L in rl["lights"]:
             v = rl["by_light"][m][L]
             assert 0 < v["psnr"] <= 100 and -1 <= v["ssim"] <= 1 and 0 <= v["flip_ldr"] <= 1 and v["flip_hdr"] >= 0
         assert set(rl["by_view"][m]) == {"capture_v00", "novel"}
     ab = res["ablations"]
-    assert set(ab["disentanglement"]["geo_rmse_by_view"]["ours"]) == {"train:v00", "train:v01", "train:v02",
-                                                                        "novel:az+50_el+0"}
-    assert ab["pose_augmentation"]["ours"]["frame_pairs"] == 3
-    assert set(ab["wrinkle_maps"]) == {"ours", "ours_direct_tex", "ours_static_tex"}
+    assert set(ab["disentanglement"]["geo_rmse_by_view"]) == {"ours", "no_disentangle"}
+    assert set(ab["pose_augmentation"]) == {"ours", "no_pose_aug"}
+    assert set(ab["wrinkle_maps"]) == {"ours", "no_wrinkle_maps", "crop"}
+    assert set(ab["static_textures"]) == {"ours", "ours_static_tex", "dynamic_fraction"}
+    assert ab["wrinkle_maps"]["ours"] == ab["static_textures"]["ours"]
+    for m in ("ours", "no_wrinkle_maps", "ours_static_tex"):  # dynamic texels are where the errors are
+        v = ab["static_textures" if m == "ours_static_tex" else "wrinkle_maps"][m]
+        assert v["albedo_rel_dynamic"] > v["albedo_rel_full"] > 0 and v["normal_deg_dynamic"] > v["normal_deg_full"]
     for f in FIGURES + [f"relit_{L}_{v}.png" for L in rl["lights"] for v in ("capture_v00", "novel")]:
         assert (out / "figures" / f).stat().st_size > 1000, f
     rep = (out / "report.md").read_text()
-    for s in ("small-data numbers", "Table 2", "0.015061", "LPIPS skipped", "Per lighting", "Per view",
-              "Without expression/view disentanglement", "rigid jitter", "Fig. 15"):
+    for s in ("small-data numbers", "Table 2", "0.015061", "0.012564", "0.010205", "LPIPS skipped", "Per lighting",
+              "Per view", "Without expression/view disentanglement", "rigid jitter", "Without wrinkle maps",
+              "Fig. 15", "relit PSNR", "ICT Face Model performer" if HAVE_ICT else "builtin face model performer"):
         assert s in rep, s
+    for f in FIGURES + [f"relit_{L}_{v}.png" for L in rl["lights"] for v in ("capture_v00", "novel")]:
+        assert f"figures/{f}" in rep, f
     man = json.loads((out / "manifest.json").read_text())
     assert man["status"] == "complete" and "results.json" in man["outputs"]
-    for sub in ("train/ours", "baselines/laine", "baselines/lombardi"):
+    for sub in ("performer", *[f"train/{a}" for a in ASSETS], "baselines/laine", "baselines/lombardi"):
         assert json.loads((out / sub / "manifest.json").read_text())["status"] == "complete"
+        assert res["sources"][sub.split("/")[-1]] == str(out / sub)
+
+
+def test_micro_protocol_writes_every_table_and_figure(micro):
+    out, res = micro
+    _check_tables_and_figures(out, res, MICRO_RELIT)
+    assert res["performer"]["frames"] == 12
+    assert res["split"]["test_frames"] == [6, 7, 8]  # 4 segments of 3 frames: 1 test, 1 val, 2 train
+    ab = res["ablations"]
+    assert set(ab["disentanglement"]["geo_rmse_by_view"]["ours"]) == {"train:v00", "train:v01", "train:v02",
+                                                                        "novel:az+50_el+0"}
+    assert ab["pose_augmentation"]["ours"]["frame_pairs"] == 2
+    assert ab["wrinkle_maps"]["crop"]["map_size"] == [256, 256] and ab["wrinkle_maps"]["crop"]["size"] == 32
+
+
+def test_the_wrinkle_map_ablation_is_its_own_training(micro):
+    """train/no_wrinkle_maps is a separate run of the direct-prediction architecture: its texture VAE's
+    base is flat (no neutral detail to add back) and it was trained, not copied from ours."""
+    out, _ = micro
+    ours, _ = load_checkpoint(out / "train/ours/last.pt")
+    abl, _ = load_checkpoint(out / "train/no_wrinkle_maps/last.pt")
+    assert ours.cfg.wrinkle_maps and not abl.cfg.wrinkle_maps
+    base = abl.tex.neutral
+    assert torch.equal(base, base[:, :1, :1].expand_as(base))
+    assert not torch.equal(ours.tex.neutral, ours.tex.neutral[:, :1, :1].expand_as(ours.tex.neutral))
+    assert not torch.equal(abl.tex.dec.state_dict()[next(iter(abl.tex.dec.state_dict()))],
+                           ours.tex.dec.state_dict()[next(iter(ours.tex.dec.state_dict()))])
+    assert "model.wrinkle_maps" not in (out / "train/ours/config.toml").read_text()
+    assert "wrinkle_maps = false" in (out / "train/no_wrinkle_maps/config.toml").read_text()
+
+
+def test_full_textures_without_wrinkle_maps_carry_no_neutral_detail():
+    """TextureVAE.full: with wrinkle maps W upsampled + the full-resolution neutral; without, the
+    decoded stack (W + flat base) upsampled, whatever the full-resolution neutral holds."""
+    g = torch.Generator().manual_seed(0)
+    neutral = torch.rand(7, 8, 8, generator=g)
+    w = 0.1 * torch.rand(1, 7, 8, 8, generator=g)
+    nf_a, nf_b = torch.rand(7, 32, 32, generator=g), torch.rand(7, 32, 32, generator=g)
+    net = NetConfig([8], [8])
+    direct = TextureVAE(8, 4, net, neutral, wrinkle_maps=False)
+    flat = neutral.mean(dim=(1, 2), keepdim=True)
+    assert torch.allclose(direct.neutral, flat.expand_as(neutral))
+    assert torch.equal(direct.full(w, nf_a), direct.full(w, nf_b))
+    assert torch.allclose(direct.full(w, nf_a), upsample_stack(w + flat, (32, 32)))
+    wr = TextureVAE(8, 4, net, neutral)
+    assert torch.allclose(wr.full(w, nf_a), compose_full(w, nf_a))
+    assert not torch.allclose(wr.full(w, nf_a), wr.full(w, nf_b))
 
 
 def test_protocol_is_deterministic_for_a_seed(micro, tmp_path):
     """A second run from scratch (same training set, no ablation trainings, to keep it short)
     gives the same numbers for every method it shares with the first."""
     out, res = micro
-    keep = ["ours", "laine", "lombardi", "mean_shape"]
-    res2 = _run(tmp_path / "again", [f"data.training_set={out / 'dataset'}", "ablation.disentangle=false",
-                                     "ablation.pose=false", f"relight.methods={keep}"])
-    assert {m: res2["table2"][m] for m in keep} == {m: res["table2"][m] for m in keep}
+    keep = ["ours", "mean_shape"]
+    res2 = _run(tmp_path / "again", [f"data.performer={out / 'performer'}", f"data.training_set={out / 'dataset'}",
+                                     "ablation.wrinkle=false", "ablation.disentangle=false", "ablation.pose=false",
+                                     f"relight.methods={keep}"])
+    assert {m: res2["table2"][m] for m in keep + ["laine", "lombardi"]} == {
+        m: res["table2"][m] for m in keep + ["laine", "lombardi"]}
     for part in ("by_light", "by_view", "overall"):
         for m in keep + ["truth_reseeded"]:
             assert res2["relit"][part][m] == res["relit"][part][m], (part, m)
     assert res2["maps"]["ours"] == res["maps"]["ours"]
-    assert res2["ablations"]["wrinkle_maps"] == res["ablations"]["wrinkle_maps"]
+    assert res2["ablations"]["wrinkle_maps"]["ours"] == res["ablations"]["wrinkle_maps"]["ours"]
+    assert res2["ablations"]["static_textures"] == res["ablations"]["static_textures"]
 
 
 def test_another_protocol_in_the_same_folder_is_refused(micro, capsys):
@@ -114,6 +189,9 @@ def test_bad_protocol_values_are_one_line_errors(tmp_path, capsys):
 def test_tiny_protocol_end_to_end(tmp_path):
     assert main(["eval", "tiny", "--out", str(tmp_path / "tiny")]) == 0
     res = json.loads((tmp_path / "tiny" / "results.json").read_text())
+    _check_tables_and_figures(tmp_path / "tiny", res, RELIT)
+    assert res["performer"]["frames"] == 24 and len(res["split"]["test_frames"]) == 8
+    assert res["ablations"]["pose_augmentation"]["ours"]["frame_pairs"] == 6
     # the trained asset and the baselines beat the mean shape on the held-out segments
     t = res["table2"]
     assert t["ours"]["geo_rmse"] < t["mean_shape"]["geo_rmse"]

@@ -21,7 +21,6 @@ from ..core.runfolder import RunFolder, progress
 from ..core.structures import Mesh
 from .data import GeometryNorm
 from .model import build_model
-from .texture import compose_full
 
 
 def load_checkpoint(path: str | Path, device: str = "cpu"):
@@ -101,7 +100,7 @@ def infer_folder(checkpoint: str | Path, images: str | Path, out: str | Path, de
     for name, path in progress(inputs, desc="infer"):
         img = _load_crop(path, model.cfg.image_size, float(ck["image_scale"])).to(device)
         G, W, _ = model.infer(img)
-        full = compose_full(W, neutral_full)[0].permute(1, 2, 0).cpu().numpy()
+        full = model.tex.full(W, neutral_full)[0].permute(1, 2, 0).cpu().numpy()
         Gm = norm.inverse(G[0].permute(1, 2, 0).cpu().numpy()).astype(np.float32)
         d = Path(out) / name
         gsize = model.cfg.geometry_size

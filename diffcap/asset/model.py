@@ -51,6 +51,9 @@ class ModelConfig:
     """Width of the pose MLP M_p."""
     map_hidden: list[int] = field(default_factory=lambda: [512, 512])
     """Hidden widths of the mapping MLP M_e."""
+    wrinkle_maps: bool = True
+    """Texture VAE decodes wrinkle maps over the neutral (Eq. 14); False: the Sec. 7.3 ablation, direct
+    texture prediction upsampled at inference (:class:`~diffcap.asset.texture.TextureVAE`)."""
 
 
 class FacialAsset(nn.Module):
@@ -61,7 +64,7 @@ class FacialAsset(nn.Module):
         self.cfg = cfg
         self.expr = ExpressionVAE(cfg.image_size, cfg.z_exp, cfg.z_view, cfg.expression)
         self.geom = GeometryVAE(cfg.geometry_size, cfg.z_geo, cfg.z_pose, cfg.geometry, cfg.pose_hidden)
-        self.tex = TextureVAE(cfg.texture_size, cfg.z_tex, cfg.texture, neutral)
+        self.tex = TextureVAE(cfg.texture_size, cfg.z_tex, cfg.texture, neutral, cfg.wrinkle_maps)
         self.map = MappingMLP(cfg.z_exp, cfg.z_geo, cfg.z_tex, list(cfg.map_hidden))
 
     @torch.no_grad()

@@ -59,7 +59,7 @@ def evaluate(model, data, dev, split: str = "val") -> dict[str, float]:
     out = {"geo_rmse_vae": _rmse(G_vae, G, M), "geo_rmse_infer": float(np.mean(g_inf)),
            "geo_rmse_mean_shape": _rmse(mean_shape.expand_as(G), G, M),
            "expr_l1": float(np.mean(e_l1))}
-    for name, res in (("vae", texture_l1(T_vae, T, data)), ("neutral", texture_l1(model.tex.neutral[None].expand_as(T), T, data)),
+    for name, res in (("vae", texture_l1(T_vae, T, data)), ("neutral", texture_l1(data.neutral[None].to(dev).expand_as(T), T, data)),
                       ("infer", {k: float(np.mean([t[k] for t in t_inf])) for k in ("face", "wrinkle")})):
         out[f"tex_l1_{name}"] = res["face"]
         out[f"tex_l1_{name}_wrinkle"] = res["wrinkle"]

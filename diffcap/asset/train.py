@@ -228,7 +228,8 @@ class Trainer:
             dev_g = math.sqrt(sq / (sum(float(d.geometry_mask[c].sum()) for c in chunks) * 3))
             self.model.geom.template.copy_(tmpl)
             self.model.geom.offset_scale.fill_(max(dev_g, 1e-4))
-            sq_t = sum(float((d.textures[c] - d.neutral).pow(2).sum()) for c in chunks)
+            base = self.model.tex.neutral.cpu()  # the neutral, or its flat mean without wrinkle maps
+            sq_t = sum(float((d.textures[c] - base).pow(2).sum()) for c in chunks)
             dev_t = math.sqrt(sq_t / (len(d.train_idx) * d.neutral.numel()))
             self.model.tex.wrinkle_scale.fill_(max(dev_t, 1e-4))
         self.gen = torch.Generator().manual_seed(cfg.seed + 1)

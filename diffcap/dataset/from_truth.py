@@ -39,7 +39,10 @@ class BuildConfig:
     spp: int = 32
     """Samples per pixel of the crop renders."""
     segment_length: int = 8
-    """Frames per segment when the run does not name its segments."""
+    """Frames per segment when the run does not name its segments (or with ``chunk_segments``)."""
+    chunk_segments: bool = False
+    """Split into chunks of ``segment_length`` consecutive frames even when the run names its segments
+    (a short script's labelled parts can be a frame or two: too short to measure frame-to-frame jitter)."""
     test_fraction: float = 0.25
     """Fraction of segments (at least one) held out for testing, spread over the performance
     (``layout.segment_splits``)."""
@@ -82,10 +85,12 @@ def default_landmarks(mesh: Mesh) -> np.ndarray:
     return np.array(ids)
 
 
-def _segments(run, n: int, seg_len: int) -> list[tuple[str, list[int]]]:
+def _segments(run, n: int, seg_len: int, chunks: bool = False) -> list[tuple[str, list[int]]]:
     """(name, frame ids) per performance segment: the run's own ``segments()``, else the labelled
     parts of its ``performance.segments`` ((label, t0, t1); frames between parts form their own
-    segments), else chunks of ``seg_len`` frames."""
+    segments), else (or with ``chunks``) chunks of ``seg_len`` frames."""
+    if chunks:
+        return [(f"seg{k // seg_len:03d}", list(range(k, min(n, k + seg_len)))) for k in range(0, n, seg_len)]
     seg = getattr(run, "segments", None)
     if callable(seg):
         out = [(name, [f for f in ids if f < n]) for name, ids in seg()]
@@ -137,7 +142,7 @@ def build_from_truth(run, out: str | Path, cfg: BuildConfig = BuildConfig(), see
     n = int(run.n_frames) if not cfg.max_frames else min(int(run.n_frames), cfg.max_frames)
     if n < 2:
         raise InputError(f"performer run has {n} frame(s); a training set needs at least 2")
-    segs = _segments(run, n, cfg.segment_length)
+    segs = _segments(run, n, cfg.segment_length, cfg.chunk_segments)
     if len(segs) < 2:
         raise InputError(f"{n} frames make {len(segs)} segment(s); need >= 2 for a train/test split "
                          f"(lower segment_length, now {cfg.segment_length})")

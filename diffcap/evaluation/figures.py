@@ -112,6 +112,10 @@ def curves(path: Path, title: str, x, series: dict, xlabel: str, ylabel: str, re
     for name, y in (refs or {}).items():
         ax.axhline(y, ls="--", lw=0.8, color="grey")
         ax.text(x[0], y, f" {name}", fontsize=7, va="bottom", color="grey")
+    if all(float(v).is_integer() for v in x):
+        from matplotlib.ticker import MaxNLocator
+
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -138,21 +142,33 @@ def bars(path: Path, title: str, groups: list[str], series: dict, ylabel: str) -
     return _save(fig, path)
 
 
-def texture_crops(path: Path, title: str, crops: dict) -> Path:
-    """Side-by-side full-resolution albedo crops (name -> linear (h, w, 3)) and their |error| to
-    the first one (albedo units, colour bar)."""
+def texture_crops(path: Path, title: str, crops: dict, kind: str = "albedo") -> Path:
+    """Side-by-side full-resolution crops (name -> (h, w, 3)) and their error to the first one, with a
+    colour bar: ``kind="albedo"``: linear albedo, |error| in reflectance; ``"normal"``: tangent-space
+    normals (shown as RGB = (n + 1) / 2), angle error in degrees."""
     plt = _plt()
     names = list(crops)
     ref = crops[names[0]]
+
+    def err(a):
+        if kind == "albedo":
+            return np.abs(a - ref).mean(-1)
+        u = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
+        v = ref / np.maximum(np.linalg.norm(ref, axis=-1, keepdims=True), 1e-12)
+        return np.degrees(np.arccos(np.clip((u * v).sum(-1), -1.0, 1.0)))
+
+    show = (lambda a: srgb_encode(np.clip(a, 0, 1))) if kind == "albedo" else (lambda a: np.clip((a + 1) / 2, 0, 1))
+    label = "albedo error (reflectance)" if kind == "albedo" else "normal error (degrees)"
+    errs = {n: err(crops[n]) for n in names}
+    emax = max(float(e.max()) for e in errs.values()) or 1.0
     fig, axs = plt.subplots(2, len(names), figsize=(2.4 * len(names), 4.8), squeeze=False, layout="constrained")
-    emax = max(float(np.abs(crops[n] - ref).mean(-1).max()) for n in names) or 1.0
     for c, n in enumerate(names):
-        axs[0, c].imshow(srgb_encode(crops[n]))
+        axs[0, c].imshow(show(crops[n]))
         axs[0, c].set_title(n, fontsize=8)
-        im = axs[1, c].imshow(np.abs(crops[n] - ref).mean(-1), cmap="magma", vmin=0, vmax=emax)
-        axs[1, c].set_title(f"|{n} - {names[0]}|", fontsize=8)
+        im = axs[1, c].imshow(errs[n], cmap="magma", vmin=0, vmax=emax)
+        axs[1, c].set_title(f"{kind} error to {names[0]}", fontsize=8)
         cb = fig.colorbar(im, ax=axs[1, c], fraction=0.046)
-        cb.set_label("albedo error (reflectance)", fontsize=7)
+        cb.set_label(label, fontsize=7)
         _off(axs[0, c])
         _off(axs[1, c])
     fig.suptitle(title, fontsize=10)

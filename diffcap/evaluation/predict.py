@@ -5,9 +5,10 @@ stack at the model's texture size and at the neutral's full size. Methods:
 
 ==================  ===========================================================================
 ours                the trained asset, Eq. 19 (last checkpoint: the schedule's end, no test-set selection)
-ours_direct_tex     same network, textures without wrinkle maps: the decoded stack T = W + N
-                    upsampled as a whole (no full-resolution neutral detail), Sec. 7.3
 ours_static_tex     same geometry, the neutral textures for every frame (static textures, Fig. 15)
+no_wrinkle_maps     an asset trained without wrinkle maps (``model.wrinkle_maps=false``): its texture
+                    VAE predicts the stack directly, upsampled as a whole (no full-resolution neutral
+                    detail), Sec. 7.3
 no_disentangle      an asset trained without the expression/view terms (L_exp, L_view, L_cro = 0)
 no_pose_aug         an asset trained without augmentation and pose terms (L_geo, L_pos = 0), Z_p of size 1
 laine               :class:`~diffcap.evaluation.baselines.LaineNet`; neutral textures
@@ -23,10 +24,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..asset.texture import compose_full
+from ..asset.texture import upsample_stack
 
-METHODS = ("ours", "ours_direct_tex", "ours_static_tex", "no_disentangle", "no_pose_aug", "laine", "lombardi",
+METHODS = ("ours", "ours_static_tex", "no_wrinkle_maps", "no_disentangle", "no_pose_aug", "laine", "lombardi",
            "mean_shape")
+ASSETS = ("ours", "no_wrinkle_maps", "no_disentangle", "no_pose_aug")
+"""Methods that are trained assets (each its own ``diffcap train`` run)."""
 
 
 @dataclass(frozen=True)
@@ -43,16 +46,9 @@ def _np(x: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(x.detach().float().permute(1, 2, 0).cpu().numpy())
 
 
-def _upsample_full(T: torch.Tensor, neutral_full: torch.Tensor) -> torch.Tensor:
-    h, w = neutral_full.shape[-2:]
-    up = F.interpolate(T, size=(h, w), mode="bilinear", align_corners=False)
-    n = F.normalize(up[:, 3:6], dim=1, eps=1e-8)
-    return torch.cat([up[:, :3], n, up[:, 6:]], 1)
-
-
 class Predictor:
-    """Predictions of every available method. ``assets``: name -> trained FacialAsset (ours,
-    no_disentangle, no_pose_aug); ``laine``, ``dam``: baseline nets (or None); ``data``: the AssetData."""
+    """Predictions of every available method. ``assets``: name -> trained FacialAsset (:data:`ASSETS`);
+    ``laine``, ``dam``: baseline nets (or None); ``data``: the AssetData."""
 
     def __init__(self, data, assets: dict, laine=None, dam=None):
         self.data, self.assets, self.laine, self.dam = data, assets, laine, dam
@@ -63,8 +59,8 @@ class Predictor:
         have = {"mean_shape"} | ({"laine"} if self.laine is not None else set()) | (
             {"lombardi"} if self.dam is not None else set())
         if "ours" in self.assets:
-            have |= {"ours", "ours_direct_tex", "ours_static_tex"}
-        have |= {k for k in ("no_disentangle", "no_pose_aug") if k in self.assets}
+            have |= {"ours_static_tex"}
+        have |= {k for k in ASSETS if k in self.assets}
         return [m for m in METHODS if m in have]
 
     @torch.no_grad()
@@ -75,21 +71,19 @@ class Predictor:
         d = self.data
         img = (d.images[k, v] if image is None else image)[None]
         neutral = d.neutral[None]
-        if method in ("ours", "ours_direct_tex", "ours_static_tex", "no_disentangle", "no_pose_aug"):
-            model = self.assets["ours" if method.startswith("ours") else method]
+        if method in ASSETS or method == "ours_static_tex":
+            model = self.assets["ours" if method == "ours_static_tex" else method]
             G, W, T = model.infer(img)
             if method == "ours_static_tex":
                 T, full = neutral, self.neutral_full[None]
-            elif method == "ours_direct_tex":
-                full = _upsample_full(T, self.neutral_full)
             else:
-                full = compose_full(W, self.neutral_full)
+                full = model.tex.full(W, self.neutral_full)
         elif method == "laine":
             G, T, full = self.laine(img), neutral, self.neutral_full[None]
         elif method == "lombardi":
             view = self.dam.views[k, v][None] if view_dir is None else torch.as_tensor(view_dir, dtype=torch.float32)[None]
             G, T = self.dam.decode(self.dam.encode_image(img), view)
-            full = _upsample_full(T, self.neutral_full)
+            full = upsample_stack(T, self.neutral_full.shape[-2:])
         elif method == "mean_shape":
             G, T, full = self.mean_shape[None], neutral, self.neutral_full[None]
         else:

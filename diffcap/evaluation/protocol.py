@@ -12,12 +12,23 @@ from .baselines import DAMConfig, LaineConfig
 class DataConfig:
     """Where the frames come from."""
 
-    performer: str = "toy"
-    """``toy`` (the built-in toy performer) or a performer run folder: the truth of the comparisons."""
-    frames: int = 40
-    """Frames of the toy performer (or the first N of a run; 0 = all)."""
+    performer: str = "ict"
+    """The truth of the comparisons: ``ict`` (an ICT Face Model performer made by ``diffcap synth performer``
+    from ``performer_preset`` into OUT/performer; the face model as that command resolves it), ``toy`` (the
+    built-in toy height field) or an existing performer run folder."""
+    performer_preset: str = "performer_tiny"
+    """synth/ preset of the ``ict`` performer."""
+    performer_seed: int = 7
+    """Seed of the ``ict`` performer (identity, script, textures) and of the toy performer."""
+    performer_overrides: list[str] = field(default_factory=list)
+    """``key=value`` overrides of the ``ict`` performer's preset (e.g. ``textures.size=512``)."""
+    frames: int = 24
+    """Frames of the ``ict``/toy performer (the script is fitted to them), or the first N of a given run (0 = all)."""
     segment_length: int = 4
     """Frames per segment (the train/test split is per segment)."""
+    chunk_segments: bool = True
+    """Segments are chunks of ``segment_length`` consecutive frames, not the script's labelled parts (a
+    short script's parts are a frame or two; the jitter ablation needs consecutive test frames)."""
     spp: int = 4
     """Samples per pixel of the training set's crops."""
     training_set: str = ""
@@ -38,8 +49,12 @@ class AssetConfig:
 
 @dataclass(frozen=True)
 class AblationConfig:
-    """Sec. 7.3 ablations."""
+    """Sec. 7.3 ablations: each ablated asset is its own training run (same data, seed and schedule as ours)."""
 
+    wrinkle: bool = True
+    """Train and compare the asset without wrinkle maps (direct texture prediction, upsampled)."""
+    no_wrinkle_overrides: list[str] = field(default_factory=lambda: ["model.wrinkle_maps=false"])
+    """Training overrides of that run."""
     disentangle: bool = True
     """Train and compare the asset without expression/view disentanglement."""
     no_disentangle_overrides: list[str] = field(default_factory=lambda: ["loss.exp=0", "loss.view=0", "loss.cro=0"])
@@ -54,7 +69,9 @@ class AblationConfig:
     rigid_fraction: float = 0.1
     """Mesh texels moving least in the truth over the frames count as rigid (jitter measure)."""
     crop_texels: int = 96
-    """Side of the full-resolution texture crops compared for the wrinkle-map ablation."""
+    """Side of the full-resolution texture crops compared for the wrinkle-map ablation (at the performer's map size)."""
+    dynamic_fraction: float = 0.1
+    """Texels of a test frame where the truth departs most from the neutral (static vs dynamic textures)."""
 
 
 @dataclass(frozen=True)
@@ -77,8 +94,8 @@ class RelightConfig:
     """A novel view, (azimuth, elevation) degrees around the head."""
     dome: str = "fastage"
     """Dome preset of the dome patterns and the OLAT LED."""
-    methods: list[str] = field(default_factory=lambda: ["ours", "ours_static_tex", "ours_direct_tex", "laine",
-                                                          "lombardi", "mean_shape"])
+    methods: list[str] = field(default_factory=lambda: ["ours", "ours_static_tex", "no_wrinkle_maps", "no_disentangle",
+                                                          "no_pose_aug", "laine", "lombardi", "mean_shape"])
     """Methods rendered (a subset of diffcap.evaluation.predict.METHODS)."""
 
 

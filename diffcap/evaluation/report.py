@@ -27,9 +27,10 @@ def write_report(path: Path, res: dict, cfg) -> Path:
     """Write the report of one evaluation run (``res`` is results.json's content)."""
     L = [f"# Evaluation report — protocol `{cfg.name}`", ""]
     if res["small_data"]:
-        L += ["**These are small-data numbers**: a toy-sized training set and a shortened schedule on CPU. "
-              "They check that the pipeline works end to end; they are not comparable to the paper's numbers, "
-              "which are printed beside them for reference only.", ""]
+        L += ["**These are small-data numbers**: a small training set (few frames, small crops and maps) and a "
+              "shortened schedule on CPU. They check that the pipeline works end to end; they are not comparable "
+              "to the paper's numbers, which are printed beside them for reference only.", ""]
+    L += [f"Performer (the truth): {res.get('performer', {}).get('description', cfg.data.performer)}.", ""]
     L += [f"Runtime of this run: {res['runtime_s']} s (resumed steps are not re-run)."
           + (f" {cfg.runtime_note}" if cfg.runtime_note else ""), "",
           f"Test segments: {', '.join(res['split']['test_segments'])} "
@@ -80,35 +81,64 @@ def write_report(path: Path, res: dict, cfg) -> Path:
     for Lg in rl["lights"]:
         for v in views:
             L += [f"![relit {Lg} {v}](figures/relit_{Lg}_{v}.png)"]
-    L += ["", f"![grid](figures/relit_grid_{methods[0]}.png)", ""]
+    grid = next(m for m in methods if m != "truth_reseeded")  # run._relight draws the first method's grid
+    L += ["", f"![grid](figures/relit_grid_{grid}.png)", ""]
 
     ab = res["ablations"]
-    L += ["## Ablations (Sec. 7.3)", ""]
+    L += ["## Ablations (Sec. 7.3)", "",
+          "Each ablated asset is its own `diffcap train` run (same training set, seed and schedule as `ours`, "
+          "run folders above); relit numbers are the overall means of the relit comparisons above.", ""]
+
+    def relit_rows(names):
+        ov = rl["overall"]
+        return _table(["method", "relit PSNR (dB)", "relit SSIM", "relit FLIP LDR"],
+                      [[m, _f(ov[m]["psnr"]), _f(ov[m]["ssim"], 3), _f(ov[m]["flip_ldr"], 3)] for m in names if m in ov])
+
     if "disentanglement" in ab:
         d = ab["disentanglement"]["geo_rmse_by_view"]
         L += ["### Without expression/view disentanglement", "",
-              "Geometry RMSE (normalised) by input view; `novel:` views were never used in training. "
+              "Geometry RMSE (normalised) by input view; `novel:` views were never used in training "
+              "(rendered here like the training set's crops, azimuth/elevation in the name). "
               "The run without disentanglement sets L_exp = L_view = L_cro = 0.", ""]
         L += _table(["input view", *d], [[v, *[_f(d[m][v]) for m in d]] for v in d["ours"]])
-        L += [f"Std over views: " + ", ".join(f"{m} {_f(s)}" for m, s in ab["disentanglement"]["std_over_views"].items()),
-              "", "![views](figures/ablation_view_disentanglement.png)", ""]
+        L += ["Std over views: " + ", ".join(f"{m} {_f(s)}" for m, s in ab["disentanglement"]["std_over_views"].items()),
+              ""] + relit_rows(["ours", "no_disentangle"])
+        L += ["![views](figures/ablation_view_disentanglement.png)", ""]
     if "pose_augmentation" in ab:
         d = ab["pose_augmentation"]
         L += ["### Without the pose latent and augmentation", "",
-              "Frame-to-frame jitter of rigid texels (the least-moving fraction in the truth): RMS of predicted minus "
-              "true displacement between consecutive test frames, mm. The ablated run has no augmentation, "
-              "L_geo = L_pos = 0 and a pose latent of size 1.", ""]
+              "Frame-to-frame jitter of rigid texels (the least-moving fraction in the truth) over the test sequence: "
+              "RMS of predicted minus true displacement between consecutive frames, mm. The ablated run has no "
+              "augmentation, L_geo = L_pos = 0 and a pose latent of size 1.", ""]
         L += _table(["method", "rigid jitter (mm)", "rigid texels", "frame pairs"],
                     [[m, _f(v["rigid_jitter_mm"]), str(v["rigid_texels"]), str(v["frame_pairs"])] for m, v in d.items()])
-        L += ["![jitter](figures/ablation_pose_jitter.png)", ""]
+        L += relit_rows(["ours", "no_pose_aug"]) + ["![jitter](figures/ablation_pose_jitter.png)", ""]
+    cols = ["variant", "albedo rel. (all)", "normal deg (all)", "specular rel. (all)", "albedo rel. (dynamic)",
+            "normal deg (dynamic)"]
+    row = lambda m, v: [m, *[_f(v[f]) for f in ("albedo_rel_full", "normal_deg_full", "specular_rel_full",  # noqa: E731
+                                                  "albedo_rel_dynamic", "normal_deg_dynamic")]]
     d = ab["wrinkle_maps"]
-    L += ["### Wrinkle maps vs direct texture prediction, static vs dynamic textures (Fig. 15)", "",
-          "`ours`: wrinkle maps upsampled and added to the full-resolution neutral; `ours_direct_tex`: the same "
-          "network's decoded stack upsampled as a whole (no full-resolution detail); `ours_static_tex`: the neutral "
-          "textures for every frame. Errors of the full-resolution maps (view 0 input); relit numbers above.", ""]
-    L += _table(["variant", "albedo rel. (full res)", "normal (deg, full res)"],
-                [[m, _f(v["albedo_rel_full"]), _f(v["normal_deg_full"])] for m, v in d.items()])
-    L += ["![crops](figures/ablation_wrinkle_maps_crops.png)", ""]
+    c = d["crop"]
+    L += ["### Without wrinkle maps (direct texture prediction + upsampling)", "",
+          "`ours`: wrinkle maps upsampled and added to the full-resolution neutral (Eq. 14); `no_wrinkle_maps`: an asset "
+          "trained with `model.wrinkle_maps=false`, whose texture VAE predicts the whole stack (its base is the "
+          "neutral's flat mean), upsampled as a whole at inference. Errors of the full-resolution maps "
+          f"({c['map_size'][1]}x{c['map_size'][0]} texels, the performer's map size; view 0 input; mean over test frames) "
+          "on all texels and on the dynamic texels (below).", ""]
+    L += _table(cols, [row(m, v) for m, v in d.items() if m != "crop"])
+    L += relit_rows(["ours", "no_wrinkle_maps"])
+    L += [f"Crops: {c['size']}x{c['size']} full-resolution texels at ({c['x0']}, {c['y0']}), test frame {c['frame']} "
+          "(the window where the truth departs most from the neutral).", "",
+          "![albedo crops](figures/ablation_wrinkle_maps_crops_albedo.png)", "",
+          "![normal crops](figures/ablation_wrinkle_maps_crops_normal.png)", ""]
+    d = ab["static_textures"]
+    L += ["### Static vs dynamic textures (Fig. 15)", "",
+          "`ours` (dynamic textures) against `ours_static_tex`: the same geometry with the neutral's full-resolution "
+          f"textures for every frame. Dynamic texels: per test frame the {d['dynamic_fraction']:.0%} of texels where "
+          "the truth departs most from the neutral (wrinkles, blood flow); on the other texels the two differ little "
+          "by construction.", ""]
+    L += _table(cols, [row(m, v) for m, v in d.items() if m != "dynamic_fraction"])
+    L += relit_rows(["ours", "ours_static_tex"]) + ["![per frame](figures/ablation_textures_per_frame.png)", ""]
     L += ["## Baseline selection", ""]
     L += _table(["baseline", "validation geometry RMSE (normalised)"],
                 [[k, _f(v.get("val_geo_rmse"))] for k, v in res["baseline_selection"].items()])

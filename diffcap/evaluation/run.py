@@ -33,7 +33,7 @@ from .protocol import ProtocolConfig
 PAPER_TABLE2 = {"laine": 0.015061, "lombardi": 0.012564, "ours": 0.010205}
 """Geometry RMSE of the paper's Table 2 (normalised units), printed for reference."""
 
-GEOMETRY_METHODS = ("ours", "no_disentangle", "no_pose_aug", "laine", "lombardi", "mean_shape")
+GEOMETRY_METHODS = ("ours", "no_wrinkle_maps", "no_disentangle", "no_pose_aug", "laine", "lombardi", "mean_shape")
 
 
 def _complete(folder: Path) -> bool:
@@ -41,15 +41,46 @@ def _complete(folder: Path) -> bool:
     return p.is_file() and json.loads(p.read_text()).get("status") == "complete"
 
 
-def _performer(cfg: ProtocolConfig):
+def _performer(cfg: ProtocolConfig, out: Path):
+    """The truth: the ICT performer in OUT/performer (made here once, reused on a rerun), the toy
+    performer, or a given performer run folder."""
     d = cfg.data
     if d.performer == "toy":
         from ..dataset.toy import ToyPerformer
 
-        return ToyPerformer(n_frames=d.frames or 40, segment_length=d.segment_length, seed=cfg.seed + 3)
+        return ToyPerformer(n_frames=d.frames or 40, segment_length=d.segment_length, seed=d.performer_seed)
     from ..dataset.from_truth import open_performer
 
-    return open_performer(d.performer)
+    if d.performer != "ict":
+        return open_performer(d.performer)
+    root = out / "performer"
+    if not _complete(root):
+        from ..core.config import from_dict, resolve_preset
+        from ..performer.config import PerformerConfig
+        from ..performer.synth import synth_performer
+
+        data = resolve_preset(d.performer_preset, "synth", list(d.performer_overrides))
+        data.pop("description", None)
+        if d.frames:
+            data["frames"] = d.frames
+        pc = from_dict(PerformerConfig, data, where=f"eval data.performer_preset={d.performer_preset}")
+        synth_performer(pc, root, d.performer_seed, preset_name=d.performer_preset)
+    return open_performer(str(root))
+
+
+def _performer_info(run, cfg: ProtocolConfig) -> dict:
+    """What the truth is, for the report: face model kind, frames, seed, map size."""
+    info = getattr(run, "info", None)
+    if not isinstance(info, dict) or "model" not in info:
+        return {"kind": "toy", "frames": int(run.n_frames),
+                "description": f"the toy height-field performer, {int(run.n_frames)} frames, seed {cfg.data.performer_seed}"}
+    kind = info["model"].get("kind", "?")
+    d = {"kind": kind, "frames": int(info["n_frames"]), "seed": int(info.get("seed", -1)),
+         "texture_size": int(info.get("texture_size", 0))}
+    d["description"] = (f"{'the ICT Face Model' if kind == 'ict' else kind + ' face model'} performer "
+                        f"`{getattr(run, 'root', '')}`, {d['frames']} frames, seed {d['seed']}, "
+                        f"{d['texture_size']}² ground-truth maps")
+    return d
 
 
 def _dataset(cfg: ProtocolConfig, run, out: Path) -> Path:
@@ -59,7 +90,8 @@ def _dataset(cfg: ProtocolConfig, run, out: Path) -> Path:
     if not (root / "index.json").is_file():
         from ..dataset.from_truth import BuildConfig, build_from_truth
 
-        bc = BuildConfig(spp=cfg.data.spp, segment_length=cfg.data.segment_length, max_frames=cfg.data.frames)
+        bc = BuildConfig(spp=cfg.data.spp, segment_length=cfg.data.segment_length, max_frames=cfg.data.frames,
+                         chunk_segments=cfg.data.chunk_segments)
         build_from_truth(run, root, bc, seed=cfg.seed)
     return root
 
@@ -68,6 +100,8 @@ def _train_assets(cfg: ProtocolConfig, data_dir: Path, out: Path) -> dict[str, P
     from ..asset.train import load_config, train
 
     runs = {"ours": []}
+    if cfg.ablation.wrinkle:
+        runs["no_wrinkle_maps"] = list(cfg.ablation.no_wrinkle_overrides)
     if cfg.ablation.disentangle:
         runs["no_disentangle"] = list(cfg.ablation.no_disentangle_overrides)
     if cfg.ablation.pose:
@@ -126,7 +160,7 @@ def run_protocol(cfg: ProtocolConfig, out: str | Path) -> dict:
     t0 = time.perf_counter()
     rf = RunFolder(out, "evaluation", cfg, cfg.seed, resumable=True)
     mitsuba_env.init("rgb")
-    run = _performer(cfg)
+    run = _performer(cfg, out)
     data_dir = _dataset(cfg, run, out)
     ts = TrainingSet.open(data_dir)
     ck_paths = _train_assets(cfg, data_dir, out)
@@ -145,8 +179,9 @@ def run_protocol(cfg: ProtocolConfig, out: str | Path) -> dict:
     sources = {**{k: str(p.parent if p.name.endswith(".pt") else p) for k, p in ck_paths.items()},
                "laine": str(out / "baselines" / "laine"), "lombardi": str(out / "baselines" / "lombardi"),
                "mean_shape": str(data_dir), "dataset": str(data_dir)}
-    sources |= {"ours_direct_tex": sources["ours"], "ours_static_tex": sources["ours"]}
+    sources |= {"ours_static_tex": sources["ours"], "performer": str(getattr(run, "root", cfg.data.performer))}
     res = {"protocol": to_dict(cfg), "small_data": cfg.small_data, "sources": sources,
+           "performer": _performer_info(run, cfg),
            "lpips": M.LPIPS_SKIPPED, "paper_table2": PAPER_TABLE2, "baseline_selection": base_meta,
            "split": {"train_frames": [data.frame_ids[k] for k in data.train_idx],
                      "test_frames": [data.frame_ids[k] for k in data.test_idx],
@@ -235,7 +270,7 @@ def _ablations(cfg, pred, data, run, ts, figs: Path) -> dict:
         ab["disentanglement"] = _view_ablation(cfg, pred, data, run, ts, figs)
     if "no_pose_aug" in methods:
         ab["pose_augmentation"] = _jitter_ablation(cfg, pred, data, figs)
-    ab["wrinkle_maps"] = _wrinkle_ablation(cfg, pred, data, run, figs)
+    ab["wrinkle_maps"], ab["static_textures"] = _texture_ablations(cfg, pred, data, run, figs)
     return ab
 
 
@@ -296,7 +331,8 @@ def _jitter_ablation(cfg, pred, data, figs: Path) -> dict:
     rigid = mask & (std <= thr)
     scale_mm = data.norm.scale * 1000.0
     out, curves = {}, {}
-    pairs = [(a, b) for a, b in zip(data.test_idx[:-1], data.test_idx[1:]) if data.segments[a] == data.segments[b]]
+    pairs = [(a, b) for a, b in zip(data.test_idx[:-1], data.test_idx[1:])
+             if data.frame_ids[b] == data.frame_ids[a] + 1]  # consecutive frames of the performance
     for m in ("ours", "no_pose_aug"):
         P = {k: [pred.predict(m, k, v).geometry for v in range(len(data.views))] for k in data.test_idx}
         j = []
@@ -311,39 +347,61 @@ def _jitter_ablation(cfg, pred, data, figs: Path) -> dict:
     return out
 
 
-def _busiest_crop(img: np.ndarray, c: int) -> tuple[int, int]:
-    """Top-left corner of the c x c window (on a half-window grid) where ``img`` varies most."""
+def _busiest_crop(score: np.ndarray, c: int) -> tuple[int, int]:
+    """Top-left corner of the c x c window (on a half-window grid) where ``score`` (H, W) sums highest."""
     best, at = -1.0, (0, 0)
-    for y in range(0, img.shape[0] - c + 1, max(1, c // 2)):
-        for x in range(0, img.shape[1] - c + 1, max(1, c // 2)):
-            v = float(img[y:y + c, x:x + c].std())
+    for y in range(0, score.shape[0] - c + 1, max(1, c // 2)):
+        for x in range(0, score.shape[1] - c + 1, max(1, c // 2)):
+            v = float(score[y:y + c, x:x + c].sum())
             if v > best:
                 best, at = v, (y, x)
     return at
 
 
-def _wrinkle_ablation(cfg, pred, data, run, figs: Path) -> dict:
-    """Full-resolution textures with wrinkle maps (W upsampled + full neutral) vs direct prediction
-    (T upsampled) vs static neutral textures, and crops of them."""
-    out = {}
-    for m in ("ours", "ours_direct_tex", "ours_static_tex"):
-        acc = []
-        for k in data.test_idx:
-            T = _truth_stack(run, data.ts, data.frame_ids[k])
-            p = pred.predict(m, k, 0)
-            acc.append((M.relative_l1(_resize_to(p.full, T.shape)[..., :3], T[..., :3]),
-                        M.normal_angle_deg(_resize_to(p.full, T.shape)[..., 3:6], T[..., 3:6])))
-        out[m] = {"albedo_rel_full": _mean([a for a, _ in acc]), "normal_deg_full": _mean([b for _, b in acc])}
-    k = data.test_idx[0]
-    T = _truth_stack(run, data.ts, data.frame_ids[k])
+TEXTURE_VARIANTS = ("ours", "no_wrinkle_maps", "ours_static_tex")
+
+
+def _texture_ablations(cfg, pred, data, run, figs: Path) -> tuple[dict, dict]:
+    """Full-resolution maps (the performer's map size) of ours (wrinkle maps upsampled + full neutral), the
+    asset trained without wrinkle maps (its direct prediction upsampled) and static neutral textures, view 0
+    input, every test frame: on all texels and on the frame's dynamic texels (the ``dynamic_fraction`` of
+    texels where the truth departs most from the neutral). Returns (wrinkle-map ablation, static vs dynamic)."""
+    variants = [m for m in TEXTURE_VARIANTS if m in pred.methods()]
+    neutral = data.neutral_full.permute(1, 2, 0).numpy()
+    per = {m: [] for m in variants}
+    best = (-1.0, None)
+    for k in data.test_idx:
+        T = _truth_stack(run, data.ts, data.frame_ids[k])
+        dev = np.abs(T - _resize_to(neutral, T.shape)).sum(-1)
+        dyn = dev >= np.quantile(dev, 1.0 - cfg.ablation.dynamic_fraction)
+        if float(dev.sum()) > best[0]:
+            best = (float(dev.sum()), (k, T, dev))
+        for m in variants:
+            P = _resize_to(pred.predict(m, k, 0).full, T.shape)
+            per[m].append({"albedo_rel_full": M.relative_l1(P[..., :3], T[..., :3]),
+                           "normal_deg_full": M.normal_angle_deg(P[..., 3:6], T[..., 3:6]),
+                           "specular_rel_full": M.relative_l1(P[..., 6], T[..., 6]),
+                           "albedo_rel_dynamic": M.relative_l1(P[dyn][:, :3], T[dyn][:, :3]),
+                           "normal_deg_dynamic": M.normal_angle_deg(P[..., 3:6], T[..., 3:6], dyn)})
+    table = {m: {f: _mean([r[f] for r in rows]) for f in rows[0]} for m, rows in per.items()}
+    fids = [data.frame_ids[k] for k in data.test_idx]
+    fig.curves(figs / "ablation_textures_per_frame.png", "Dynamic-texel albedo error per held-out frame (view 0 input)",
+               fids, {m: [r["albedo_rel_dynamic"] for r in rows] for m, rows in per.items()}, "frame id (test segments)",
+               f"albedo rel. L1, {cfg.ablation.dynamic_fraction:.0%} most dynamic texels")
+    k, T, dev = best[1]
     c = min(cfg.ablation.crop_texels, T.shape[0])
-    y0, x0 = _busiest_crop(T[..., :3], c)
-    crops = {"ground truth": T[y0:y0 + c, x0:x0 + c, :3]}
-    for m in ("ours", "ours_direct_tex", "ours_static_tex"):
-        crops[m] = _resize_to(pred.predict(m, k, 0).full, T.shape)[y0:y0 + c, x0:x0 + c, :3]
-    fig.texture_crops(figs / "ablation_wrinkle_maps_crops.png",
-                      f"Full-resolution albedo crop ({c}x{c} texels at {x0},{y0}), test frame {data.frame_ids[k]}", crops)
-    return out
+    y0, x0 = _busiest_crop(dev, c)
+    full = {m: _resize_to(pred.predict(m, k, 0).full, T.shape) for m in variants}
+    where = f"{c}x{c} texels at ({x0}, {y0}) of {T.shape[1]}x{T.shape[0]}, test frame {data.frame_ids[k]}"
+    for kind, sl in (("albedo", slice(0, 3)), ("normal", slice(3, 6))):
+        crops = {"ground truth": T[y0:y0 + c, x0:x0 + c, sl]} | {m: full[m][y0:y0 + c, x0:x0 + c, sl] for m in variants}
+        fig.texture_crops(figs / f"ablation_wrinkle_maps_crops_{kind}.png", f"Full-resolution {kind} crop: {where}",
+                          crops, kind)
+    crop = {"frame": data.frame_ids[k], "x0": x0, "y0": y0, "size": c, "map_size": list(T.shape[:2])}
+    wr = {m: table[m] for m in ("ours", "no_wrinkle_maps") if m in table} | {"crop": crop}
+    st = {m: table[m] for m in ("ours", "ours_static_tex") if m in table} | {
+        "dynamic_fraction": cfg.ablation.dynamic_fraction}
+    return wr, st
 
 
 # ---------------------------------------------------------------------------------------------
