@@ -27,8 +27,20 @@ def add_ray(parser) -> None:
     parser.add_argument("--ray", nargs="?", const=LOCAL, default=None, metavar="ADDRESS",
                         help="farm the work out as Ray tasks: without ADDRESS on a local Ray started here, "
                              "with one (e.g. 'auto', 'HOST:6379') on that cluster (docs/SCALE.md)")
-    parser.add_argument("--ray-cpus", type=int, default=1, metavar="N",
+    parser.add_argument("--ray-cpus", type=_positive, default=1, metavar="N",
                         help="CPUs per Ray task, also each task's Dr.Jit thread count (default 1)")
+
+
+def _positive(text: str) -> int:
+    import argparse
+
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return n
 
 
 def _ray():
