@@ -109,3 +109,24 @@ def test_capture_config_switch():
     assert load_capture_config("capture_tiny", ["led_sampling='unit'"]).led_sampling == "unit"
     with pytest.raises((ConfigError, ValueError), match="led_sampling"):
         load_capture_config("capture_tiny", ["led_sampling='some'"])
+
+
+def test_unit_path_reuses_its_kernel_across_cameras_and_patterns(dome):
+    """Camera, analyzer and LED count enter the ``unit`` kernel as opaque values: a renderer moved to a
+    second camera and pattern renders what a fresh renderer of that camera renders, bit for bit."""
+    mitsuba_env.init("rgb")
+    from diffcap.capture.fast import FastRenderer
+
+    content = sphere_content(GREY, radius=0.1)
+    a, b = _cam(dome), dome.camera("hs01").scaled(48 / 4096)
+    first, second = [SubframeSpec("full", "both")], [SubframeSpec("gx", "lat")]
+    r = FastRenderer(dome, a, content, spp=2, led_sampling="unit")
+    r.render(first)
+    r.camera = b
+    moved = r.render(second, gt=True)
+    fresh = FastRenderer(dome, b, content, spp=2, led_sampling="unit").render(second, gt=True)
+    k = ("gx", "lat")
+    assert fresh["diffuse"][k].max() > 0
+    for part in ("diffuse", "specular"):
+        np.testing.assert_array_equal(moved[part][k], fresh[part][k], err_msg=part)
+    np.testing.assert_array_equal(moved["gt"]["position"], fresh["gt"]["position"])

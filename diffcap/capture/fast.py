@@ -333,6 +333,15 @@ class FastRenderer:
         acc_d, acc_s = self._led_loop(mi, dr, ray, mat, sh, ana, led, K)
         return self._outputs(mi, dr, p0, p1, ray, mat, sh, led, K, acc_d, acc_s, want_gt, sel)
 
+    def _const(self, tp, v):
+        """A per-pass constant (camera, analyzer, LED count): an opaque Dr.Jit value on the ``unit`` path, so
+        one compiled kernel serves every camera and pattern; a literal on the original path (unchanged)."""
+        if self.led_sampling == "unit":
+            import drjit as dr
+
+            return dr.opaque(tp, v)
+        return tp(v) if tp.__name__.startswith("UInt") else float(v)
+
     # ---- primary hits
     def _primary_hits(self, mi, dr, p0, p1, sel=None) -> _Primary:
         """One camera ray per sample (jittered box filter, or the pixel centre), traced to its first hit;
@@ -340,12 +349,13 @@ class FastRenderer:
         cam, spp = self.camera, self.spp
         idx = dr.arange(mi.UInt32, (p1 - p0) * spp) if sel is None else sel
         n = dr.width(idx)
-        pix = mi.UInt32(p0) + idx // spp
-        row, col = pix // cam.width, pix % cam.width
+        u32, f32 = (lambda v: self._const(mi.UInt32, v)), (lambda v: self._const(mi.Float, v))  # noqa: E731
+        pix = u32(p0) + idx // spp
+        row, col = pix // u32(cam.width), pix % u32(cam.width)
         if self.pixel_centres:
             x, y = mi.Float(col), mi.Float(row)
         else:
-            gidx = mi.UInt32(p0 * spp) + idx
+            gidx = u32(p0 * spp) + idx
             ju = mi.sample_tea_float32(gidx, mi.UInt32(2 * self.seed + 1))
             jv = mi.sample_tea_float32(gidx, mi.UInt32(2 * self.seed + 2))
             if self.stratified:
@@ -357,11 +367,11 @@ class FastRenderer:
             x = mi.Float(col) + ju - 0.5
             y = mi.Float(row) + jv - 0.5
         Kc = cam.K
-        dc = mi.Vector3f((x - float(Kc[0, 2])) / float(Kc[0, 0]), (y - float(Kc[1, 2])) / float(Kc[1, 1]), 1.0)
+        dc = mi.Vector3f((x - f32(Kc[0, 2])) / f32(Kc[0, 0]), (y - f32(Kc[1, 2])) / f32(Kc[1, 1]), 1.0)
         R = cam.R
-        ax = [mi.Vector3f(*[float(v) for v in R[i]]) for i in range(3)]
+        ax = [mi.Vector3f(*[f32(v) for v in R[i]]) for i in range(3)]
         d = dr.normalize(ax[0] * dc.x + ax[1] * dc.y + ax[2] * dc.z)
-        C = mi.Point3f(*[float(v) for v in cam.center])
+        C = mi.Point3f(*[f32(v) for v in cam.center])
         si = self._scene.ray_intersect(mi.Ray3f(C, d))
         return _Primary(n, pix, idx % spp, d, C, ax, si, si.is_valid())
 
@@ -424,7 +434,7 @@ class FastRenderer:
         xs = dr.normalize(dr.cross(d, up))
         ys = dr.cross(-d, xs)
         th = math.radians(float(theta))
-        a_hat = xs * math.cos(th) + ys * math.sin(th)
+        a_hat = xs * self._const(mi.Float, math.cos(th)) + ys * self._const(mi.Float, math.sin(th))
         so = dr.cross(sh.nrm, sh.v)
         so2 = dr.squared_norm(so)
         qs = dr.select(so2 > 1e-12, dr.square(dr.dot(a_hat, so)) / dr.maximum(so2, 1e-30), 0.5)
@@ -511,7 +521,8 @@ class FastRenderer:
         zero = lambda: dr.zeros(mi.Float, n)  # noqa: E731
         state = (dr.zeros(mi.UInt32, n), [zero() for _ in range(M)], [zero() for _ in range(M)])
         if K and nled and n:
-            _, acc_d, acc_s = dr.while_loop(state, lambda j, a, b: j < nled, body)
+            bound = self._const(mi.UInt32, nled)
+            _, acc_d, acc_s = dr.while_loop(state, lambda j, a, b: j < bound, body)
             return acc_d, acc_s
         return state[1], state[2]
 
