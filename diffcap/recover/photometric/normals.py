@@ -242,11 +242,15 @@ def shadowed_response(leds, hidden: np.ndarray, n: np.ndarray, p: np.ndarray, le
     acc = np.zeros((len(n), 4), np.float32)
     for c0 in range(0, len(leds.pos), chunk):
         h = hidden[:, c0:c0 + chunk]
-        if not h.any():
+        q = leds.pos[c0:c0 + chunk]
+        # only the samples with a hidden LED above their tangent plane (most hidden LEDs are below it)
+        up = np.einsum("lk,mk->ml", q, n) > (np.einsum("mk,mk->m", p, n))[:, None]
+        rows = np.flatnonzero((up & (h > 0)).any(1))
+        if not rows.size:
             continue
-        val = _lambert_terms(leds.pos[c0:c0 + chunk], leds.nrm[c0:c0 + chunk], leds.pol[c0:c0 + chunk], n, p,
-                             led_model, fresnel_ior)
-        acc += (val * h) @ Wg[c0:c0 + chunk]
+        val = _lambert_terms(q, leds.nrm[c0:c0 + chunk], leds.pol[c0:c0 + chunk], n[rows], p[rows], led_model,
+                             fresnel_ior)
+        acc[rows] += (val * h[rows]) @ Wg[c0:c0 + chunk]
     return acc * np.float32(1.0 / math.pi)
 
 
