@@ -59,8 +59,13 @@ def retarget_table(ck, data, out: Path, seed: int, args) -> dict[str, float]:
     crops = face_crops(read_footage(ev), 32)[0]
     res = {"neutral_face": vertex_rmse_mm(np.repeat(toy_positions(drv.grid, np.zeros(3)).reshape(1, -1, 3), len(truth), 0), truth),
            "no_finetune": vertex_rmse_mm(predict_vertices(ck, crops), truth)}
+    if args.oracle:  # the original performer filmed the same way, performing the same weights: no identity gap
+        orig = ToyPerformer(n_frames=48, segment_length=8, seed=11 + seed, identity=0)
+        oc = face_crops(read_footage(render_footage(orig, d / "original_eval.avi", phone_camera(), range(32, 48), lights,
+                                                    spp=8)), 32)[0]
+        res["original_filmed_same"] = vertex_rmse_mm(predict_vertices(ck, oc), truth)
     base = dict(seed=seed, finetune_steps=args.finetune_steps, batch_size=args.batch, adversarial=args.adversarial,
-                refine_map_steps=args.refine_map_steps, refine_steps=args.refine_steps)
+                anchor=args.anchor, refine_map_steps=args.refine_map_steps, refine_steps=args.refine_steps)
     variants = {"refine_only": {"finetune_steps": 0}, "finetune_no_disc": {"discriminator": False}, "finetune_disc": {}}
     for name in args.variants:
         kw = variants[name]
@@ -90,6 +95,8 @@ def jitter_numbers(ck, out: Path) -> dict:
 
 
 def main() -> None:
+    from diffcap.apps.retarget import RetargetConfig
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -97,7 +104,11 @@ def main() -> None:
     ap.add_argument("--refine-map-steps", type=int, default=50)
     ap.add_argument("--refine-steps", type=int, default=100)
     ap.add_argument("--batch", type=int, default=4)
-    ap.add_argument("--adversarial", type=float, default=0.1, help="weight of the discriminator loss")
+    ap.add_argument("--adversarial", type=float, default=RetargetConfig.adversarial,
+                    help="scale of the reversed gradient (RetargetConfig.adversarial)")
+    ap.add_argument("--anchor", type=float, default=RetargetConfig.anchor, help="RetargetConfig.anchor")
+    ap.add_argument("--oracle", action="store_true",
+                    help="also score the original performer filmed like the driver (the identity gap)")
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--data", default=None)
     ap.add_argument("--skip-retarget", action="store_true")

@@ -265,8 +265,9 @@ def test_wrinkle_transfer_onto_own_neutral_is_inference(app_ckpt, footage, tmp_p
 def retargeted(app_ckpt, app_set, tmp_path_factory, mi_rgb):
     """A driver of another toy identity, under other lights and a phone-like camera, performs
     known weights; the target is the original performer with those weights. Fine-tuning (with
-    the discriminator) sees one driver clip, the score another clip of the same driver.
-    Returns vertex RMSE (mm) vs the target: (neutral face, checkpoint as is, retargeted)."""
+    the discriminator, the method's defaults) sees one driver clip, the score another clip of the
+    same driver (bench_apps seed 0). Returns vertex RMSE (mm) vs the target: (neutral face,
+    checkpoint as is, retargeted)."""
     from diffcap.apps.footage import face_crops, read_footage
     from diffcap.apps.retarget import RetargetConfig, predict_vertices, retarget, vertex_rmse_mm
     from diffcap.dataset.layout import PointLight
@@ -285,22 +286,36 @@ def retargeted(app_ckpt, app_set, tmp_path_factory, mi_rgb):
     p = retarget(app_ckpt, ft, tmp / "rt", RetargetConfig(finetune_steps=100, batch_size=4, refine_map_steps=50,
                                                          refine_steps=100), data=str(app_set))
     rows = (tmp / "rt" / "finetune.csv").read_text().splitlines()
-    assert rows[0].startswith("step,") and "disc.bce" in rows[0] and len(rows) == 1 + 11
+    head = rows[0].split(",")
+    assert head[0] == "step" and {"disc.bce", "anchor", "driver.rec"} <= set(head) and len(rows) == 1 + 11
     return neutral, before, vertex_rmse_mm(predict_vertices(p, crops), truth)
+
+
+def test_grl_reverses_and_scales_the_gradient():
+    from diffcap.apps.retarget import grl_schedule, reverse_grad
+
+    x = torch.tensor([1.0, -2.0], requires_grad=True)
+    y = reverse_grad(x, 0.25)
+    assert torch.equal(y, x)
+    (y * torch.tensor([3.0, 5.0])).sum().backward()
+    assert torch.equal(x.grad, torch.tensor([-0.75, -1.25]))
+    assert grl_schedule(0.0) == 0.0 and abs(grl_schedule(1.0) - (2 / (1 + np.exp(-10)) - 1)) < 1e-12
+    assert all(grl_schedule(a) < grl_schedule(b) for a, b in [(0.0, 0.1), (0.1, 0.5), (0.5, 1.0)])
 
 
 @pytest.mark.slow
 def test_retargeted_driver_animates_the_performer(retargeted):
     """The retargeted result follows the driver's expressions: well below the neutral face's
-    error (bench_apps seeds 0-2 measured 0.52-0.72 of it)."""
+    error (bench_apps seeds 0-2 measured 0.58-0.70 of it)."""
     neutral, _, after = retargeted
     assert after < 0.8 * neutral, (after, neutral)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured (bench_apps, seeds 0-2): fine-tuning with the discriminator "
-                                       "does not beat the checkpoint as is on the tiny set-up (seed 0: 5.883 vs "
-                                       "5.733 mm; docs/APPLICATIONS.md)")
 def test_retargeting_beats_no_finetuning(retargeted):
+    """Fine-tuning with the discriminator (then the locked refinement) beats the checkpoint as
+    is on the held-out driver clip. bench_apps seeds 0-2 measured retargeted / as is = 0.838,
+    0.841, 0.918 (mean 0.866, sample std 0.045; seed 0 is this set-up): the bound 0.95 lies
+    above the worst seed and near mean + 2 std (0.956)."""
     _, before, after = retargeted
     assert after < 0.95 * before, (after, before)

@@ -6,7 +6,12 @@ Two phases, as the paper describes them:
    expression triplets (Eq. 10 losses, indicator channel 0) plus the driver's crops (their
    reconstruction L1 + KL, indicator 1). With ``discriminator`` on, an MLP on Z_e learns to tell
    driver from original through a gradient-reversal layer (Ganin and Lempitsky 2015): the
-   encoder receives the negated gradient, so Z_e is pushed to carry no identity.
+   encoder receives the negated gradient, ramped in by :func:`grl_schedule`, so Z_e is pushed to
+   carry no identity. An *anchor* keeps the original crops' Z_e where the checkpoint's encoder
+   put them, in M_e's standardised units: M_e reads Z_e standardised by the training frames'
+   per-dimension spread, a few percent of its magnitude; without the anchor the checkpoint's M_e
+   no longer read the fine-tuned Z_e (measured in docs/APPLICATIONS.md), the refinement had to
+   re-learn the mapping and the driver gained nothing.
 2. **Lock it and refine** M_e (stage 2) and geometry, texture and M_e (stage 3) on the original
    data, with the training run's own trainer (:class:`diffcap.asset.train.Trainer`) from the
    fine-tuned weights; the retargeted asset is ``OUT/refine/last.pt`` (the last step; no
@@ -18,6 +23,7 @@ result where the truth is known (the original performer performing the driver's 
 """
 from __future__ import annotations
 
+import copy
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -56,8 +62,16 @@ class RetargetConfig:
     """Weight of the driver's reconstruction L1."""
     discriminator: bool = True
     """Add the identity discriminator on Z_e behind the gradient-reversal layer."""
-    adversarial: float = 0.1
-    """Weight of the discriminator loss (and of the reversed gradient the encoder gets)."""
+    adversarial: float = 0.01
+    """Scale of the reversed gradient the encoder gets from the discriminator's loss (the
+    discriminator itself minimises its loss at full weight). Z_e is compared in M_e's
+    standardised units, where a step of the encoder moves it far: at 0.1 and 1.0 the driver's
+    Z_e overshot past the original's (docs/APPLICATIONS.md)."""
+    grl_ramp: bool = True
+    """Ramp the reversed gradient from 0 to ``adversarial`` over phase 1 (:func:`grl_schedule`)."""
+    anchor: float = 1.0
+    """Weight of the anchor: mean square of the original crops' Z_e minus the checkpoint's Z_e,
+    in M_e's standardised units, so the frame M_e was fit in is kept while the driver's Z_e moves."""
     disc_hidden: int = 64
     """Hidden width of the discriminator MLP (two hidden layers); it sees Z_e standardised by
     the mapping MLP's training statistics (Z_e varies by a few percent of its magnitude)."""
@@ -110,6 +124,12 @@ def _training_set_of(ck: dict, checkpoint: Path, data: str | None) -> Path:
         raise InputError(f"{checkpoint}: pass --data (the original training set); {man} does not name it") from None
 
 
+def grl_schedule(progress_fraction: float) -> float:
+    """Ganin and Lempitsky's (2015) ramp of the reversed gradient: 0 at the start, -> 1 at the end
+    (2 / (1 + exp(-10 p)) - 1), so the encoder is not pushed before the discriminator has learnt."""
+    return float(2.0 / (1.0 + np.exp(-10.0 * progress_fraction)) - 1.0)
+
+
 def finetune_expression(asset: Asset, data: AssetData, driver: torch.Tensor, cfg: RetargetConfig, weights: L.LossWeights,
                         log=None) -> dict[str, float]:
     """Phase 1 in place on ``asset.model.expr``. ``driver``: model-input crops (Fd, 3, S, S).
@@ -117,17 +137,15 @@ def finetune_expression(asset: Asset, data: AssetData, driver: torch.Tensor, cfg
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed + 11)
     vae = asset.model.expr
-    for p in asset.model.parameters():
+    ref = copy.deepcopy(vae).eval()  # the checkpoint's encoder: the frame M_e was fit in
+    for p in list(asset.model.parameters()) + list(ref.parameters()):
         p.requires_grad_(False)
     for p in vae.parameters():
         p.requires_grad_(True)
     disc = IdentityDiscriminator(asset.model.cfg.z_exp, cfg.disc_hidden).to(asset.device)
-    groups = [{"params": list(vae.parameters()), "lr": cfg.lr}]
-    if cfg.discriminator:
-        groups.append({"params": list(disc.parameters()), "lr": cfg.disc_lr})
-    params = [p for g in groups for p in g["params"]]
-    opt = torch.optim.Adam(groups)
-    zm, zs = asset.model.map.ze_mean, asset.model.map.ze_scale  # the discriminator sees standardised Z_e
+    opt = torch.optim.Adam(vae.parameters(), lr=cfg.lr)
+    opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr) if cfg.discriminator else None
+    zm, zs = asset.model.map.ze_mean, asset.model.map.ze_scale  # M_e's standardisation of Z_e
     bce = nn.BCEWithLogitsLoss()
     B, last = cfg.batch_size, {}
     asset.model.train()
@@ -141,18 +159,28 @@ def finetune_expression(asset: Asset, data: AssetData, driver: torch.Tensor, cfg
         terms["driver.kl"] = kl_divergence(*e["exp"]) + kl_divergence(*e["view"])
         total = L.weighted_total({k: v for k, v in terms.items() if k.startswith("expr.")}, weights)
         total = total + cfg.driver_rec * terms["driver.rec"] + weights.kl * terms["driver.kl"]
+        ze_o = vae.encode(I[0])["exp"][0]
+        if cfg.anchor > 0:
+            with torch.no_grad():
+                ze_ref = ref.encode(I[0])["exp"][0]
+            terms["anchor"] = (((ze_o - ze_ref) / zs) ** 2).mean()
+            total = total + cfg.anchor * terms["anchor"]
         if cfg.discriminator:
-            ze_o = vae.encode(I[0])["exp"][0]
-            z = reverse_grad((torch.cat([ze_o, e["exp"][0]]) - zm) / zs, 1.0)
+            lam = cfg.adversarial * (grl_schedule(step / max(1, cfg.finetune_steps - 1)) if cfg.grl_ramp else 1.0)
+            z = reverse_grad((torch.cat([ze_o, e["exp"][0]]) - zm) / zs, lam)
             lab = torch.cat([torch.zeros(B), torch.ones(B)]).to(z.device)
             terms["disc.bce"] = bce(disc(z), lab)
-            total = total + cfg.adversarial * terms["disc.bce"]
+            total = total + terms["disc.bce"]
         if not torch.isfinite(total):
             raise InputError(f"retarget fine-tuning diverged at step {step} (non-finite loss)")
         opt.zero_grad(set_to_none=True)
+        if opt_d is not None:
+            opt_d.zero_grad(set_to_none=True)
         total.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        torch.nn.utils.clip_grad_norm_(list(vae.parameters()), 1.0)
         opt.step()
+        if opt_d is not None:
+            opt_d.step()
         last = {k: float(v.detach()) for k, v in terms.items()}
         if log is not None:
             log(step, last)
