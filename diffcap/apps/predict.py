@@ -18,7 +18,6 @@ import torch.nn.functional as F
 from ..asset.data import GeometryNorm
 from ..asset.infer import _sample_vertices_np, load_checkpoint
 from ..asset.model import FacialAsset
-from ..asset.texture import compose_full
 from ..core.errors import InputError
 from ..core.structures import Mesh
 
@@ -90,7 +89,7 @@ class Asset:
     def full_textures(self, W: torch.Tensor, neutral_full: torch.Tensor | None = None) -> tuple[np.ndarray, np.ndarray]:
         """One frame's W (7, T, T) -> (stack W + N (H, W, 7), upsampled W (H, W, 7)) at the neutral's size."""
         nf = self.neutral_full if neutral_full is None else neutral_full
-        full = compose_full(W[None], nf)[0]
+        full = self.model.tex.full(W[None], nf)[0]  # W + neutral (or the no-wrinkle-map ablation's stack)
         up = F.interpolate(W[None], size=nf.shape[-2:], mode="bilinear", align_corners=False)[0]
         return full.permute(1, 2, 0).cpu().numpy(), up.permute(1, 2, 0).cpu().numpy()
 
