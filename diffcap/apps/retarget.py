@@ -66,7 +66,7 @@ class RetargetConfig:
     """Scale of the reversed gradient the encoder gets from the discriminator's loss (the
     discriminator itself minimises its loss at full weight). Z_e is compared in M_e's
     standardised units, where a step of the encoder moves it far: at 0.1 and 1.0 the driver's
-    Z_e overshot past the original's (docs/APPLICATIONS.md)."""
+    Z_e ended further from the original's than before fine-tuning (docs/APPLICATIONS.md)."""
     grl_ramp: bool = True
     """Ramp the reversed gradient from 0 to ``adversarial`` over phase 1 (:func:`grl_schedule`)."""
     anchor: float = 1.0
