@@ -331,18 +331,20 @@ def report_markdown(metrics: dict, frames, cams, figs) -> str:
             L.append("")
     L += ["## What causes the residuals", "",
           "- **Diffuse normals / albedo**: the dome is tabulated exactly (LED positions, disk emission, polarized Fresnel "
-          "transmission in, analyzer-dependent Fresnel exit), to first order in p/R (near field). What remains on a head: "
-          "self-shadowing and occlusion (nose, eye sockets: the table assumes every LED above the tangent plane is visible), "
-          "motion during the 1/24 s interval unless flow alignment is on, pixel footprints that straddle normal-map detail "
+          "transmission in, analyzer-dependent Fresnel exit), to first order in p/R (near field); with `shadowing` the LEDs "
+          "the face hides from a point (shadow rays against the geometry) are taken out. What remains on a head: normal-map "
+          "detail tilted far from the geometric normal (the renderer's normal-map horizon check and terminator term are not "
+          "modelled), shadows that move during the interval (traced on the reference-time geometry), "
+          "motion during the 1/24 s interval (normals turn; flow aligns positions only), pixel footprints that straddle normal-map detail "
           "(the truth is a box average of normals, the estimate a ratio of averaged radiances), and grazing views (T_out -> 0).",
           "- **Specular normals** (`specular_model = dome`): the measured gradient direction is inverted against the "
           "dome's LED-by-LED response to the reference lobe (rim cut, discrete units, Fresnel, shadowing, the lat/lon "
           "polarizers through the analyzer). Where the lobe falls mostly outside the dome or between its units the "
           "response barely moves with the normal (small det dh/dn) and such pixels are not trusted. What remains: the "
-          "reference lobe's roughness against the true one (roughness sweep), LEDs occluded by the face, normal-map "
+          "reference lobe's roughness against the true one (roughness sweep), occluded LEDs when `shadowing` is off, normal-map "
           "detail within a pixel. With the closed forms (`uniform`) a rough lobe's centroid lags the mirror direction.",
           "- **Specular intensity**: measured over predicted full-pattern specular at the output normal; bias follows the "
-          "true roughness against `alpha_ref` (roughness sweep) and occlusion.",
+          "true roughness against `alpha_ref` (roughness sweep) and, with `shadowing` off, occlusion.",
           "- **Subsurface scattering** (subsurface sweep; captures with `[subsurface] enabled`): the diffuse light spreads "
           "under the skin, so diffuse normals blur (red most), while specular normals, from light reflected at the "
           "surface, stay sharp (Ma et al. 2007).",

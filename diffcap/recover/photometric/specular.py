@@ -20,8 +20,9 @@ microfacet). Recovery then
 - divides the measured full-pattern specular by the predicted one for rho_s
   (:func:`specular_intensity_dome`).
 
-What remains is the reference lobe's roughness against the true one (``alpha_ref``) and
-occlusion of LEDs (not modelled). Arrays: M samples, float32 (M, 3) vectors, world frame.
+LEDs the face hides from a point are taken out through ``visible`` (:mod:`visibility`, shadow rays
+against the frame's geometry). What remains is the reference lobe's roughness against the true one
+(``alpha_ref``). Arrays: M samples, float32 (M, 3) vectors, world frame.
 """
 from __future__ import annotations
 
