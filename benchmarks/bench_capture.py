@@ -342,11 +342,11 @@ def scaling(args):
         content = content_at(performer_source(PerformerRun.open(args.performer)), 0.0)
     else:
         content = sphere_content(SurfaceMaterial(albedo=(0.6, 0.45, 0.35), specular=1.0, roughness=0.25))
-    print("one pass of hs00, pattern full/both, 4 spp: seconds (wall), original / unit sampling / ratio")
+    print("one pass of hs00, pattern full/both, 4 spp, after a warm-up pass: seconds (wall), original / unit / ratio")
     for dome_name in ("fastage_small", "fastage"):
         dome = load_dome(dome_name)
         spec = subframes(dome)[0].spec
-        for width in (128, 256, 512):
+        for width in (args.width, 2 * args.width, 4 * args.width):
             cam = dome.camera("hs00").scaled(width / 4096)
             ts = []
             for kw in ({}, {"led_sampling": "unit"}):
@@ -357,7 +357,7 @@ def scaling(args):
                   f"x{ts[0] / ts[1]:.1f}", flush=True)
     dome = load_dome("fastage")
     spec = subframes(dome)[0].spec
-    cams = [dome.camera(n).scaled(256 / 4096) for n in ("hs00", "hs01", "hs02")]
+    cams = [dome.camera(n).scaled(2 * args.width / 4096) for n in ("hs00", "hs01", "hs02")]
     for nv in (1, 3):
         ts = []
         for kw in ({}, {"led_sampling": "unit"}):
@@ -369,7 +369,7 @@ def scaling(args):
                     r.render([spec])
             t, _ = _timeit(views, repeat=1)
             ts.append(t)
-        print(f"  fastage, {nv} HS view(s) at 256 wide: {ts[0]:.3f} / {ts[1]:.3f} / x{ts[0] / ts[1]:.1f}", flush=True)
+        print(f"  fastage, {nv} HS view(s) at {cams[0].width} wide: {ts[0]:.3f} / {ts[1]:.3f} / x{ts[0] / ts[1]:.1f}", flush=True)
     return 0
 
 
