@@ -107,6 +107,10 @@ def main():
     rcfg = cfg.recovery if args.iterations is None else replace(cfg.recovery, iterations=args.iterations)
     mcfg = replace(cfg.merge, size=args.size, threads=args.threads, backend=args.backend)
     dome = load_dome("fastage")
+    if rcfg.shadowing:  # shadow rays against the head (recover/photometric/visibility.py) need a Mitsuba variant
+        from diffcap.core import mitsuba_env
+
+        mitsuba_env.init("rgb")
     t = time.perf_counter()
     ctx = core.Context.build(dome, rcfg)
     t_ctx = time.perf_counter() - t
