@@ -290,7 +290,7 @@ def test_render_loss_sends_gradients_to_geometry_and_texture(toy_set, tmp_path):
     assert gm is not None and float(gm.abs().sum()) > 0
     assert gt is not None and float(gt.abs().sum()) > 0
     assert gmap is not None and float(gmap.abs().sum()) > 0
-    assert tr.model.expr.enc.net[0].weight.grad is None  # the expression network is frozen in stage 3
+    assert tr.model.expr.enc.net[0].weight.grad is None  # a table Z_e carries no gradient to E_e
     del g
 
 
@@ -322,3 +322,33 @@ def test_render_loss_in_a_short_real_training(toy_set, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no lights.json" in err[0], err
     assert not (tmp_path / "o").exists()
+
+
+def test_jitter_crops_shift_and_brightness():
+    """Stage 3's crop jitter: one whole-pixel shift for the batch (wrapping), a brightness factor
+    per crop within [1 - b, 1 + b]; nothing with both off."""
+    from diffcap.asset.train import jitter_crops
+
+    x = torch.rand(64, 3, 8, 8) + 0.5
+    g = torch.Generator().manual_seed(0)
+    y = jitter_crops(x, 2, 0.1, g)
+    shifts = [(dy, dx) for dy in range(-2, 3) for dx in range(-2, 3)
+              if torch.allclose((y / torch.roll(x, (dy, dx), (2, 3))).flatten(1).std(1), torch.zeros(64), atol=1e-5)]
+    assert len(shifts) == 1, shifts
+    f = (y / torch.roll(x, shifts[0], (2, 3))).flatten(1).mean(1)
+    assert float(f.min()) >= 0.9 - 1e-6 and float(f.max()) <= 1.1 + 1e-6 and float(f.std()) > 0.03
+    assert torch.equal(jitter_crops(x, 0, 0.0, g), x)
+
+
+@pytest.mark.parametrize("finetune", [True, False])
+def test_stage3_fine_tunes_the_expression_vae_only_when_asked(toy_set, tmp_path, finetune):
+    """schedule.stage3_expression: the expression VAE's weights move in stage 3 (our default) or
+    stay as stage 1 left them (the paper's schedule); geometry, texture and M_e move either way."""
+    out = tmp_path / "r"
+    extra = [f"schedule.stage3_expression={str(finetune).lower()}"]
+    _train(toy_set, out, extra=extra, stop_at=10)  # the end of stage 2
+    before = torch.load(out / "last.pt", weights_only=True)["model"]
+    _train(toy_set, out, extra=extra, resume=True)
+    after = torch.load(out / "last.pt", weights_only=True)["model"]
+    moved = {k.split(".")[0] for k in before if before[k].is_floating_point() and not torch.equal(before[k], after[k])}
+    assert moved == ({"expr", "geom", "tex", "map"} if finetune else {"geom", "tex", "map"}), moved

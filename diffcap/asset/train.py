@@ -2,8 +2,11 @@
 
 Stage 1: the three VAEs, each on its own losses (their parameters are disjoint, so one Adam over
 all three is the same as three separate runs). Stage 2: VAEs frozen, M_e on L_map. Stage 3:
-expression VAE frozen; geometry, texture and M_e fine-tuned jointly on L_G + L_T + L_map +
-end-to-end reconstruction from the mapped latents (+ the optional differentiable-render loss).
+geometry, texture and M_e fine-tuned jointly on L_G + L_T + L_map + end-to-end reconstruction
+from the mapped latents (+ the optional differentiable-render loss); with
+``schedule.stage3_expression`` (default) the expression VAE is fine-tuned too, on its own losses
+and through L_map and the end-to-end term from jittered crops (the paper locks it; see
+train/README.md).
 
 One global step counter runs through the stages. Every ``eval_interval`` steps (and at each
 stage end) the metrics of the *validation* split are computed (:mod:`diffcap.asset.splits`),
@@ -54,6 +57,10 @@ class ScheduleConfig:
     """Steps of stage 3 (joint fine-tuning)."""
     eval_interval: int = 250
     """Steps between held-out evaluations and checkpoints."""
+    stage3_expression: bool = True
+    """Stage 3 also fine-tunes the expression VAE: E_e is trained through the end-to-end and
+    mapping terms from (jittered) crops, alongside its own VAE losses (Eqs. 6-10). The paper
+    locks it; see train/README.md for why we do not (False = the paper's schedule)."""
     log_interval: int = 10
     """Steps between rows of metrics.csv."""
 
@@ -82,6 +89,10 @@ class AugmentConfig:
     """Largest random translation per axis, normalised geometry units."""
     window: int = 2
     """Frames s are drawn within +-window of t in the same segment."""
+    crop_shift_px: int = 2
+    """Stage 3 with ``schedule.stage3_expression``: largest random shift of the crops E_e maps, pixels."""
+    crop_brightness: float = 0.1
+    """Same: largest relative brightness change of those crops."""
 
 
 @dataclass(frozen=True)
@@ -159,7 +170,8 @@ def stage_of(step: int, s: ScheduleConfig) -> int:
 
 def _stage_params(model: FacialAsset, stage: int) -> list[list[torch.nn.Parameter]]:
     """Trainable parameters of a stage, one group per network (everything else frozen)."""
-    nets = {1: (model.expr, model.geom, model.tex), 2: (model.map,), 3: (model.geom, model.tex, model.map)}[stage]
+    nets = {1: (model.expr, model.geom, model.tex), 2: (model.map,), 3: (model.geom, model.tex, model.map),
+            "3e": (model.geom, model.tex, model.map, model.expr)}[stage]
     for p in model.parameters():
         p.requires_grad_(False)
     groups = []
@@ -282,7 +294,13 @@ class Trainer:
         Gt, Mt, Tt = d.geometry[t].to(self.dev), d.geometry_mask[t].to(self.dev), d.textures[t].to(self.dev)
         eg = mdl.geom.encode(Gt)
         zt = mdl.tex.encode(Tt)["tex"][0]
-        ze = self.tables["ze"][t, v]
+        if self.cfg.schedule.stage3_expression:  # E_e learns from the end-to-end loss, stays a VAE
+            terms |= L.expression_terms(mdl.expr, *(x.to(self.dev) for x in d.expression_triplet(B, self.gen)))
+            a = self.cfg.augment
+            crops = jitter_crops(d.images[t, v], a.crop_shift_px, a.crop_brightness, self.gen).to(self.dev)
+            ze = mdl.expr.encode(crops)["exp"][0]
+        else:
+            ze = self.tables["ze"][t, v]
         terms |= L.mapping_terms(mdl.map, ze, eg["geo"][0], zt)
         pg, pt = mdl.map(ze)
         G_hat = mdl.geom.decode(pg)  # the inference path of Eq. 19: canonical pose (fixed in stage 3)
@@ -305,7 +323,7 @@ class Trainer:
 
     # -- the loop ------------------------------------------------------------------------------
     def _enter_stage(self, stage: int):
-        params = _stage_params(self.model, stage)
+        params = _stage_params(self.model, "3e" if stage == 3 and self.cfg.schedule.stage3_expression else stage)
         lr = self.cfg.optim.lr_finetune if stage == 3 else self.cfg.optim.lr
         self.opt = torch.optim.Adam([{"params": g} for g in params], lr=lr)
         self._fresh_stage = True
@@ -467,6 +485,17 @@ class Trainer:
         with atomic_path(p) as tmp:
             torch.save(ck, tmp)
         return p
+
+
+def jitter_crops(img: torch.Tensor, shift_px: int, brightness: float, gen: torch.Generator) -> torch.Tensor:
+    """Crops (B, 3, S, S) shifted by one random whole-pixel offset in [-shift_px, shift_px]^2
+    (wrapping) and each scaled by a random factor in [1 - brightness, 1 + brightness]."""
+    if shift_px:
+        dy, dx = (int(x) for x in torch.randint(-shift_px, shift_px + 1, (2,), generator=gen))
+        img = torch.roll(img, shifts=(dy, dx), dims=(2, 3))
+    if brightness:
+        img = img * (1 + brightness * (2 * torch.rand(img.shape[0], 1, 1, 1, generator=gen) - 1))
+    return img
 
 
 def _template(ts: TrainingSet) -> dict:
