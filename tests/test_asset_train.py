@@ -21,6 +21,9 @@ from diffcap.core.errors import ConfigError
 
 SHORT = ["schedule.stage1_steps=200", "schedule.stage2_steps=50", "schedule.stage3_steps=100",
          "schedule.eval_interval=100"]
+# Bounds of the full-tiny ICT test: its measured ratios on performer 7 plus one standard deviation
+# of the same ratio over performers 3, 7, 11 (train/README.md).
+GEO_FULL, TEX_FULL, WRINKLE_FULL = 0.93, 0.91, 0.86
 MICRO = ["schedule.stage1_steps=6", "schedule.stage2_steps=4", "schedule.stage3_steps=4",
          "schedule.eval_interval=3", "schedule.log_interval=1", "optim.batch_size=2"]
 
@@ -86,12 +89,16 @@ def test_tiny_losses_fall(toy_run):
     assert all(float(r["samples_per_s"]) > 0 for r in rows)
 
 
-def test_tiny_heldout_vaes_beat_mean_shape_and_neutral_texture(tiny_run):
+def test_tiny_heldout_beats_mean_shape_and_neutral_texture(tiny_run):
     """Test split of the ICT performer, reported once from best.pt (selected on val). Measured
-    with this schedule, set and seed: geometry VAE 0.414x the mean shape, texture VAE 0.625x the
-    neutral over the face and 0.561x in the wrinkle region (before the standardised L_rec the
-    texture VAE was at the neutral's level). The run is bit-for-bit repeatable (seeded, one torch
-    thread, crops the same bytes under load): the bounds leave room for other seeds, not noise."""
+    with this schedule, set and training seed 0 (seed 1 in brackets, the training-seed spread):
+    geometry VAE 0.489x (0.400x) the mean shape, texture VAE 0.732x (0.803x) the neutral over
+    the face and 0.634x in the wrinkle region; Eq. 19 from single crops 0.986x (0.980x) the mean
+    shape, 0.932x (0.925x) the neutral texture, 0.888x (0.871x) in the wrinkle region (before
+    stage 3 fine-tuned the expression VAE: 0.971x, 1.015x, 1.019x). The run is bit-for-bit
+    repeatable (seeded, one torch thread, crops the same bytes under load); the Eq. 19 bounds are
+    the baseline itself for the geometry, and for the textures the measured ratio plus two to
+    three times the training-seed spread."""
     out, result = tiny_run
     m = result["test"]
     assert result["checkpoint"] == "best.pt" and result["best_step"] >= 250  # selected in stage 2 or 3
@@ -99,10 +106,31 @@ def test_tiny_heldout_vaes_beat_mean_shape_and_neutral_texture(tiny_run):
     assert m["geo_rmse_vae"] < 0.6 * m["geo_rmse_mean_shape"], m
     assert m["tex_l1_vae"] < 0.8 * m["tex_l1_neutral"], m
     assert m["tex_l1_vae_wrinkle"] < 0.75 * m["tex_l1_neutral_wrinkle"], m
+    assert m["geo_rmse_infer"] < m["geo_rmse_mean_shape"], m
+    assert m["tex_l1_infer"] < 0.95 * m["tex_l1_neutral"], m
+    assert m["tex_l1_infer_wrinkle"] < 0.92 * m["tex_l1_neutral_wrinkle"], m
     for name in ("config.toml", "manifest.json", "metrics.csv", "eval.csv", "losses.png", "eval.png", "last.pt", "best.pt",
                  "metrics.json"):
         assert (out / name).is_file(), name
     assert list((out / "previews").glob("step_*.png"))
+
+
+@pytest.mark.slow
+def test_full_tiny_preset_on_ict_infers_better_than_mean_shape_and_neutral(ict_set, tmp_path):
+    """Eq. 19 from single crops of the held-out segments of the ICT performer (seed 7), full tiny
+    preset, test split of best.pt (selected on val). Measured (train/README.md): geometry 0.826x
+    the mean shape, texture 0.867x the neutral over the face, 0.788x in the wrinkle region
+    (before stage 3 fine-tuned the expression VAE: about the baselines' level, 0.97-1.01x and
+    1.08-1.22x on performers 3 and 11). The run is bit-for-bit repeatable; the bounds are the
+    measured values plus one standard deviation of each ratio over performers 3, 7, 11
+    (geometry 0.10, face texture 0.04, wrinkle 0.07), each still below the baseline."""
+    from diffcap.asset.train import load_config, train
+
+    m = train(load_config("tiny"), ict_set, tmp_path)["test"]
+    assert m["geo_rmse_infer"] < GEO_FULL * m["geo_rmse_mean_shape"], m
+    assert m["tex_l1_infer"] < TEX_FULL * m["tex_l1_neutral"], m
+    assert m["tex_l1_infer_wrinkle"] < WRINKLE_FULL * m["tex_l1_neutral_wrinkle"], m
+
 
 
 @pytest.mark.slow

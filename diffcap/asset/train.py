@@ -290,17 +290,19 @@ class Trainer:
         terms = L.geometry_terms(mdl.geom, *self._geometry_batch(t, s))
         terms |= L.texture_terms(mdl.tex, d.textures[t].to(self.dev))
         v = torch.randint(len(d.views), (B,), generator=self.gen)
-        t, v = ddp.shard(self.ranks, t, v)
+        if self.cfg.schedule.stage3_expression:  # E_e learns from the end-to-end loss, stays a VAE
+            I = [x.to(self.dev) for x in ddp.shard(self.ranks, *d.expression_triplet(B, self.gen))]
+            terms |= L.expression_terms(mdl.expr, *I)
+            a = self.cfg.augment  # jittered over the global batch, then sliced
+            crops = jitter_crops(d.images[t, v], a.crop_shift_px, a.crop_brightness, self.gen)
+            t, v, crops = ddp.shard(self.ranks, t, v, crops)
+            ze = mdl.expr.encode(crops.to(self.dev))["exp"][0]
+        else:
+            t, v = ddp.shard(self.ranks, t, v)
+            ze = self.tables["ze"][t, v]
         Gt, Mt, Tt = d.geometry[t].to(self.dev), d.geometry_mask[t].to(self.dev), d.textures[t].to(self.dev)
         eg = mdl.geom.encode(Gt)
         zt = mdl.tex.encode(Tt)["tex"][0]
-        if self.cfg.schedule.stage3_expression:  # E_e learns from the end-to-end loss, stays a VAE
-            terms |= L.expression_terms(mdl.expr, *(x.to(self.dev) for x in d.expression_triplet(B, self.gen)))
-            a = self.cfg.augment
-            crops = jitter_crops(d.images[t, v], a.crop_shift_px, a.crop_brightness, self.gen).to(self.dev)
-            ze = mdl.expr.encode(crops)["exp"][0]
-        else:
-            ze = self.tables["ze"][t, v]
         terms |= L.mapping_terms(mdl.map, ze, eg["geo"][0], zt)
         pg, pt = mdl.map(ze)
         G_hat = mdl.geom.decode(pg)  # the inference path of Eq. 19: canonical pose (fixed in stage 3)
