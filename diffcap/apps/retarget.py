@@ -215,7 +215,8 @@ def retarget(checkpoint, driver, out, cfg: RetargetConfig = RetargetConfig(), da
     # phase 2: the trainer's stages 2 and 3 from the fine-tuned weights, expression network locked
     sch = tcfg.schedule
     over = {"schedule": {"stage2_steps": cfg.refine_map_steps, "stage3_steps": cfg.refine_steps,
-                         "eval_interval": max(1, cfg.refine_map_steps + cfg.refine_steps)}, "seed": cfg.seed}
+                         "eval_interval": max(1, cfg.refine_map_steps + cfg.refine_steps),
+                         "stage3_expression": False}, "seed": cfg.seed}  # the paper's lock (Sec. 6)
     rcfg = from_dict(TrainConfig, deep_merge(to_dict(tcfg), over), "retarget refine")
     tr = Trainer(rcfg, data_dir, out / "refine")
     tr.model.load_state_dict(asset.model.state_dict())
