@@ -22,8 +22,8 @@ from diffcap.core.errors import ConfigError
 SHORT = ["schedule.stage1_steps=200", "schedule.stage2_steps=50", "schedule.stage3_steps=100",
          "schedule.eval_interval=100"]
 # Bounds of the full-tiny ICT test: its measured ratios on performer 7 plus one standard deviation
-# of the same ratio over performers 3, 7, 11 (train/README.md).
-GEO_FULL, TEX_FULL, WRINKLE_FULL = 0.93, 0.91, 0.86
+# of the same ratio over performers 3, 5, 7, 11 (train/README.md).
+GEO_FULL, TEX_FULL, WRINKLE_FULL = 0.92, 0.91, 0.88
 MICRO = ["schedule.stage1_steps=6", "schedule.stage2_steps=4", "schedule.stage3_steps=4",
          "schedule.eval_interval=3", "schedule.log_interval=1", "optim.batch_size=2"]
 
@@ -120,10 +120,10 @@ def test_full_tiny_preset_on_ict_infers_better_than_mean_shape_and_neutral(ict_s
     """Eq. 19 from single crops of the held-out segments of the ICT performer (seed 7), full tiny
     preset, test split of best.pt (selected on val). Measured (train/README.md): geometry 0.826x
     the mean shape, texture 0.867x the neutral over the face, 0.788x in the wrinkle region
-    (before stage 3 fine-tuned the expression VAE: about the baselines' level, 0.97-1.01x and
-    1.08-1.22x on performers 3 and 11). The run is bit-for-bit repeatable; the bounds are the
-    measured values plus one standard deviation of each ratio over performers 3, 7, 11
-    (geometry 0.10, face texture 0.04, wrinkle 0.07), each still below the baseline."""
+    (before stage 3 fine-tuned the expression VAE: 0.92x, 1.12x, 1.17x on this performer; the
+    geometry 0.97-1.01x and the texture 1.08-1.22x on performers 3 and 11). The run is bit-for-bit repeatable; the bounds are the
+    measured values plus one standard deviation of each ratio over performers 3, 5, 7, 11
+    (geometry 0.09, face texture 0.05, wrinkle 0.09), each still below the baseline."""
     from diffcap.asset.train import load_config, train
 
     m = train(load_config("tiny"), ict_set, tmp_path)["test"]
