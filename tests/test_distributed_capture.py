@@ -75,7 +75,7 @@ def test_ray_recover_photometric_is_byte_identical(ray_address, single, tmp_path
     from diffcap.cli import main
 
     args = ["recover", "photometric", str(single), "--preset", "photometric_sphere", "--set", "merge.size=64",
-            "--set", "layer='rgb'", "--geometry", "truth"]
+            "--set", "layer='rgb'", "--set", "recovery.shadowing=true", "--geometry", "truth"]
     assert main([*args, "--out", str(tmp_path / "one")]) == 0
     assert main([*args, "--out", str(tmp_path / "ray"), "--ray", ray_address]) == 0
     _assert_same(tmp_path / "one", tmp_path / "ray")

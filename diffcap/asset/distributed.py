@@ -3,7 +3,8 @@
 Data parallel with one global batch: ``optim.batch_size`` is the batch of a step over all ranks.
 Every rank draws the whole batch with the shared sampling generator (so the draws stay in step
 and a run resumes bit-for-bit) and keeps its own ``batch_size / world`` slice of it, the
-contiguous block ``rank`` (the split a ``DistributedSampler`` makes of one shuffled order). Every
+contiguous block ``rank``: disjoint shares of one draw, as a ``DistributedSampler`` shares out one
+shuffled order. Every
 loss term is a mean over its batch, so DDP's average of the ranks' gradients is the gradient of
 the global batch, as one process computes it, up to the order of the float additions; the
 gradient-norm clip then sees the same averaged gradient on every rank.

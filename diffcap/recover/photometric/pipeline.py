@@ -363,6 +363,10 @@ def _recover_task(item) -> int:
     key = (str(getattr(capture, "root", capture)), out, repr(cfg))
     if key not in _WORKER:
         _WORKER.clear()
+        if cfg.recovery.shadowing:  # shadow rays need a variant, as the CLI's entry point sets
+            from ...core import mitsuba_env
+
+            mitsuba_env.init("rgb")
         cap = capture if isinstance(capture, CaptureFolder) else CaptureFolder(capture)
         _WORKER[key] = (cap, Context.build(cap.dome, cfg.recovery), None)
     cap, ctx, layout = _WORKER[key]
