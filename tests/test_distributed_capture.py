@@ -25,10 +25,22 @@ def _cli(*args):
 
 @pytest.fixture(scope="module")
 def ray_address():
-    """One local Ray (2 CPUs, 2 workers) for the module; the subprocess drivers join it by address."""
-    ctx = ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
-    yield ctx.address_info["address"]
-    ray.shutdown()
+    """One local Ray head (2 CPUs) for the module, started by ``ray start`` in its own processes; the
+    drivers are subprocesses that join it by address. The pytest process never loads Ray's core
+    worker: a fatal check in Ray's C++ threads aborts its host process, which here would end the
+    whole suite (a CI run once died with SIGABRT minutes after this module's in-process Ray)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    exe = str(Path(sys.executable).with_name("ray"))
+    r = subprocess.run([exe, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
+                        "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats"],
+                       capture_output=True, text=True, env=ENV)
+    assert r.returncode == 0, r.stderr[-2000:]
+    yield f"127.0.0.1:{port}"
+    subprocess.run([exe, "stop", "--force"], capture_output=True, env=ENV)
 
 
 @pytest.fixture(scope="module")
@@ -63,11 +75,9 @@ def _assert_same(a_root: Path, b_root: Path) -> None:
 
 
 def test_ray_capture_is_byte_identical(ray_address, performer_dir, single, tmp_path):
-    from diffcap.cli import main
-
     out = tmp_path / "cap"
-    assert main(["synth", "capture", *CAPTURE, "--performer", str(performer_dir), "--out", str(out),
-                 "--ray", ray_address]) == 0
+    r = _cli("synth", "capture", *CAPTURE, "--performer", performer_dir, "--out", out, "--ray", ray_address)
+    assert r.returncode == 0, r.stderr[-2000:]
     _assert_same(single, out)
 
 
@@ -77,7 +87,8 @@ def test_ray_recover_photometric_is_byte_identical(ray_address, single, tmp_path
     args = ["recover", "photometric", str(single), "--preset", "photometric_sphere", "--set", "merge.size=64",
             "--set", "layer='rgb'", "--set", "recovery.shadowing=true", "--geometry", "truth"]
     assert main([*args, "--out", str(tmp_path / "one")]) == 0
-    assert main([*args, "--out", str(tmp_path / "ray"), "--ray", ray_address]) == 0
+    r = _cli(*args, "--out", tmp_path / "ray", "--ray", ray_address)
+    assert r.returncode == 0, r.stderr[-2000:]
     _assert_same(tmp_path / "one", tmp_path / "ray")
 
 
