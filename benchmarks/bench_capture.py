@@ -16,7 +16,8 @@ measured per-view pass times.
 ``--frame PRESET --performer DIR``: instead, WHOLE FRAMES of a capture preset, both LED paths in
 one run on the same frame and machine: ``diffcap.capture.dataset.capture`` (the real command's
 code: renders, sensor model, EXR and preview writes, frame.json) once with ``led_sampling = "all"``
-(the original path) and once with ``led_sampling = "unit"`` (at ``--new-spp``), each into its own
+(the original path) and once with ``led_sampling = --new-sampling`` (default ``"interleaved"``, at
+``--new-spp``), each into its own
 run folder under ``--work``; wall and CPU seconds of each, their ratio; then the relative RMSE of
 the written ``radiance`` layers against a high-spp reference (the original exact path,
 ``--ref-spp``, seed 999) on a sample of the frame's images (hs00 at ``--ref-subframes`` and the
@@ -60,7 +61,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="fewer spp settings, lower truth spp")
     ap.add_argument("--frame", default=None, metavar="PRESET", help="time whole frames of this capture preset")
     ap.add_argument("--frame-index", type=int, default=0, help="which frame (--frame)")
-    ap.add_argument("--new-spp", type=int, default=None, help="spp of the unit-sampled path (default: the preset's)")
+    ap.add_argument("--new-spp", type=int, default=None, help="spp of the new path (default: the preset's)")
+    ap.add_argument("--new-sampling", default="interleaved", choices=("unit", "interleaved"),
+                    help="led_sampling of the new path (--frame)")
     ap.add_argument("--ref-spp", type=int, default=32, help="spp of the reference (--frame)")
     ap.add_argument("--ref-subframes", default="0,1,3,19", help="hs00 subframes compared with the reference")
     ap.add_argument("--work", default="runs/bench_capture", help="folder for the run folders of --frame")
@@ -270,11 +273,12 @@ def whole_frames(args):
     cfg_old = dataclasses.replace(load_capture_config(args.frame, args.set), led_sampling="all")
     if cfg_old.renderer != "fast" or cfg_old.subsurface.enabled:
         raise SystemExit("--frame compares the fast renderer's LED paths: a preset with renderer = 'fast', no subsurface")
-    cfg_new = dataclasses.replace(cfg_old, led_sampling="unit", spp=args.new_spp or cfg_old.spp)
+    cfg_new = dataclasses.replace(cfg_old, led_sampling=args.new_sampling, spp=args.new_spp or cfg_old.spp)
     f = args.frame_index
     work = Path(args.work)
     out = {}
-    for name, cfg in (("all", cfg_old), ("unit", cfg_new)):
+    new = args.new_sampling
+    for name, cfg in (("all", cfg_old), (new, cfg_new)):
         d = work / f"{args.frame}_{name}_spp{cfg.spp}"
         if d.exists():
             shutil.rmtree(d)
@@ -283,7 +287,7 @@ def whole_frames(args):
         print(f"{args.frame} {' '.join(args.set)} frame {f}, led_sampling={name}, {cfg.spp} spp, static={cfg.static}, "
               f"{len(job_views(cfg))} views: "
               f"{wall:.1f} s wall, {cpu:.1f} s CPU (whole frame by diffcap.capture.dataset.capture)", flush=True)
-    (w0, c0, d0), (w1, c1, d1) = out["all"], out["unit"]
+    (w0, c0, d0), (w1, c1, d1) = out["all"], out[new]
     print(f"speed-up of the whole frame: x{w0 / w1:.1f} wall, x{c0 / c1:.1f} CPU (same run, same machine)")
 
     # ---- error of both against a high-spp reference of the original path
@@ -303,7 +307,7 @@ def whole_frames(args):
     if job.mv:
         s = job.subs[job.dome.config.timing.machine_vision_slot]
         checks.append((job.mv[0], s, f"mv/{job.mv[0].name}.exr", start if cfg_old.static else start + s.time_offset))
-    errs = {"all": [], "unit": []}
+    errs = {"all": [], new: []}
     t_ref = time.perf_counter()
     for cam, s, rel, t in checks:
         r = FastRenderer(job.dome, cam, content_at(src, t), spp=args.ref_spp, seed=999, compact=True)
@@ -312,17 +316,20 @@ def whole_frames(args):
         ref = luminance(res["diffuse"][k] + res["specular"][k])
         m = res["gt"]["alpha"] > 0.999
         row = []
-        for name, d in (("all", d0), ("unit", d1)):
+        for name, d in (("all", d0), (new, d1)):
             img = luminance(exr.read_layers(frame_dir(d, f) / rel, ["radiance"])["radiance"])
             e = rel_rmse(img, ref, m)
             errs[name].append(e)
             row.append(f"{name} {e:.4f}")
         print(f"  relRMSE vs reference ({args.ref_spp} spp), {rel}: " + ", ".join(row), flush=True)
     print(f"  (reference renders: {time.perf_counter() - t_ref:.1f} s)")
-    e0, e1 = float(np.mean(errs["all"])), float(np.mean(errs["unit"]))
-    print(f"mean relRMSE: original {e0:.4f}, unit sampling {e1:.4f} -> "
+    e0, e1 = float(np.mean(errs["all"])), float(np.mean(errs[new]))
+    print(f"mean relRMSE: original {e0:.4f}, {new} {e1:.4f} -> "
           f"{'equal or lower' if e1 <= e0 else 'HIGHER'}; whole-frame speed-up x{w0 / w1:.1f} (wall)")
     return 0
+
+
+PATHS = ({}, {"led_sampling": "unit"}, {"led_sampling": "interleaved"})
 
 
 def scaling(args):
@@ -342,25 +349,26 @@ def scaling(args):
         content = content_at(performer_source(PerformerRun.open(args.performer)), 0.0)
     else:
         content = sphere_content(SurfaceMaterial(albedo=(0.6, 0.45, 0.35), specular=1.0, roughness=0.25))
-    print("one pass of hs00, pattern full/both, 4 spp, after a warm-up pass: seconds (wall), original / unit / ratio")
+    print("one pass of hs00, pattern full/both, 4 spp, after a warm-up pass: seconds (wall), original / unit / "
+          "interleaved / ratio original:interleaved")
     for dome_name in ("fastage_small", "fastage"):
         dome = load_dome(dome_name)
         spec = subframes(dome)[0].spec
         for width in (args.width, 2 * args.width, 4 * args.width):
             cam = dome.camera("hs00").scaled(width / 4096)
             ts = []
-            for kw in ({}, {"led_sampling": "unit"}):
+            for kw in PATHS:
                 r = FastRenderer(dome, cam, content, spp=4, **kw)
                 t, _ = _timeit(lambda: r.render([spec]), repeat=1)
                 ts.append(t)
             print(f"  {dome_name} ({dome.n_leds} LEDs) {cam.width}x{cam.height}: {ts[0]:.3f} / {ts[1]:.3f} / "
-                  f"x{ts[0] / ts[1]:.1f}", flush=True)
+                  f"{ts[2]:.3f} / x{ts[0] / ts[2]:.1f}", flush=True)
     dome = load_dome("fastage")
     spec = subframes(dome)[0].spec
     cams = [dome.camera(n).scaled(2 * args.width / 4096) for n in ("hs00", "hs01", "hs02")]
     for nv in (1, 3):
         ts = []
-        for kw in ({}, {"led_sampling": "unit"}):
+        for kw in PATHS:
             r = FastRenderer(dome, cams[0], content, spp=4, **kw)
 
             def views():
@@ -369,7 +377,8 @@ def scaling(args):
                     r.render([spec])
             t, _ = _timeit(views, repeat=1)
             ts.append(t)
-        print(f"  fastage, {nv} HS view(s) at {cams[0].width} wide: {ts[0]:.3f} / {ts[1]:.3f} / x{ts[0] / ts[1]:.1f}", flush=True)
+        print(f"  fastage, {nv} HS view(s) at {cams[0].width} wide: {ts[0]:.3f} / {ts[1]:.3f} / {ts[2]:.3f} / "
+              f"x{ts[0] / ts[2]:.1f}", flush=True)
     return 0
 
 

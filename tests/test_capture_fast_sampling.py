@@ -107,6 +107,7 @@ def test_capture_config_switch():
 
     assert CaptureConfig().led_sampling == "all"
     assert load_capture_config("capture_tiny", ["led_sampling='unit'"]).led_sampling == "unit"
+    assert load_capture_config("capture_tiny", ["led_sampling='interleaved'"]).led_sampling == "interleaved"
     with pytest.raises((ConfigError, ValueError), match="led_sampling"):
         load_capture_config("capture_tiny", ["led_sampling='some'"])
 

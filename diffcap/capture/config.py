@@ -38,10 +38,12 @@ class CaptureConfig:
     """'fast' (analytic, one pass per view and time) or 'reference' (polarizer sheets, stokes+volpath)"""
     spp: int = 4
     """pixel samples of the fast renderer (box filter)"""
-    led_sampling: Literal["all", "unit"] = "all"
+    led_sampling: Literal["all", "unit", "interleaved"] = "all"
     """LED term of the fast renderer: 'all' evaluates every lit LED at every pixel sample (the original
     path); 'unit' evaluates one LED per unit and polarization group per sample, stratified over the
-    pixel's samples, on the samples that hit a surface only (diffcap.capture.fast.FastRenderer;
+    pixel's samples, on the samples that hit a surface only; 'interleaved' as 'unit', and a pixel's
+    samples split the clusters among themselves (each takes every spp-th one, weighted spp), so a
+    pass costs about 1/spp of the LED loop (diffcap.capture.fast.FastRenderer;
     benchmarks/bench_capture.py --frame compares the two on whole frames)"""
     reference_spp: int = 256
     """samples per pixel of the reference renderer"""
@@ -68,7 +70,7 @@ class CaptureConfig:
     def __post_init__(self):
         if self.renderer not in ("fast", "reference"):
             raise ValueError(f"renderer must be 'fast' or 'reference', got {self.renderer!r}")
-        if self.led_sampling not in ("all", "unit"):
-            raise ValueError(f"led_sampling must be 'all' or 'unit', got {self.led_sampling!r}")
+        if self.led_sampling not in ("all", "unit", "interleaved"):
+            raise ValueError(f"led_sampling must be 'all', 'unit' or 'interleaved', got {self.led_sampling!r}")
         if self.spp < 1 or self.reference_spp < 1 or self.frames < 1 or self.reference_max_depth < 2:
             raise ValueError("spp, reference_spp, frames must be >= 1 and reference_max_depth >= 2")

@@ -241,7 +241,7 @@ class CaptureJob:
         for cam in cams:
             if r is None:
                 r = FastRenderer(self.dome, cam, c, spp=self.cfg.spp, seed=self.cfg.seed,
-                                 compact=self.cfg.led_sampling == "unit")
+                                 compact=self.cfg.led_sampling != "all")
             r.camera = cam
             out[cam.name] = r.render([], gt=True)["gt"]
         return out

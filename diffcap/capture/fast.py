@@ -54,7 +54,8 @@ from .content import ContentSource, SceneContent, content_at, shape_entries, upd
 from .sampling import clusters as _clusters, expander as _expander, strata as _strata
 
 LedModel = Literal["disk", "point"]
-LedSampling = Literal["all", "unit"]
+LedSampling = Literal["all", "unit", "interleaved"]
+_CLUSTERED = ("unit", "interleaved")
 
 GT_NAMES = ("alpha", "albedo", "specular", "roughness", "normal", "geo_normal", "position", "uv", "depth", "part")
 """Ground-truth buffers of :func:`render_gt` (see its docstring for dtype, shape and units)."""
@@ -198,12 +199,13 @@ class FastRenderer:
             raise ValueError("spp must be >= 1")
         if led_model not in ("disk", "point"):
             raise ValueError(f"led_model must be 'disk' or 'point', got {led_model!r}")
-        if led_sampling not in ("all", "unit"):
-            raise ValueError(f"led_sampling must be 'all' or 'unit', got {led_sampling!r}")
+        if led_sampling not in ("all",) + _CLUSTERED:
+            raise ValueError(f"led_sampling must be 'all', 'unit' or 'interleaved', got {led_sampling!r}")
         self.led_model, self.pixel_centres = led_model, bool(pixel_centres)
         self.led_sampling = led_sampling
-        self.stratified = (led_sampling == "unit") if stratified is None else bool(stratified)
-        self.compact = (led_sampling == "unit") if compact is None else bool(compact)
+        clustered = led_sampling in _CLUSTERED
+        self.stratified = clustered if stratified is None else bool(stratified)
+        self.compact = clustered if compact is None else bool(compact)
         self.chunk = int(chunk_samples or (1 << 23 if mi.variant().startswith("cuda") else 1 << 20))
         self._content = None
         self.set_content(content)
@@ -284,7 +286,7 @@ class FastRenderer:
         """
         d = self.dome
         f32 = lambda a: np.ascontiguousarray(a, np.float32)
-        lit, clusters = _clusters(d, lit, self.led_sampling)
+        lit, clusters = _clusters(d, lit, "all" if self.led_sampling == "all" else "unit")
         pos, nrm, pol = d.led_pos[lit], d.led_normal[lit], d.led_pol_axis[lit]
         out = {
             "n": len(lit),
@@ -294,7 +296,9 @@ class FastRenderer:
         }
         if clusters is not None:
             start, size = clusters
-            out["n_loop"] = len(start)
+            out["n_clusters"] = len(start)
+            # interleaved: each of a pixel's spp samples takes every spp-th cluster (see _pick)
+            out["n_loop"] = -(-len(start) // self.spp) if self.led_sampling == "interleaved" else len(start)
             out["start"], out["size"] = mi.UInt32(start.astype(np.uint32)), mi.UInt32(size.astype(np.uint32))
         else:
             out["n_loop"] = len(lit)
@@ -336,7 +340,7 @@ class FastRenderer:
     def _const(self, tp, v):
         """A per-pass constant (camera, analyzer, LED count): an opaque Dr.Jit value on the ``unit`` path, so
         one compiled kernel serves every camera and pattern; a literal on the original path (unchanged)."""
-        if self.led_sampling == "unit":
+        if self.led_sampling in _CLUSTERED:
             import drjit as dr
 
             return dr.opaque(tp, v)
@@ -441,8 +445,9 @@ class FastRenderer:
         return _Analyzer(a_hat, 0.5 * (Tp_o + (Ts_o - Tp_o) * qs))
 
     # ---- LED term
-    def _led_term(self, mi, dr, ray: _Primary, mat: _Hit, sh: _Shading, ana: _Analyzer, led, j):
-        """(diffuse, specular) radiance factors that LED j adds at every hit (0 where it is shadowed)."""
+    def _led_term(self, mi, dr, ray: _Primary, mat: _Hit, sh: _Shading, ana: _Analyzer, led, j, act=None):
+        """(diffuse, specular) radiance factors that LED j adds at every hit (0 where it is shadowed;
+        ``act``: Bool, lanes that evaluate an LED in this iteration, None = all)."""
         P, nrm, v, eta = ray.si.p, sh.nrm, sh.v, mat.eta
         q = dr.gather(mi.Point3f, led["pos"], j)
         ln = dr.gather(mi.Vector3f, led["nrm"], j)
@@ -453,6 +458,8 @@ class FastRenderer:
         cos_led = -dr.dot(ln, l)
         cos_l = dr.dot(nrm, l)
         ok = sh.front & (cos_l > 0.0) & (dr.dot(sh.n_s, l) * cos_l > 0.0)
+        if act is not None:
+            ok &= act
         if self.led_model == "disk":
             ok &= cos_led > 0.0
         ok &= ~self._scene.ray_test(ray.si.spawn_ray_to(q), ok)
@@ -484,15 +491,25 @@ class FastRenderer:
         return dr.select(ok, dval, 0.0), dr.select(ok, sval, 0.0)
 
     def _pick(self, mi, dr, ray: _Primary, led, j):
-        """(LED index, weight) evaluated by loop iteration j: LED j itself, or with unit sampling the
-        member (s + o + j) mod size of cluster j (o a hash of the pixel and the seed), weighted by the
-        cluster's size."""
+        """(LED index, weight, active lanes) evaluated by loop iteration j: LED j itself; with unit
+        sampling the member (s + o + j) mod size of cluster j (o a hash of the pixel and the seed),
+        weighted by the cluster's size; interleaved, cluster c = j spp + ((s + o2) mod spp) (o2 a
+        second hash), so a pixel's spp samples together take every cluster once, each weighted by
+        its size times spp (lanes with c beyond the last cluster take none)."""
         if "start" not in led:
-            return j, None
-        size = dr.maximum(dr.gather(mi.UInt32, led["size"], j), 1)  # masked lanes gather 0: no division by 0
-        o = mi.sample_tea_32(ray.pix, mi.UInt32((0x9E3779B9 + self.seed) & 0xFFFFFFFF))[0]
+            return j, None, None
+        o, o2 = mi.sample_tea_32(ray.pix, mi.UInt32((0x9E3779B9 + self.seed) & 0xFFFFFFFF))
+        act, scale = None, None
+        if self.led_sampling == "interleaved":
+            spp = self._const(mi.UInt32, self.spp)
+            j = j * spp + (ray.s + o2) % spp
+            act = j < self._const(mi.UInt32, led["n_clusters"])
+            scale = float(self.spp)
+        size = dr.maximum(dr.gather(mi.UInt32, led["size"], j, act if act is not None else True), 1)  # masked: 0
         r = (ray.s + o + j) % size
-        return dr.gather(mi.UInt32, led["start"], j) + r, mi.Float(size)
+        li = dr.gather(mi.UInt32, led["start"], j, act if act is not None else True) + r
+        wgt = mi.Float(size)
+        return li, (wgt if act is None else wgt * scale), act
 
     @staticmethod
     def _led_features(mi, dr, led, j) -> list:
@@ -509,8 +526,8 @@ class FastRenderer:
         n, M, nled = ray.n, led["m"], led["n_loop"]
 
         def body(j, acc_d, acc_s):
-            li, wgt = self._pick(mi, dr, ray, led, j)
-            dval, sval = self._led_term(mi, dr, ray, mat, sh, ana, led, li)
+            li, wgt, act = self._pick(mi, dr, ray, led, j)
+            dval, sval = self._led_term(mi, dr, ray, mat, sh, ana, led, li, act)
             if wgt is not None:
                 dval, sval = dval * wgt, sval * wgt
             feats = self._led_features(mi, dr, led, li)
