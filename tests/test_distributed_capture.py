@@ -25,22 +25,71 @@ def _cli(*args):
 
 @pytest.fixture(scope="module")
 def ray_address():
-    """One local Ray head (2 CPUs) for the module, started by ``ray start`` in its own processes; the
-    drivers are subprocesses that join it by address. The pytest process never loads Ray's core
-    worker: a fatal check in Ray's C++ threads aborts its host process, which here would end the
-    whole suite (a CI run once died with SIGABRT minutes after this module's in-process Ray)."""
+    """One local Ray head (2 CPUs) for the module, started by ``ray start --block`` in a session of its
+    own; the drivers are subprocesses that join it by address. The pytest process never loads Ray's
+    core worker: a fatal check in Ray's C++ threads aborts its host process, which here would end the
+    whole suite (a CI run once died with SIGABRT minutes after this module's in-process Ray).
+    Teardown ends only this head's processes (its process group and descendants), never another
+    Ray on the machine (``ray stop`` would end every Ray of every user)."""
     import socket
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     exe = str(Path(sys.executable).with_name("ray"))
-    r = subprocess.run([exe, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
-                        "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats"],
-                       capture_output=True, text=True, env=ENV)
-    assert r.returncode == 0, r.stderr[-2000:]
-    yield f"127.0.0.1:{port}"
-    subprocess.run([exe, "stop", "--force"], capture_output=True, env=ENV)
+    head = subprocess.Popen([exe, "start", "--head", "--block", "--node-ip-address", "127.0.0.1", "--port",
+                             str(port), "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=ENV,
+                            start_new_session=True)
+    address = f"127.0.0.1:{port}"
+    try:
+        t0 = time.time()
+        while subprocess.run([exe, "status", "--address", address], capture_output=True, env=ENV).returncode != 0:
+            assert head.poll() is None, f"ray start exited: {head.stderr.read()[-2000:]}"
+            assert time.time() - t0 < 120, "the Ray head did not come up in 120 s"
+            time.sleep(1.0)
+        yield address, head.pid
+    finally:
+        family = [head.pid, *_descendants(head.pid)]
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            for pid in family:
+                try:
+                    os.kill(pid, sig)
+                except ProcessLookupError:
+                    pass
+            try:
+                os.killpg(head.pid, sig)
+            except ProcessLookupError:
+                pass
+            if sig == signal.SIGTERM:
+                time.sleep(2.0)
+        head.wait(timeout=30)
+
+
+def _parents() -> dict[int, int]:
+    """pid -> parent pid of every process now (from /proc/PID/stat)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+                out[int(d.name)] = int(stat[stat.rindex(")") + 2:].split()[1])
+            except (OSError, ValueError, IndexError):
+                pass
+    return out
+
+
+def _descendants(root: int) -> list[int]:
+    """Every process below ``root`` (Ray's raylet, GCS and workers below this test's head)."""
+    kids: dict[int, list[int]] = {}
+    for pid, ppid in _parents().items():
+        kids.setdefault(ppid, []).append(pid)
+    out, todo = [], [root]
+    while todo:
+        for c in kids.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +124,7 @@ def _assert_same(a_root: Path, b_root: Path) -> None:
 
 
 def test_ray_capture_is_byte_identical(ray_address, performer_dir, single, tmp_path):
+    ray_address, _ = ray_address
     out = tmp_path / "cap"
     r = _cli("synth", "capture", *CAPTURE, "--performer", performer_dir, "--out", out, "--ray", ray_address)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -82,6 +132,7 @@ def test_ray_capture_is_byte_identical(ray_address, performer_dir, single, tmp_p
 
 
 def test_ray_recover_photometric_is_byte_identical(ray_address, single, tmp_path):
+    ray_address, _ = ray_address
     from diffcap.cli import main
 
     args = ["recover", "photometric", str(single), "--preset", "photometric_sphere", "--set", "merge.size=64",
@@ -92,28 +143,29 @@ def test_ray_recover_photometric_is_byte_identical(ray_address, single, tmp_path
     _assert_same(tmp_path / "one", tmp_path / "ray")
 
 
-def _task_pids() -> list[int]:
-    """Ray workers running a diffcap task now (their process title is ``ray::diffcap_task``)."""
+def _task_pids(head_pid: int) -> list[int]:
+    """This head's Ray workers running a diffcap task now (process title ``ray::diffcap_task``); other
+    users' Ray workers on the machine are never touched."""
     pids = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                if (d / "cmdline").read_bytes().startswith(b"ray::diffcap_task"):
-                    pids.append(int(d.name))
-            except OSError:
-                pass
+    for pid in _descendants(head_pid):
+        try:
+            if Path(f"/proc/{pid}/cmdline").read_bytes().startswith(b"ray::diffcap_task"):
+                pids.append(pid)
+        except OSError:
+            pass
     return pids
 
 
 @pytest.mark.slow  # ~2 min under load: two driver processes, one of them killed
 def test_worker_and_driver_sigkill_then_rerun_is_byte_identical(ray_address, performer_dir, single, tmp_path):
+    ray_address, head_pid = ray_address
     out = tmp_path / "cap"
     cmd = [sys.executable, "-m", "diffcap", "synth", "capture", *CAPTURE, "--performer", str(performer_dir),
            "--out", str(out), "--ray", ray_address]
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     killed_worker, t0 = None, time.time()
     while time.time() - t0 < 180 and proc.poll() is None:
-        pids = _task_pids()
+        pids = _task_pids(head_pid)
         if killed_worker is None and pids:
             killed_worker = pids[0]
             os.kill(killed_worker, signal.SIGKILL)      # Ray retries the task on another worker

@@ -9,6 +9,7 @@ same folder (resume: nothing retrained) and run the full tiny protocol.
 """
 import json
 import os
+import tomllib
 
 import pytest
 import torch
@@ -124,8 +125,9 @@ def test_the_wrinkle_map_ablation_is_its_own_training(micro):
     assert not torch.equal(ours.tex.neutral, ours.tex.neutral[:, :1, :1].expand_as(ours.tex.neutral))
     assert not torch.equal(abl.tex.dec.state_dict()[next(iter(abl.tex.dec.state_dict()))],
                            ours.tex.dec.state_dict()[next(iter(ours.tex.dec.state_dict()))])
-    assert "model.wrinkle_maps" not in (out / "train/ours/config.toml").read_text()
-    assert "wrinkle_maps = false" in (out / "train/no_wrinkle_maps/config.toml").read_text()
+    cfgs = {n: tomllib.loads((out / f"train/{n}/config.toml").read_text()) for n in ("ours", "no_wrinkle_maps")}
+    assert cfgs["ours"]["model"]["wrinkle_maps"] is True
+    assert cfgs["no_wrinkle_maps"]["model"]["wrinkle_maps"] is False
 
 
 def test_full_textures_without_wrinkle_maps_carry_no_neutral_detail():

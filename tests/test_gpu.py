@@ -74,7 +74,9 @@ def test_fused_merge_on_cuda_matches_numpy(cuda_env, sphere_views, dome, monkeyp
     if not fused.uses_cuda():
         pytest.skip("Dr.Jit has no CUDA backend here")
     mesh, views = sphere_views
-    a, b = _both(views, mesh, core.Context.build(dome, core.RecoveryConfig(specular_model="uniform")))
+    ctx = core.Context.build(dome, core.RecoveryConfig(specular_model="uniform", shadowing=False))
+    assert fused.implements(ctx.cfg), "the kernels must implement this config, else both sides run numpy"
+    a, b = _both(views, mesh, ctx)
     _assert_close(a, b, max_deg=0.2, rel=2e-3)
 
 
@@ -95,9 +97,8 @@ def test_training_steps_on_cuda_match_cpu(tmp_path):
              "schedule.eval_interval=3", "schedule.log_interval=1", "optim.batch_size=2"]
     losses = {}
     for dev in ("cpu", "cuda"):
-        res = train(load_config("tiny", micro + [f"device='{dev}'"]), data, tmp_path / dev)
+        train(load_config("tiny", micro + [f"device='{dev}'"]), data, tmp_path / dev)
         losses[dev] = np.asarray(_loss_column(tmp_path / dev), np.float64)
-        assert res is not None
     assert len(losses["cpu"]) == len(losses["cuda"]) > 0
     np.testing.assert_allclose(losses["cuda"], losses["cpu"], rtol=1e-2)
 

@@ -127,6 +127,9 @@ def map_tasks(fn: Callable[[Any], Any], items: Iterable, *, address: str = LOCAL
                 except ray.exceptions.RayTaskError as exc:
                     cause = getattr(exc, "cause", None)
                     raise (cause if isinstance(cause, Exception) else exc) from None
+                except ray.exceptions.RayError as exc:  # worker crashed past its retries, OOM, dead node, lost object
+                    first = (str(exc).strip().splitlines() or [""])[0]
+                    raise EnvironmentProblem(f"--ray: {type(exc).__name__}: {first}") from None
                 if on_result is not None:
                     on_result(items[i], results[i])
     finally:
