@@ -319,3 +319,38 @@ def test_retargeting_beats_no_finetuning(retargeted):
     above the worst seed and near mean + 2 std (0.956)."""
     _, before, after = retargeted
     assert after < 0.95 * before, (after, before)
+
+
+def test_exported_roughness_is_the_assets_neutral_map(app_ckpt, app_set, footage, tmp_path):
+    """The asset decodes no roughness: exports and renders take the training set's neutral
+    roughness map, which the checkpoint carries (older checkpoints: read from the training set
+    their run folder names)."""
+    from diffcap.apps.predict import Asset
+    from diffcap.core import exr
+    from diffcap.dataset.layout import TrainingSet
+
+    set_rough = TrainingSet.open(app_set).neutral_maps().roughness
+    ck = torch.load(app_ckpt, weights_only=False)
+    assert np.array_equal(ck["neutral_roughness"].float().numpy(), set_rough.astype(np.float16).astype(np.float32))
+    # a map no constant matches, carried by the checkpoint into textures.exr
+    H, W = set_rough.shape
+    ramp = np.linspace(0.1, 0.6, W, dtype=np.float32)[None].repeat(H, 0) + np.linspace(0, 0.2, H, dtype=np.float32)[:, None]
+    ck["neutral_roughness"] = torch.from_numpy(ramp).half()
+    (tmp_path / "ramp").mkdir()
+    torch.save(ck, tmp_path / "ramp" / "last.pt")
+    out = tmp_path / "v"
+    assert main(["apply", "video", str(tmp_path / "ramp" / "last.pt"), str(footage[0]), "--out", str(out),
+                 "--set", "max_frames=2", "--set", "view.size=32", "--set", "view.spp=2"]) == 0
+    r = exr.read_layers(out / "frames" / "f0001" / "textures.exr", {"roughness": None})["roughness"][..., 0]
+    assert r.shape == ramp.shape and np.abs(r - ramp).max() < 1e-3  # half precision
+    assert json.loads((out / "manifest.json").read_text())["roughness"] == "checkpoint"
+    # a checkpoint without the map: the training set its run folder's manifest names
+    del ck["neutral_roughness"]
+    (tmp_path / "old").mkdir()
+    torch.save(ck, tmp_path / "old" / "last.pt")
+    (tmp_path / "old" / "manifest.json").write_text(json.dumps({"data": str(app_set)}))
+    a = Asset.load(tmp_path / "old" / "last.pt")
+    assert a.roughness_source == f"training set {app_set}" and np.array_equal(a.roughness(0.9), set_rough)
+    (tmp_path / "old" / "manifest.json").unlink()
+    b = Asset.load(tmp_path / "old" / "last.pt")
+    assert b.roughness_source == "none" and np.all(b.roughness(0.9) == np.float32(0.9))

@@ -61,7 +61,8 @@ class EditConfig:
     transfer_size: int = 256
     """Side of the UV offset map of the UV-space transfer (meshes in another topology)."""
     roughness: float = 0.35
-    """GGX alpha where the character's textures have no roughness layer."""
+    """GGX alpha where the character's textures have no roughness layer (or, for
+    ``--character-asset``, where that asset carries no neutral roughness map)."""
     max_frames: int = 0
     """Use at most this many footage frames (0 = all)."""
     smooth_window: int = 5
@@ -110,9 +111,10 @@ def load_character_maps(path: str | Path, roughness: float) -> PBRMaps:
 
 
 def asset_character(asset: Asset, roughness: float) -> Character:
-    """Another asset's neutral as the character (wrinkle transfer between two assets)."""
+    """Another asset's neutral as the character (wrinkle transfer between two assets): its
+    template, neutral stack and neutral roughness map (``roughness`` where it has none)."""
     n = asset.neutral_full.permute(1, 2, 0).cpu().numpy()
-    return Character(asset.template, pbr_maps(n, np.full(n.shape[:2], roughness, np.float32)))
+    return Character(asset.template, pbr_maps(n, asset.roughness(roughness)))
 
 
 def same_topology(a: Mesh, b: Mesh) -> bool:

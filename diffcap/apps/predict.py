@@ -24,6 +24,31 @@ from ..core.structures import Mesh
 REQUIRED_KEYS = ("norm", "image_scale", "template", "neutral_full")
 
 
+def training_set_of(checkpoint: Path) -> Path | None:
+    """The training set the checkpoint's run folder manifest names, or None."""
+    import json
+
+    try:
+        return Path(json.loads((Path(checkpoint).parent / "manifest.json").read_text())["data"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _neutral_roughness(ck: dict, checkpoint: Path) -> tuple[np.ndarray | None, str]:
+    if "neutral_roughness" in ck:
+        return np.ascontiguousarray(ck["neutral_roughness"].float().numpy()), "checkpoint"
+    data = training_set_of(checkpoint)
+    if data is None or not (data / "index.json").is_file():
+        return None, "none"
+    from ..dataset.layout import TrainingSet
+
+    try:
+        return np.ascontiguousarray(TrainingSet.open(data, check_files=False).neutral_maps().roughness, np.float32), \
+            f"training set {data}"
+    except (OSError, ValueError, KeyError, InputError):
+        return None, "none"
+
+
 @dataclass
 class Asset:
     """A loaded asset checkpoint (see module doc)."""
@@ -36,6 +61,12 @@ class Asset:
     neutral_full: torch.Tensor
     """float32 (7, H, W) full-resolution neutral stack."""
     path: Path
+    neutral_roughness: np.ndarray | None = None
+    """float32 (H, W) GGX alpha: the training set's neutral roughness map (the asset decodes no
+    roughness: its texture stack is albedo, normal, specular), or None when neither the checkpoint
+    nor the training set its run folder names has one (checkpoints of older code)."""
+    roughness_source: str = "none"
+    """Where :attr:`neutral_roughness` came from: ``checkpoint``, ``training set PATH`` or ``none``."""
 
     @staticmethod
     def load(path: str | Path, device: str = "cpu") -> "Asset":
@@ -47,8 +78,20 @@ class Asset:
         mesh = Mesh(np.asarray(tm["positions"], np.float32), np.asarray(tm["faces"]), np.asarray(tm["uv"], np.float32),
                     np.asarray(tm["face_uv"]))
         norm = GeometryNorm(tuple(ck["norm"]["centre"]), float(ck["norm"]["scale"]))
-        return Asset(model, ck, norm, mesh, tuple(ck.get("geometry_uv_box", (0.0, 0.0, 1.0, 1.0))),
-                     ck["neutral_full"].float().to(device), Path(path))
+        nf = ck["neutral_full"].float().to(device)
+        rough, src = _neutral_roughness(ck, Path(path))
+        if rough is not None and rough.shape != tuple(nf.shape[-2:]):
+            rough = F.interpolate(torch.from_numpy(rough)[None, None], size=nf.shape[-2:], mode="bilinear",
+                                  align_corners=False)[0, 0].numpy()
+        return Asset(model, ck, norm, mesh, tuple(ck.get("geometry_uv_box", (0.0, 0.0, 1.0, 1.0))), nf, Path(path),
+                     rough, src)
+
+    def roughness(self, fallback: float) -> np.ndarray:
+        """The neutral roughness map at the full texture size, or ``fallback`` everywhere when the
+        asset has none (:attr:`roughness_source` ``none``)."""
+        if self.neutral_roughness is not None:
+            return self.neutral_roughness
+        return np.full(tuple(self.neutral_full.shape[-2:]), fallback, np.float32)
 
     @property
     def device(self):
@@ -92,6 +135,21 @@ class Asset:
         full = self.model.tex.full(W[None], nf)[0]  # W + neutral (or the no-wrinkle-map ablation's stack)
         up = F.interpolate(W[None], size=nf.shape[-2:], mode="bilinear", align_corners=False)[0]
         return full.permute(1, 2, 0).cpu().numpy(), up.permute(1, 2, 0).cpu().numpy()
+
+    def map_vertices(self) -> np.ndarray:
+        """Ids of the template vertices the geometry map drives and its mask covers: UV inside the
+        map's box and a bilinear mask sample of 1 (all four texels around the vertex valid). The
+        others keep the template's position (:meth:`vertices`) or sample masked-out texels."""
+        from ..asset.render_loss import sample_vertices, uv_to_grid
+
+        tm = self.template
+        uv = np.zeros((tm.n_vertices, 2), np.float32)
+        uv[tm.faces.ravel()] = tm.uv[tm.face_uv.ravel()]  # one UV per vertex, as vertices() samples
+        u0, v0, u1, v1 = self.box
+        inside = (uv[:, 0] >= u0) & (uv[:, 0] <= u1) & (uv[:, 1] >= v0) & (uv[:, 1] <= v1)
+        m = torch.from_numpy(np.repeat(self.geometry_mask[None], 3, 0))
+        on = sample_vertices(m, uv_to_grid(uv, self.box)).numpy()[:, 0] > 0.999
+        return np.nonzero(inside & on)[0]
 
     @torch.no_grad()
     def rigid_vertices(self, fraction: float = 0.2, samples: int = 64, seed: int = 0) -> np.ndarray:

@@ -41,7 +41,7 @@ from ..core.errors import InputError
 from ..core.runfolder import RunFolder, progress
 from ..dataset.layout import TrainingSet
 from .footage import face_crops, read_footage
-from .predict import Asset
+from .predict import Asset, training_set_of
 
 
 @dataclass(frozen=True)
@@ -115,13 +115,11 @@ class IdentityDiscriminator(nn.Module):
 def _training_set_of(ck: dict, checkpoint: Path, data: str | None) -> Path:
     if data:
         return Path(data)
-    import json
-
-    man = checkpoint.parent / "manifest.json"
-    try:
-        return Path(json.loads(man.read_text())["data"])
-    except (OSError, ValueError, KeyError):
-        raise InputError(f"{checkpoint}: pass --data (the original training set); {man} does not name it") from None
+    p = training_set_of(checkpoint)
+    if p is None:
+        raise InputError(f"{checkpoint}: pass --data (the original training set); "
+                         f"{checkpoint.parent / 'manifest.json'} does not name it")
+    return p
 
 
 def grl_schedule(progress_fraction: float) -> float:
@@ -246,6 +244,10 @@ def predict_vertices(checkpoint, crops: np.ndarray, device: str = "cpu") -> np.n
     return a.vertices(a.decode(a.encode(a.images(crops)))[0])
 
 
-def vertex_rmse_mm(pred: np.ndarray, truth: np.ndarray) -> float:
-    """RMS over frames and vertices of the 3D distance, millimetres; (F, N, 3) each, metres."""
-    return float(np.sqrt(((np.asarray(pred, np.float64) - truth) ** 2).sum(-1).mean()) * 1000.0)
+def vertex_rmse_mm(pred: np.ndarray, truth: np.ndarray, ids: np.ndarray | None = None) -> float:
+    """RMS over frames and vertices (``ids``, default all) of the 3D distance, millimetres;
+    (F, N, 3) each, metres."""
+    d = np.asarray(pred, np.float64) - truth
+    if ids is not None:
+        d = d[:, ids]
+    return float(np.sqrt((d ** 2).sum(-1).mean()) * 1000.0)

@@ -6,7 +6,8 @@ cascade with temporal smoothing), runs Eq. 19 per frame and writes into the run 
 
     frames/fNNNN/mesh.ply, mesh.obj     per-frame meshes (PLY: template topology; OBJ: UVs, split at seams)
     frames/fNNNN/geometry.exr           decoded geometry map, P.XYZ head-frame metres + mask
-    frames/fNNNN/textures.exr           full-resolution albedo, normal, specular, roughness (HALF)
+    frames/fNNNN/textures.exr           full-resolution albedo, normal, specular, roughness (HALF;
+                                         roughness: the asset's neutral map, it decodes none)
     frames/fNNNN/wrinkles.exr           the wrinkle maps W apart, upsampled to full resolution
     sequence.glb                         animated glTF 2.0 (one mesh per frame, STEP scale animation)
     preview.mp4                          crop | decoded geometry (normals) | albedo, per frame (mp4v)
@@ -48,7 +49,9 @@ class VideoConfig:
     detect_scale: float = 1.4
     """Crop side / Haar detection side."""
     roughness: float = 0.35
-    """GGX alpha of the exported roughness map (the asset predicts no roughness; constant)."""
+    """GGX alpha everywhere when the asset carries no neutral roughness map (checkpoints of older
+    code; the manifest's ``roughness`` says which was used). Otherwise the exported and rendered
+    roughness is the training set's neutral map (:meth:`Asset.roughness`): the asset decodes none."""
     textures: bool = True
     """Write the per-frame full-resolution texture sets."""
     rigid_fraction: float = 0.2
@@ -120,12 +123,13 @@ def apply_video(checkpoint, footage, out, cfg: VideoConfig = VideoConfig(), devi
     fo = read_footage(footage, cfg.max_frames)
     crops, boxes, method = face_crops(fo, asset.model.cfg.image_size, cfg.smooth_window, cfg.detect_scale)
     rf = RunFolder(out, "apps.video", config, inputs={"checkpoint": checkpoint},
-                   extra={"crop_method": method, "n_frames": int(len(crops))}, resumable=True)
+                   extra={"crop_method": method, "n_frames": int(len(crops)), "roughness": asset.roughness_source},
+                   resumable=True)
     ze = asset.encode(asset.images(crops))
     gmaps, W = asset.decode(ze)
     V = asset.vertices(gmaps)
     mask = asset.geometry_mask
-    rough = None
+    rough = asset.roughness(cfg.roughness)
     pv = []
     for k in progress(range(len(V)), desc="apply video"):
         d = frame_dir(out, k)
@@ -138,8 +142,6 @@ def apply_video(checkpoint, footage, out, cfg: VideoConfig = VideoConfig(), devi
             exr.write_exr(d / "geometry.exr", {"P": gmaps[k], "mask": mask}, components={"P": "XYZ"})
             if cfg.textures:
                 full, wup = asset.full_textures(W[k])
-                if rough is None:
-                    rough = np.full(full.shape[:2], cfg.roughness, np.float32)
                 export.write_texture_set(d, full, wup, rough)
         s = cfg.preview_size
         alb = asset.full_textures(W[k])[0][..., :3] if full is None else full[..., :3]
@@ -151,8 +153,7 @@ def apply_video(checkpoint, footage, out, cfg: VideoConfig = VideoConfig(), devi
     preview.write_png(out / "crops.png", preview.contact_sheet([p for p in pv[:: max(1, len(pv) // 12)]], 3))
     rk = len(V) // 2 if cfg.render_frame < 0 else min(cfg.render_frame, len(V) - 1)
     stack = asset.full_textures(W[rk])[0]
-    img = render_mesh(asset.template.with_positions(V[rk]), pbr_maps(stack, np.full(stack.shape[:2], cfg.roughness, np.float32)),
-                      cfg.view)
+    img = render_mesh(asset.template.with_positions(V[rk]), pbr_maps(stack, rough), cfg.view)
     exr.write_exr(out / "render.exr", {"rgb": img}, components={"rgb": "RGB"})
     preview.write_png(out / "render.png", preview.linear_to_srgb8(img, preview.auto_exposure(img)))
     rigid = asset.rigid_vertices(cfg.rigid_fraction)

@@ -477,6 +477,7 @@ class Trainer:
               "opt_stage": self.opt_stage, "optimizer": self.opt.state_dict() if self.opt else None,
               "norm": asdict(self.data.norm), "image_scale": self.data.image_scale, "views": self.data.views,
               "config": to_dict(self.cfg), "neutral_full": self.data.neutral_full.half(),
+              "neutral_roughness": torch.tensor(self.ts.neutral_maps().roughness, dtype=torch.float32).half(),
               "template": _template(self.ts), "geometry_uv_box": list(self.ts.geometry_uv_box),
               "geometry_mask": (self.data.train_mean("geometry_mask")[0, 0] > 0.5).float()}
         if self.ranks.active:  # every rank's noise stream (collective: all ranks save in step)

@@ -1,9 +1,9 @@
 """Footage rendered by diffcap with a known camera: the video-driven and retargeting tests' input.
 
 :func:`render_footage` renders a performer run (world-frame, posed meshes; duck-typed: ``mesh(f)``,
-``maps(f)``, ``neutral_mesh()``, ``landmark_ids()``) from one fixed camera with Mitsuba and writes
-a video (lossless FFV1 AVI by default) or a PNG folder plus the calibration sidecar
-(:mod:`diffcap.apps.footage`). The caller sets the Mitsuba variant.
+``maps(f)``, ``neutral_mesh()``, optional ``landmark_ids()``, else ``dataset build``'s default
+landmarks) from one fixed camera with Mitsuba and writes a video (lossless FFV1 AVI by default) or
+a PNG folder plus the calibration sidecar (:mod:`diffcap.apps.footage`). The caller sets the Mitsuba variant.
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ import numpy as np
 from ..apps.footage import Calibration, calibration_path, write_calibration
 from ..core import preview
 from ..dataset import crops
+from ..dataset.from_truth import default_landmarks
 from ..dataset.layout import PointLight
 from ..stage.cameras import Camera
 
@@ -47,6 +48,7 @@ def render_footage(run, out: str | Path, camera: Camera, frames: Sequence[int],
             vw.write(cv2.cvtColor(im, cv2.COLOR_RGB2BGR))
         vw.release()
     neutral = run.neutral_mesh()
-    centre = neutral.positions[run.landmark_ids()].mean(0).astype(np.float64)
+    lm = run.landmark_ids() if hasattr(run, "landmark_ids") else default_landmarks(neutral)  # as dataset build
+    centre = neutral.positions[lm].mean(0).astype(np.float64)
     write_calibration(calibration_path(out), Calibration(camera, centre, crop_extent))
     return out
