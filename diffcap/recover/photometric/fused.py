@@ -61,8 +61,9 @@ def available() -> bool:
 
 def implements(cfg) -> bool:
     """Whether these kernels implement a :class:`~diffcap.recover.photometric.samples.RecoveryConfig`: the
-    ``uniform`` specular model without shadow rays or ``diffuse_mean`` normals (those run in numpy)."""
-    return cfg.specular_model == "uniform" and not cfg.shadowing and cfg.normal_source != "diffuse_mean"
+    ``uniform`` specular model without shadow rays, ``diffuse_mean`` normals or ``pattern_fit`` (those run in numpy)."""
+    return (cfg.specular_model == "uniform" and not cfg.shadowing and cfg.normal_source != "diffuse_mean"
+            and not cfg.pattern_fit)
 
 
 def require() -> None:

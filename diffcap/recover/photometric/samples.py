@@ -16,6 +16,7 @@ from ...core.optics import exit_transmission
 from . import albedo as alb
 from . import normals as nrm
 from . import specular as spm
+from .patternfit import fit_patterns
 from .separation import SeparationConfig, separate
 
 PATTERNS = ("full", "gx", "gy", "gz", "gxc", "gyc", "gzc")
@@ -77,6 +78,11 @@ class RecoveryConfig:
     spec_min_coverage: float = 0.3
     """('dome' models) specular is trusted where the dome delivers at least this fraction (ramping to twice it)
     of the reference lobe's response under a full sphere of radiance L_eq (lobes cut by the dome's rim)"""
+
+    pattern_fit: bool = False
+    """fit each group's seven pattern images, per pixel and channel, to the constraint light obeys
+    (full = gx + gxc = gy + gyc = gz + gzc), weighted by the shot-noise variance
+    (diffcap.recover.photometric.patternfit): lower noise in the normals, nothing blurred"""
 
     def __post_init__(self):
         if self.normal_source not in ("specular", "diffuse", "diffuse_mean", "blend"):
@@ -177,6 +183,8 @@ def recover_samples(cross: np.ndarray, parallel: np.ndarray, v: np.ndarray, p: n
     cfg = ctx.cfg
     if cross.shape != parallel.shape or cross.ndim != 3 or cross.shape[0] != 7:
         raise ValueError(f"cross {cross.shape} / parallel {parallel.shape}: expected (7, M, 3) each")
+    if cfg.pattern_fit:
+        cross, parallel = fit_patterns(cross), fit_patterns(parallel)
     D, S = separate(cross, parallel, cfg.separation)
     if cfg.led_transmission != 1.0:
         D *= np.float32(1.0 / cfg.led_transmission)
