@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..asset.nets import Decoder, Encoder, GaussianHead, kl_divergence, reparameterize
+from ..asset.train import jitter_crops
 
 
 def split_indices(data) -> tuple[list[int], list[int], list[int]]:
@@ -185,17 +186,6 @@ class _Log:
         self.f.close()
 
 
-def _jitter(img, cfg: LaineConfig, gen):
-    B = img.shape[0]
-    if cfg.shift_px:
-        dx, dy = (int(x) for x in torch.randint(-cfg.shift_px, cfg.shift_px + 1, (2,), generator=gen))
-        img = torch.roll(img, shifts=(dy, dx), dims=(2, 3))
-    if cfg.brightness:
-        s = 1 + cfg.brightness * (2 * torch.rand(B, 1, 1, 1, generator=gen) - 1)
-        img = img * s
-    return img
-
-
 @torch.no_grad()
 def _val_rmse(predict, data, idx) -> float:
     errs = []
@@ -220,7 +210,7 @@ def train_laine(data, cfg: LaineConfig, seed: int, log_path: Path) -> tuple[Lain
         net.train()
         f = torch.tensor(fit)[torch.randint(len(fit), (cfg.batch_size,), generator=gen)]
         v = torch.randint(V, (cfg.batch_size,), generator=gen)
-        pred = net(_jitter(data.images[f, v], cfg, gen))
+        pred = net(jitter_crops(data.images[f, v], cfg.shift_px, cfg.brightness, gen))
         loss = masked_rmse(pred, data.geometry[f], data.geometry_mask[f]) ** 2
         opt.zero_grad(set_to_none=True)
         loss.backward()

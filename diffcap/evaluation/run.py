@@ -55,15 +55,11 @@ def _performer(cfg: ProtocolConfig, out: Path):
         return open_performer(d.performer)
     root = out / "performer"
     if not _complete(root):
-        from ..core.config import from_dict, resolve_preset
-        from ..performer.config import PerformerConfig
+        from ..performer.config import load_performer_config
         from ..performer.synth import synth_performer
 
-        data = resolve_preset(d.performer_preset, "synth", list(d.performer_overrides))
-        data.pop("description", None)
-        if d.frames:
-            data["frames"] = d.frames
-        pc = from_dict(PerformerConfig, data, where=f"eval data.performer_preset={d.performer_preset}")
+        pc = load_performer_config(d.performer_preset, d.performer_overrides, d.frames,
+                                   where=f"eval data.performer_preset={d.performer_preset}")
         synth_performer(pc, root, d.performer_seed, preset_name=d.performer_preset)
     return open_performer(str(root))
 

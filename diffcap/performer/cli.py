@@ -4,17 +4,11 @@ from __future__ import annotations
 
 def _cmd_performer(args) -> int:
     from ..core.cliargs import parse_frame_count
-    from ..core.config import from_dict, preset_path, resolve_preset
     from ..core.runfolder import prepare_out
-    from .config import PerformerConfig
+    from .config import load_performer_config
     from .synth import synth_performer
 
-    data = resolve_preset(args.preset, "synth", args.set)
-    data.pop("description", None)
-    n = parse_frame_count(args.frames, "synth performer")
-    if n is not None:
-        data["frames"] = n  # the config records what was done
-    cfg = from_dict(PerformerConfig, data, where=str(preset_path(args.preset, "synth").name))
+    cfg = load_performer_config(args.preset, args.set, parse_frame_count(args.frames, "synth performer"))
     prepare_out(args.out, "synth.performer", args.force)
     out = synth_performer(cfg, args.out, args.seed, csv=args.csv, model_path=args.model,
                           preset_name=str(args.preset))

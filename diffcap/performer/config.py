@@ -56,3 +56,16 @@ class PerformerConfig:
             raise ValueError("geomap_size must lie in 16..4096, preview_size >= 16, preview_frames >= 1")
         if self.csv_fps <= 0 or self.identity_scale < 0:
             raise ValueError("csv_fps must be > 0 and identity_scale >= 0")
+
+
+def load_performer_config(preset: str, overrides=(), frames: int | None = None, where: str | None = None) -> PerformerConfig:
+    """Resolve a performer preset (``synth/`` name or ``.toml`` path, + ``key=value`` overrides) into a
+    :class:`PerformerConfig`; ``frames`` (when given) replaces the preset's frame count, so the config
+    records what was done."""
+    from ..core.config import from_dict, preset_path, resolve_preset
+
+    data = resolve_preset(preset, "synth", list(overrides or ()))
+    data.pop("description", None)
+    if frames:
+        data["frames"] = frames
+    return from_dict(PerformerConfig, data, where=where or str(preset_path(preset, "synth").name))
