@@ -12,6 +12,19 @@ the score uses frames 32-47: vertex RMSE (mm) against the original performer per
 driver's weights, for the checkpoint as is, refinement alone (no fine-tuning), fine-tuning
 without and with the discriminator. Then ``apply video`` on held-out footage of the performer
 prints the jitter numbers. One line per measurement.
+
+    .venv/bin/python benchmarks/bench_apps.py --out runs/bench_apps --ict [--seeds 0 1] [--oracle]
+        [--ict-frames 32 16] [--variants finetune_no_disc finetune_disc]
+
+``--ict``: the same evaluation with ICT Face Model identities. The original performer, its
+training set and asset are ``eval/protocol_tiny``'s (``performer_tiny`` seed 7, 24 frames,
+4-frame segments, spp 4; the ``tiny`` preset on the shortened schedule); the driver of seed s is
+the ICT performer of seed ``21 + s`` (its own identity, skin and script, 48 frames), filmed as
+above; the target is the original identity with the driver's weights (head frame). Scores:
+geometry-map RMSE (3D distance over the texels of the asset's G^2 map, the target's map resampled
+as training resamples it) and vertex RMSE over the vertices the map drives; ``target_map_vtx``
+is the vertex error of the exact target map itself (the G^2 map's sampling floor). ``--oracle``
+adds the original performer's own 24 frames filmed the same way.
 """
 from __future__ import annotations
 
