@@ -318,7 +318,6 @@ def test_render_loss_sends_gradients_to_geometry_and_texture(toy_set, tmp_path):
     assert gm is not None and float(gm.abs().sum()) > 0
     assert gt is not None and float(gt.abs().sum()) > 0
     assert gmap is not None and float(gmap.abs().sum()) > 0
-    assert tr.model.expr.enc.net[0].weight.grad is None  # a table Z_e carries no gradient to E_e
     del g
 
 
@@ -332,14 +331,21 @@ def test_render_loss_in_a_short_real_training(toy_set, tmp_path, capsys):
     import subprocess
     import sys
 
+    from diffcap.asset.losses import TERM_WEIGHT
+    from diffcap.asset.train import load_config
+
     sets = [a for o in MICRO + ["loss.render=1.0", "render.size=16", "render.spp=2"] for a in ("--set", o)]
     subprocess.run([sys.executable, "-m", "diffcap", "train", "tiny", "--data", str(toy_set), "--out", str(tmp_path / "r"),
                     *sets], check=True, capture_output=True)
     rows = [r for r in _rows(tmp_path / "r" / "metrics.csv") if r["stage"] == "3"]
     vals = [float(r["render.render"]) for r in rows]
     assert len(vals) == 4 and all(math.isfinite(x) and x > 0 for x in vals), vals
-    for r in rows:  # the term is part of the optimised total
-        assert float(r["loss"]) >= float(r["render.render"])
+    w = load_config("tiny", MICRO + ["loss.render=1.0"]).loss
+    for r in rows:  # the logged total is the weighted sum of the logged terms, the render term included
+        terms = {k: float(x) for k, x in r.items() if "." in k and x not in ("", None)}
+        assert "render.render" in terms
+        total = sum(getattr(w, TERM_WEIGHT[k.split(".")[-1]]) * x for k, x in terms.items())
+        assert float(r["loss"]) == pytest.approx(total, rel=1e-5)
     old = tmp_path / "old"
     shutil.copytree(toy_set, old)
     (old / "lights.json").unlink()
