@@ -1,5 +1,5 @@
-"""The fast renderer's interleaved LED path (``led_sampling="interleaved"``): a pixel's spp samples
-split the unit clusters among themselves. Its images agree with the exact LED sum (the original
+"""The fast renderer's interleaved LED path (``led_sampling="interleaved"``): a pixel's samples fall
+in ``split`` classes that share the unit clusters. Its images agree with the exact LED sum (the original
 path at high spp) within their own noise, and they are deterministic for a seed.
 
 Speed and error on whole frames: benchmarks/bench_capture.py --frame (not a test).
@@ -30,8 +30,10 @@ def _images(res):
     return {k: res["diffuse"][k] + res["specular"][k] for k in res["diffuse"]}
 
 
-def test_interleaved_agrees_with_the_exact_sum(setup):
-    """Unbiased: over the P pixels fully covered, the mean of d = interleaved (4 spp) - exact (the
+@pytest.mark.parametrize("split", [2, 4])
+def test_interleaved_agrees_with_the_exact_sum(setup, split):
+    """Unbiased: over the P pixels fully covered, the mean of d = interleaved (4 spp, 2 or 4 sample
+    classes) - exact (the
     original path, 64 spp) is zero within z = mean(d) / (std(d) / sqrt(P)) < 4 (pixels' estimates
     are independent: jitter and LED choices hash the pixel index; |z| < 4 has a false-alarm rate
     of 6e-5 for a normal z). The same statistic rejects the estimate scaled by 0.97 (a 3% bias),
@@ -40,7 +42,7 @@ def test_interleaved_agrees_with_the_exact_sum(setup):
 
     dome, cam, content = setup
     ref = FastRenderer(dome, cam, content, spp=64, seed=1, compact=True).render(SPECS, gt=True)
-    est = FastRenderer(dome, cam, content, spp=4, seed=0, led_sampling="interleaved").render(SPECS)
+    est = FastRenderer(dome, cam, content, spp=4, seed=0, led_sampling="interleaved", split=split).render(SPECS)
     m = ref["gt"]["alpha"] > 0.999
     assert m.sum() > 300
     for k, r in _images(ref).items():
@@ -63,3 +65,16 @@ def test_interleaved_is_deterministic_for_a_seed(setup):
             assert a[part][k].max() > 0
             assert a[part][k].tobytes() == b[part][k].tobytes(), (part, k)
             assert a[part][k].tobytes() != c[part][k].tobytes(), (part, k)
+
+
+def test_split_must_divide_spp(setup):
+    """A class count that does not divide spp would weight its classes unequally: refused."""
+    from diffcap.capture.config import CaptureConfig
+    from diffcap.capture.fast import FastRenderer
+
+    dome, cam, content = setup
+    with pytest.raises(ValueError, match="led_split must divide spp"):
+        FastRenderer(dome, cam, content, spp=4, led_sampling="interleaved", split=3)
+    with pytest.raises(ValueError, match="led_split must divide spp"):
+        CaptureConfig(spp=3, led_sampling="interleaved")
+    assert CaptureConfig(spp=4, led_sampling="interleaved").led_split == 2

@@ -42,9 +42,11 @@ class CaptureConfig:
     """LED term of the fast renderer: 'all' evaluates every lit LED at every pixel sample (the original
     path); 'unit' evaluates one LED per unit and polarization group per sample, stratified over the
     pixel's samples, on the samples that hit a surface only; 'interleaved' as 'unit', and a pixel's
-    samples split the clusters among themselves (each takes every spp-th one, weighted spp), so a
-    pass costs about 1/spp of the LED loop (diffcap.capture.fast.FastRenderer;
+    samples fall in ``led_split`` classes that share the clusters (each class takes every led_split-th
+    one, weighted led_split), so a pass runs about 1/led_split of the LED loop (diffcap.capture.fast.FastRenderer;
     benchmarks/bench_capture.py --frame compares the two on whole frames)"""
+    led_split: int = 2
+    """'interleaved' only: the number of sample classes that share a pixel's LED clusters (it must divide spp)"""
     reference_spp: int = 256
     """samples per pixel of the reference renderer"""
     reference_max_depth: int = 2
@@ -72,5 +74,7 @@ class CaptureConfig:
             raise ValueError(f"renderer must be 'fast' or 'reference', got {self.renderer!r}")
         if self.led_sampling not in ("all", "unit", "interleaved"):
             raise ValueError(f"led_sampling must be 'all', 'unit' or 'interleaved', got {self.led_sampling!r}")
+        if self.led_sampling == "interleaved" and (self.led_split < 1 or self.spp % self.led_split):
+            raise ValueError(f"led_split must divide spp (spp {self.spp}, led_split {self.led_split})")
         if self.spp < 1 or self.reference_spp < 1 or self.frames < 1 or self.reference_max_depth < 2:
             raise ValueError("spp, reference_spp, frames must be >= 1 and reference_max_depth >= 2")

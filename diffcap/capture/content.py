@@ -130,14 +130,36 @@ def _split(mesh: Mesh, part: str):
     key = (id(mesh.faces), id(mesh.face_uv), id(mesh.uv), part)
     hit = _SPLITS.get(key)
     if hit is not None and hit[0] is mesh.faces and hit[1] is mesh.face_uv and hit[2] is mesh.uv:
-        _, _, _, F, UV, vid, part_faces = hit
-        N = vertex_normals(mesh.positions, part_faces)
+        _, _, _, F, UV, vid, part_faces, acc = hit
+        N = _vertex_normals(mesh.positions, part_faces, acc)
         return mesh.positions[vid].astype(np.float32), F, UV, N[vid].astype(np.float32)
     P, F, UV, N, vid = mesh.render_arrays([part])
     if len(_SPLITS) > 64:
         _SPLITS.clear()
-    _SPLITS[key] = (mesh.faces, mesh.face_uv, mesh.uv, F, UV, vid, mesh.faces[np.unique(mesh.parts[part])])
+    part_faces = mesh.faces[np.unique(mesh.parts[part])]
+    _SPLITS[key] = (mesh.faces, mesh.face_uv, mesh.uv, F, UV, vid, part_faces,
+                    _corner_sum(part_faces, len(mesh.positions)))
     return P, F, UV, N
+
+
+def _corner_sum(faces: np.ndarray, n_vertices: int):
+    """Sparse (V, 3 F) matrix of ones that sums per-corner values onto vertices: column k F + f is
+    corner k of face f, so each vertex sums its corners in the order of ``np.add.at`` over k, then f."""
+    from scipy.sparse import csr_matrix
+
+    nf = len(faces)
+    rows = np.concatenate([faces[:, k] for k in range(3)])
+    return csr_matrix((np.ones(3 * nf), (rows, np.arange(3 * nf))), shape=(n_vertices, 3 * nf))
+
+
+def _vertex_normals(positions: np.ndarray, faces: np.ndarray, acc) -> np.ndarray:
+    """:func:`~diffcap.core.structures.vertex_normals` with the corner sums of ``acc`` (:func:`_corner_sum`)."""
+    p = positions.astype(np.float64)
+    fn = np.cross(p[faces[:, 1]] - p[faces[:, 0]], p[faces[:, 2]] - p[faces[:, 0]])
+    n = acc @ np.concatenate([fn, fn, fn])
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(ln > 0, n / np.maximum(ln, 1e-30), np.array([0.0, 0.0, 1.0]))
+    return n.astype(np.float32)
 
 
 def performer_source(run, maps: PBRMaps | None = None, frame: int = 0) -> Callable[[float], SceneContent]:

@@ -185,11 +185,15 @@ class CaptureJob:
         src = performer_source(self.run, maps=self.run.maps(self._maps_frame(f)))
         start = self.frame_start(f)
         w = _FrameWriter(self.root, f)
-        gt = self._render_gt(src, start, mv + hs)
-        if cfg.renderer == "fast":
-            hs_img, mv_img = self._render_fast(src, start, bar, mv, hs)
+        if cfg.renderer == "fast" and cfg.led_sampling != "all":
+            # the ground truth from the same samples as the images of the frame's start time (one pass less per view)
+            hs_img, mv_img, gt = self._render_fast(src, start, bar, mv, hs, with_gt=True)
         else:
-            hs_img, mv_img = self._render_reference(src, start, bar, mv, hs)
+            gt = self._render_gt(src, start, mv + hs)
+            if cfg.renderer == "fast":
+                hs_img, mv_img = self._render_fast(src, start, bar, mv, hs)
+            else:
+                hs_img, mv_img = self._render_reference(src, start, bar, mv, hs)
         cam_index = {c.name: i for i, c in enumerate(list(self.mv) + list(self.hs))}
         mv_slot = self.dome.config.timing.machine_vision_slot
         exposure = _preview_exposure(cfg)
@@ -252,7 +256,9 @@ class CaptureJob:
             by_t.setdefault(start if self.cfg.static else start + s.time_offset, []).append(s)
         return by_t
 
-    def _render_fast(self, src, start, bar, mv, hs):
+    def _render_fast(self, src, start, bar, mv, hs, with_gt=False):
+        """The fast renderer's images of the cameras; ``with_gt``: also their ground-truth buffers at the
+        frame's start time, from the passes of that time (a GT-only pass for a camera with none)."""
         from ..core import mitsuba_env
         from .content import content_at
         from .fast import FastRenderer, spec_key
@@ -261,29 +267,40 @@ class CaptureJob:
         cfg = self.cfg
         mv_slot = self.dome.config.timing.machine_vision_slot
         r = None
-        hs_img, mv_img = {}, {}
+        hs_img, mv_img, gt = {}, {}, {}
         for t, group in self._times(start).items():
             c = content_at(src, t)
             if r is None:
                 r = FastRenderer(self.dome, (hs or mv)[0], c, spp=cfg.spp, seed=cfg.seed,
-                                 led_sampling=cfg.led_sampling)
+                                 led_sampling=cfg.led_sampling, split=cfg.led_split)
             else:
                 r.set_content(c)
+            first = with_gt and t == start
+            want = cfg.subsurface.enabled or first
             for cam in hs:
                 r.camera = cam
-                res = self._subsurface(r.render([s.spec for s in group], gt=cfg.subsurface.enabled), cam)
+                res = r.render([s.spec for s in group], gt=want)
+                if first:
+                    gt[cam.name] = res["gt"]
+                res = self._subsurface(res, cam)
                 for s in group:
                     k = spec_key(s.spec)
                     hs_img[(cam.name, s.index)] = (res["diffuse"][k], res["specular"][k])
-            if any(s.index == mv_slot for s in group):
-                for cam in mv:
-                    r.camera = cam
+            mv_here = any(s.index == mv_slot for s in group)
+            for cam in mv:
+                r.camera = cam
+                if mv_here:
                     spec = self.subs[mv_slot].spec
-                    res = self._subsurface(r.render([spec], gt=cfg.subsurface.enabled), cam)
+                    res = r.render([spec], gt=want)
+                    if first:
+                        gt[cam.name] = res["gt"]
+                    res = self._subsurface(res, cam)
                     mv_img[cam.name] = (res["diffuse"][spec_key(spec)], res["specular"][spec_key(spec)])
+                elif first:
+                    gt[cam.name] = r.render([], gt=True)["gt"]
             if bar is not None:
                 bar.update(len(group))
-        return hs_img, mv_img
+        return (hs_img, mv_img, gt) if with_gt else (hs_img, mv_img)
 
     def _subsurface(self, res: dict, cam) -> dict:
         """With ``[subsurface] enabled``: the skin's diffuse light of a fast render diffused in screen space

@@ -185,14 +185,20 @@ class FastRenderer:
             (s + o + j) mod size of cluster j, o a per-pixel hash): unbiased, and the LEDs of a
             cluster (a few cm apart on a ring, 1.6 m away) differ little, so it adds little noise
             for 1/size of the shading and shadow rays (benchmarks/bench_capture.py measures both).
+            ``"interleaved"``: as ``"unit"``, and the samples of a pixel fall in ``split`` classes
+            (sample s in class (s + o2) mod split, o2 a per-pixel hash) that share the clusters,
+            each class taking every split-th one, weighted by split: 1/split of the LED loop and
+            its shadow rays per sample, unbiased (each cluster is still evaluated in every pixel).
         compact: run the shading and the LED loop on the samples that hit a surface only
-            (default: with ``led_sampling="unit"``); the same numbers per sample, the background
-            lanes cost nothing.
+            (default: with ``led_sampling="unit"`` or ``"interleaved"``); the same numbers per
+            sample, the background lanes cost nothing.
+        split: the number of sample classes of ``"interleaved"`` (default 2; it must divide spp).
     """
 
     def __init__(self, dome, camera, content: SceneContent, *, spp: int = 4, seed: int = 0,
                  chunk_samples: int | None = None, led_model: LedModel = "disk", pixel_centres: bool = False,
-                 led_sampling: LedSampling = "all", compact: bool | None = None, stratified: bool | None = None):
+                 led_sampling: LedSampling = "all", compact: bool | None = None, stratified: bool | None = None,
+                 split: int | None = None):
         mi = _mi()
         self.dome, self.camera, self.spp, self.seed = dome, camera, int(spp), int(seed)
         if self.spp < 1:
@@ -204,6 +210,9 @@ class FastRenderer:
         self.led_model, self.pixel_centres = led_model, bool(pixel_centres)
         self.led_sampling = led_sampling
         clustered = led_sampling in _CLUSTERED
+        self.split = int(split if split is not None else 2)
+        if led_sampling == "interleaved" and (self.split < 1 or self.spp % self.split):
+            raise ValueError(f"led_split must divide spp (spp {self.spp}, led_split {self.split})")
         self.stratified = clustered if stratified is None else bool(stratified)
         self.compact = clustered if compact is None else bool(compact)
         self.chunk = int(chunk_samples or (1 << 23 if mi.variant().startswith("cuda") else 1 << 20))
@@ -297,8 +306,8 @@ class FastRenderer:
         if clusters is not None:
             start, size = clusters
             out["n_clusters"] = len(start)
-            # interleaved: each of a pixel's spp samples takes every spp-th cluster (see _pick)
-            out["n_loop"] = -(-len(start) // self.spp) if self.led_sampling == "interleaved" else len(start)
+            # interleaved: each of a pixel's `split` sample classes takes every split-th cluster (see _pick)
+            out["n_loop"] = -(-len(start) // self.split) if self.led_sampling == "interleaved" else len(start)
             out["start"], out["size"] = mi.UInt32(start.astype(np.uint32)), mi.UInt32(size.astype(np.uint32))
         else:
             out["n_loop"] = len(lit)
@@ -501,10 +510,10 @@ class FastRenderer:
         o, o2 = mi.sample_tea_32(ray.pix, mi.UInt32((0x9E3779B9 + self.seed) & 0xFFFFFFFF))
         act, scale = None, None
         if self.led_sampling == "interleaved":
-            spp = self._const(mi.UInt32, self.spp)
-            j = j * spp + (ray.s + o2) % spp
+            q = self._const(mi.UInt32, self.split)
+            j = j * q + (ray.s + o2) % q
             act = j < self._const(mi.UInt32, led["n_clusters"])
-            scale = float(self.spp)
+            scale = float(self.split)
         size = dr.maximum(dr.gather(mi.UInt32, led["size"], j, act if act is not None else True), 1)  # masked: 0
         r = (ray.s + o + j) % size
         li = dr.gather(mi.UInt32, led["start"], j, act if act is not None else True) + r
