@@ -64,6 +64,8 @@ def main(argv=None):
     ap.add_argument("--new-spp", type=int, default=None, help="spp of the new path (default: the preset's)")
     ap.add_argument("--new-sampling", default="interleaved", choices=("unit", "interleaved"),
                     help="led_sampling of the new path (--frame)")
+    ap.add_argument("--new-visibility", default="rays", choices=("rays", "time", "frame"),
+                    help="--frame: also render the new path with this cached visibility, and compare it with rays")
     ap.add_argument("--ref-spp", type=int, default=32, help="spp of the reference (--frame)")
     ap.add_argument("--ref-subframes", default="0,1,3,19", help="hs00 subframes compared with the reference")
     ap.add_argument("--work", default="runs/bench_capture", help="folder for the run folders of --frame")
@@ -278,17 +280,22 @@ def whole_frames(args):
     work = Path(args.work)
     out = {}
     new = args.new_sampling
-    for name, cfg in (("all", cfg_old), (new, cfg_new)):
+    paths = [("all", cfg_old), (new, cfg_new)]
+    if args.new_visibility != "rays":   # the new path again with cached visibility
+        paths.append((f"{new}+{args.new_visibility}", dataclasses.replace(cfg_new, visibility=args.new_visibility)))
+    for name, cfg in paths[1:] + paths[:1]:   # the new paths first (a failure shows early)
         d = work / f"{args.frame}_{name}_spp{cfg.spp}"
         if d.exists():
             shutil.rmtree(d)
         wall, cpu, _ = _cpu_wall(lambda: capture(cfg, args.performer, d, [f]))
         out[name] = (wall, cpu, d)
-        print(f"{args.frame} {' '.join(args.set)} frame {f}, led_sampling={name}, {cfg.spp} spp, static={cfg.static}, "
-              f"{len(job_views(cfg))} views: "
+        print(f"{args.frame} {' '.join(args.set)} frame {f}, led_sampling={cfg.led_sampling}, visibility={cfg.visibility}, "
+              f"{cfg.spp} spp, static={cfg.static}, {len(job_views(cfg))} views: "
               f"{wall:.1f} s wall, {cpu:.1f} s CPU (whole frame by diffcap.capture.dataset.capture)", flush=True)
-    (w0, c0, d0), (w1, c1, d1) = out["all"], out[new]
-    print(f"speed-up of the whole frame: x{w0 / w1:.1f} wall, x{c0 / c1:.1f} CPU (same run, same machine)")
+    w0, c0, d0 = out["all"]
+    for name, _ in paths[1:]:
+        w1, c1, _ = out[name]
+        print(f"speed-up of the whole frame, {name}: x{w0 / w1:.1f} wall, x{c0 / c1:.1f} CPU (same run, same machine)")
 
     # ---- error of both against a high-spp reference of the original path
     mi = mitsuba_env.init("rgb")
@@ -307,7 +314,7 @@ def whole_frames(args):
     if job.mv:
         s = job.subs[job.dome.config.timing.machine_vision_slot]
         checks.append((job.mv[0], s, f"mv/{job.mv[0].name}.exr", start if cfg_old.static else start + s.time_offset))
-    errs = {"all": [], new: []}
+    errs = {name: [] for name, _ in paths}
     t_ref = time.perf_counter()
     for cam, s, rel, t in checks:
         r = FastRenderer(job.dome, cam, content_at(src, t), spp=args.ref_spp, seed=999, compact=True)
@@ -315,17 +322,21 @@ def whole_frames(args):
         k = spec_key(s.spec)
         ref = luminance(res["diffuse"][k] + res["specular"][k])
         m = res["gt"]["alpha"] > 0.999
-        row = []
-        for name, d in (("all", d0), (new, d1)):
-            img = luminance(exr.read_layers(frame_dir(d, f) / rel, ["radiance"])["radiance"])
-            e = rel_rmse(img, ref, m)
+        row, imgs = [], {}
+        for name, _ in paths:
+            imgs[name] = luminance(exr.read_layers(frame_dir(out[name][2], f) / rel, ["radiance"])["radiance"])
+            e = rel_rmse(imgs[name], ref, m)
             errs[name].append(e)
             row.append(f"{name} {e:.4f}")
+        if len(paths) > 2:   # cached against per-subframe visibility: the same samples, shadow rays
+            row.append(f"{paths[2][0]} vs {new} (rays) {rel_rmse(imgs[paths[2][0]], imgs[new], m):.4f}")
         print(f"  relRMSE vs reference ({args.ref_spp} spp), {rel}: " + ", ".join(row), flush=True)
     print(f"  (reference renders: {time.perf_counter() - t_ref:.1f} s)")
-    e0, e1 = float(np.mean(errs["all"])), float(np.mean(errs[new]))
-    print(f"mean relRMSE: original {e0:.4f}, {new} {e1:.4f} -> "
-          f"{'equal or lower' if e1 <= e0 else 'HIGHER'}; whole-frame speed-up x{w0 / w1:.1f} (wall)")
+    e0 = float(np.mean(errs["all"]))
+    for name, _ in paths[1:]:
+        e1 = float(np.mean(errs[name]))
+        print(f"mean relRMSE: original {e0:.4f}, {name} {e1:.4f} -> {'equal or lower' if e1 <= e0 else 'HIGHER'}; "
+              f"whole-frame speed-up x{w0 / out[name][0]:.1f} wall, x{c0 / out[name][1]:.1f} CPU")
     return 0
 
 
@@ -333,7 +344,9 @@ PATHS = ({}, {"led_sampling": "unit"}, {"led_sampling": "interleaved"})
 
 
 def scaling(args):
-    """Seconds of one fast pass (one pattern, hs00) for both LED paths against size, dome and views."""
+    """Seconds of one fast pass (one pattern, hs00) for the three LED paths against size, dome and views;
+    with a performer, the per-subframe cost that no LED path changes: its mesh at a new time and the
+    scene update (BVH rebuild)."""
     from diffcap.capture.content import content_at, performer_source, sphere_content
     from diffcap.capture.materials import SurfaceMaterial
     from diffcap.core import mitsuba_env
@@ -346,23 +359,33 @@ def scaling(args):
     if args.performer:
         from diffcap.performer.run import PerformerRun
 
-        content = content_at(performer_source(PerformerRun.open(args.performer)), 0.0)
+        src = performer_source(PerformerRun.open(args.performer))
+        content = content_at(src, 0.0)
+        r = FastRenderer(load_dome("fastage"), load_dome("fastage").camera("hs00").scaled(args.width / 4096), content)
+        content_at(src, 1 / 912)
+        t_c, c_c, cs = _cpu_wall(lambda: [content_at(src, k / 912) for k in range(2, 10)])
+        t_u, c_u, _ = _cpu_wall(lambda: [r.set_content(c) for c in cs])
+        print(f"per subframe time: the performer's mesh {t_c / 8:.3f} s wall / {c_c / 8:.3f} s CPU, the scene update "
+              f"{t_u / 8:.3f} s wall / {c_u / 8:.3f} s CPU (mean of 8)")
     else:
         content = sphere_content(SurfaceMaterial(albedo=(0.6, 0.45, 0.35), specular=1.0, roughness=0.25))
-    print("one pass of hs00, pattern full/both, 4 spp, after a warm-up pass: seconds (wall), original / unit / "
+    print("one pass of hs00, pattern full/both, 4 spp, after a warm-up pass: wall seconds, original / unit / "
           "interleaved / ratio original:interleaved")
     for dome_name in ("fastage_small", "fastage"):
         dome = load_dome(dome_name)
         spec = subframes(dome)[0].spec
         for width in (args.width, 2 * args.width, 4 * args.width):
             cam = dome.camera("hs00").scaled(width / 4096)
-            ts = []
+            ts, cpus = [], []
             for kw in PATHS:
                 r = FastRenderer(dome, cam, content, spp=4, **kw)
-                t, _ = _timeit(lambda: r.render([spec]), repeat=1)
+                r.render([spec])  # warm-up (compile)
+                t, c, _ = _cpu_wall(lambda: r.render([spec]))
                 ts.append(t)
+                cpus.append(c)
             print(f"  {dome_name} ({dome.n_leds} LEDs) {cam.width}x{cam.height}: {ts[0]:.3f} / {ts[1]:.3f} / "
-                  f"{ts[2]:.3f} / x{ts[0] / ts[2]:.1f}", flush=True)
+                  f"{ts[2]:.3f} / x{ts[0] / ts[2]:.1f} (CPU s: {cpus[0]:.3f} / {cpus[1]:.3f} / {cpus[2]:.3f} / "
+                  f"x{cpus[0] / cpus[2]:.1f})", flush=True)
     dome = load_dome("fastage")
     spec = subframes(dome)[0].spec
     cams = [dome.camera(n).scaled(2 * args.width / 4096) for n in ("hs00", "hs01", "hs02")]

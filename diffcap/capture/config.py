@@ -47,6 +47,12 @@ class CaptureConfig:
     benchmarks/bench_capture.py --frame compares the two on whole frames)"""
     led_split: int = 2
     """'interleaved' only: the number of sample classes that share a pixel's LED clusters (it must divide spp)"""
+    visibility: Literal["rays", "time", "frame"] = "rays"
+    """LED shadows of the fast renderer: 'rays' casts a shadow ray per pixel sample and LED (or cluster);
+    'time' caches every LED cluster's visibility from every mesh vertex once per subframe time and
+    reads it at each sample (barycentric weights on the hit triangle); 'frame' caches it once per
+    frame, at the frame's middle subframe, for all its subframes (diffcap/capture/visibility.py;
+    errors in docs/CAPTURE_SPEED.md)"""
     reference_spp: int = 256
     """samples per pixel of the reference renderer"""
     reference_max_depth: int = 2
@@ -74,6 +80,8 @@ class CaptureConfig:
             raise ValueError(f"renderer must be 'fast' or 'reference', got {self.renderer!r}")
         if self.led_sampling not in ("all", "unit", "interleaved"):
             raise ValueError(f"led_sampling must be 'all', 'unit' or 'interleaved', got {self.led_sampling!r}")
+        if self.visibility not in ("rays", "time", "frame"):
+            raise ValueError(f"visibility must be 'rays', 'time' or 'frame', got {self.visibility!r}")
         if self.led_sampling == "interleaved" and (self.led_split < 1 or self.spp % self.led_split):
             raise ValueError(f"led_split must divide spp (spp {self.spp}, led_split {self.led_split})")
         if self.spp < 1 or self.reference_spp < 1 or self.frames < 1 or self.reference_max_depth < 2:

@@ -268,13 +268,22 @@ class CaptureJob:
         mv_slot = self.dome.config.timing.machine_vision_slot
         r = None
         hs_img, mv_img, gt = {}, {}, {}
-        for t, group in self._times(start).items():
+        times = self._times(start)
+        if cfg.visibility == "frame":
+            # one visibility cache for the frame, from its middle subframe's scene
+            mid = start if cfg.static else start + self.subs[len(self.subs) // 2].time_offset
+            r = FastRenderer(self.dome, (hs or mv)[0], content_at(src, mid), spp=cfg.spp, seed=cfg.seed,
+                             led_sampling=cfg.led_sampling, split=cfg.led_split)
+            r.cache_visibility()
+        for t, group in times.items():
             c = content_at(src, t)
             if r is None:
                 r = FastRenderer(self.dome, (hs or mv)[0], c, spp=cfg.spp, seed=cfg.seed,
                                  led_sampling=cfg.led_sampling, split=cfg.led_split)
             else:
                 r.set_content(c)
+            if cfg.visibility == "time":
+                r.cache_visibility()
             first = with_gt and t == start
             want = cfg.subsurface.enabled or first
             for cam in hs:

@@ -51,6 +51,7 @@ import numpy as np
 
 from ..stage.schedule import Subframe, led_intensities, subframes as schedule_subframes
 from .content import ContentSource, SceneContent, content_at, shape_entries, update_positions
+from . import visibility as _vis
 from .sampling import clusters as _clusters, expander as _expander, strata as _strata
 
 LedModel = Literal["disk", "point"]
@@ -217,6 +218,7 @@ class FastRenderer:
         self.compact = clustered if compact is None else bool(compact)
         self.chunk = int(chunk_samples or (1 << 23 if mi.variant().startswith("cuda") else 1 << 20))
         self._content = None
+        self.visibility = None  # a visibility.VertexVisibility (see cache_visibility), or None: shadow rays
         self.set_content(content)
 
     def set_content(self, content: SceneContent) -> None:
@@ -226,6 +228,7 @@ class FastRenderer:
             update_positions(self._params, content)
             self._content = content
             return
+        self.visibility = None  # a new topology: a cached visibility's vertex indices no longer apply
         scene = mi.load_dict({"type": "scene", **shape_entries(content, with_bsdf=False)}, optimize=False)
         by_id = {s.id(): s for s in scene.shapes()}
         mats = []
@@ -237,6 +240,14 @@ class FastRenderer:
                                 float(m.ior)))
         self._scene, self._mats, self._content = scene, mats, content
         self._params = mi.traverse(scene)
+
+    def cache_visibility(self) -> None:
+        """Cache the LED clusters' visibility from every vertex of the current content (diffcap.capture.visibility);
+        later passes, at any time, read it instead of casting shadow rays. ``self.visibility = None`` undoes it."""
+        mi = _mi()
+        import drjit as dr
+
+        self.visibility = _vis.build(mi, dr, self._scene, self._content, self.dome)
 
     # ------------------------------------------------------------------ the pass
     def render(self, specs: Sequence, *, gt: bool = False, analyzer_deg: float | None | str = "camera") -> dict:
@@ -269,6 +280,10 @@ class FastRenderer:
         gts = {} if not gt else {n: None for n in GT_NAMES}
         gt_parts = []
         led = self._led_arrays(mi, lit, Wl)
+        if self.visibility is not None:
+            P = _vis.mesh_arrays(self._content)[0].astype(np.float32)
+            led["vpos"] = mi.Point3f(np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1]),
+                                     np.ascontiguousarray(P[:, 2]))
         for p0 in range(0, n_pix, per):
             p1 = min(n_pix, p0 + per)
             d_c, s_c, g_c = self._chunk(mi, dr, p0, p1, theta, led, len(keys), gt)
@@ -305,12 +320,14 @@ class FastRenderer:
         }
         if clusters is not None:
             start, size = clusters
+            out["gid"] = mi.UInt32(_vis.cluster_ids(d, lit[start]).astype(np.uint32)) if len(start) else None
             out["n_clusters"] = len(start)
             # interleaved: each of a pixel's `split` sample classes takes every split-th cluster (see _pick)
             out["n_loop"] = -(-len(start) // self.split) if self.led_sampling == "interleaved" else len(start)
             out["start"], out["size"] = mi.UInt32(start.astype(np.uint32)), mi.UInt32(size.astype(np.uint32))
         else:
             out["n_loop"] = len(lit)
+            out["gid"] = mi.UInt32(_vis.cluster_ids(d, lit).astype(np.uint32)) if len(lit) else None
         W = Wl[:, lit]
         wdir = d.unit_dir[d.led_unit[lit]]
         g1 = (d.led_group[lit] == 1).astype(np.float64)
@@ -454,9 +471,10 @@ class FastRenderer:
         return _Analyzer(a_hat, 0.5 * (Tp_o + (Ts_o - Tp_o) * qs))
 
     # ---- LED term
-    def _led_term(self, mi, dr, ray: _Primary, mat: _Hit, sh: _Shading, ana: _Analyzer, led, j, act=None):
+    def _led_term(self, mi, dr, ray: _Primary, mat: _Hit, sh: _Shading, ana: _Analyzer, led, j, act=None, c=None):
         """(diffuse, specular) radiance factors that LED j adds at every hit (0 where it is shadowed;
-        ``act``: Bool, lanes that evaluate an LED in this iteration, None = all)."""
+        ``act``: Bool, lanes that evaluate an LED in this iteration, None = all; ``c``: the loop's cluster
+        (or LED) index, whose global cluster id reads the visibility cache when one is set)."""
         P, nrm, v, eta = ray.si.p, sh.nrm, sh.v, mat.eta
         q = dr.gather(mi.Point3f, led["pos"], j)
         ln = dr.gather(mi.Vector3f, led["nrm"], j)
@@ -471,7 +489,13 @@ class FastRenderer:
             ok &= act
         if self.led_model == "disk":
             ok &= cos_led > 0.0
-        ok &= ~self._scene.ray_test(ray.si.spawn_ray_to(q), ok)
+        if self.visibility is None:
+            ok &= ~self._scene.ray_test(ray.si.spawn_ray_to(q), ok)
+            vis = None
+        else:
+            g = dr.gather(mi.UInt32, led["gid"], c, ok)
+            vis = _vis.lookup(mi, dr, self.visibility, led["vpos"], dr.maximum(mat.part, 1) - 1, ray.si.prim_index,
+                              P, g, ok)
         cz2 = dr.maximum(dr.square(dr.dot(sh.n_s, l)), 1e-12)
         emit = cos_led / dist2 if self.led_model == "disk" else 1.0 / dist2
         E = 0.5 * emit * (2.0 / (1.0 + dr.sqrt(1.0 + sh.sh_a2 * dr.maximum(1.0 - cz2, 0.0) / cz2)))
@@ -497,6 +521,8 @@ class FastRenderer:
         Eo = s * (r_s * dr.dot(ep, s)) + p_out * (r_p * dr.dot(ep, p_in))
         pol_term = dr.squared_norm(Eo) if ana.a_hat is None else dr.square(dr.dot(Eo, ana.a_hat))
         sval = E * val * pol_term
+        if vis is not None:
+            dval, sval = dval * vis, sval * vis
         return dr.select(ok, dval, 0.0), dr.select(ok, sval, 0.0)
 
     def _pick(self, mi, dr, ray: _Primary, led, j):
@@ -506,7 +532,7 @@ class FastRenderer:
         second hash), so a pixel's spp samples together take every cluster once, each weighted by
         its size times spp (lanes with c beyond the last cluster take none)."""
         if "start" not in led:
-            return j, None, None
+            return j, None, None, j
         o, o2 = mi.sample_tea_32(ray.pix, mi.UInt32((0x9E3779B9 + self.seed) & 0xFFFFFFFF))
         act, scale = None, None
         if self.led_sampling == "interleaved":
@@ -518,7 +544,7 @@ class FastRenderer:
         r = (ray.s + o + j) % size
         li = dr.gather(mi.UInt32, led["start"], j, act if act is not None else True) + r
         wgt = mi.Float(size)
-        return li, (wgt if act is None else wgt * scale), act
+        return li, (wgt if act is None else wgt * scale), act, j
 
     @staticmethod
     def _led_features(mi, dr, led, j) -> list:
@@ -535,8 +561,8 @@ class FastRenderer:
         n, M, nled = ray.n, led["m"], led["n_loop"]
 
         def body(j, acc_d, acc_s):
-            li, wgt, act = self._pick(mi, dr, ray, led, j)
-            dval, sval = self._led_term(mi, dr, ray, mat, sh, ana, led, li, act)
+            li, wgt, act, c = self._pick(mi, dr, ray, led, j)
+            dval, sval = self._led_term(mi, dr, ray, mat, sh, ana, led, li, act, c)
             if wgt is not None:
                 dval, sval = dval * wgt, sval * wgt
             feats = self._led_features(mi, dr, led, li)
