@@ -128,6 +128,7 @@ def register(groups) -> None:
     add_out(v, "output folder")
     v.add_argument("--preset", default=DEFAULT_PRESET, help=f"eval/ preset or .toml (default {DEFAULT_PRESET})")
     add_frames(v)
-    v.add_argument("--no-sweeps", action="store_true", help="skip the synthetic sweeps")
+    v.add_argument("--no-sweeps", action="store_true",
+                   help="skip the sweeps (synthetic spheres; the reference renders of the inter-reflection effect)")
     add_set(v)
     v.set_defaults(func=_validate)

@@ -101,7 +101,7 @@ def hist_overflow(path: Path, series: dict[str, np.ndarray], xlabel: str, vmax: 
     """Step histograms of ``series`` on [0, vmax] plus one overflow bar per series for values > vmax.
 
     The y axis is the fraction of each series' samples per bin (the overflow bar's height is
-    the fraction above vmax, written above it).
+    the fraction above vmax, also written in the legend).
     """
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.5, 3.6), dpi=110)
@@ -113,10 +113,10 @@ def hist_overflow(path: Path, series: dict[str, np.ndarray], xlabel: str, vmax: 
         cnt, _ = np.histogram(np.clip(x, 0, None), bins=edges)
         frac = cnt / x.size
         over = float((x > vmax).mean())
-        line = ax.stairs(frac, edges, label=f"{name}: mean {x.mean():.2f}, median {np.median(x):.2f}, n={x.size}")
+        line = ax.stairs(frac, edges, label=f"{name}: mean {x.mean():.2f}, median {np.median(x):.2f}, "
+                                            f"> {vmax:g}: {100 * over:.1f} %, n={x.size}")
         xo = vmax + width * (1.5 + 1.2 * i)
         ax.bar(xo, over, width=width, color=line.get_edgecolor(), alpha=0.8)
-        ax.text(xo, over, f"{100 * over:.1f}%", ha="center", va="bottom", fontsize=6)
     ax.axvline(vmax + 0.5 * width, color="0.5", lw=0.8, ls=":")
     ax.set_xlim(0, vmax + width * (2.5 + 1.2 * max(len(names) - 1, 0)))
     ticks = list(np.linspace(0, vmax, 6))
@@ -141,5 +141,41 @@ def curves(path: Path, x: list, ys: dict[str, list], xlabel: str, ylabel: str, t
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def bars(path: Path, categories: list[str], series: dict[str, list[float]], ylabel: str, title: str) -> None:
+    """Grouped bar chart: one group per category, one bar per named series (values written above the bars)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 3.6), dpi=110)
+    k = max(len(series), 1)
+    w = 0.8 / k
+    x = np.arange(len(categories), dtype=np.float64)
+    for i, (name, vals) in enumerate(series.items()):
+        b = ax.bar(x + (i - (k - 1) / 2) * w, vals, width=w, label=name)
+        ax.bar_label(b, fmt="%.2f", fontsize=6)
+    ax.set_xticks(x)
+    ax.set_xticklabels(categories, fontsize=8)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def curve_panels(path: Path, x: list, panels: list[tuple[str, dict[str, list]]], xlabel: str, title: str) -> None:
+    """Line plots side by side, one per unit: ``panels`` = [(y label with its unit, {series name: values})]."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.4 * len(panels), 3.6), dpi=110, squeeze=False)
+    for ax, (ylabel, ys) in zip(axes[0], panels):
+        for name, y in ys.items():
+            ax.plot(x[: len(y)], y, marker="o", label=name)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     _save(fig, path)

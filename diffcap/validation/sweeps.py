@@ -38,7 +38,8 @@ class SweepConfig:
     """Which sweeps ``diffcap validate`` runs and at what size (``[sweeps]`` table)."""
 
     enabled: tuple[str, ...] = ("roughness", "dome_radius", "motion", "subsurface")
-    """sweeps to run ('roughness', 'dome_radius', 'motion', 'subsurface'); empty: none"""
+    """sweeps to run ('roughness', 'dome_radius', 'motion', 'subsurface'; 'interreflection': on the capture's
+    performer, diffcap.validation.effects, minutes of reference rendering); empty: none"""
     camera_scale: float = 0.03125
     """high-speed camera scale of the sweep renders (1/32: 128 x 72 pixels)"""
     roughness: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.45)
@@ -54,6 +55,10 @@ class SweepConfig:
     subsurface scattering), on a bumpy (normal-mapped) sphere; the fast renderer's screen-space diffusion"""
     dome: str = "fastage"
     """dome preset of the sweeps"""
+    interreflection_spp: int = 4
+    """'interreflection': reference-renderer samples per pixel (28 renders: 14 conditions at two depths)"""
+    interreflection_depth: int = 4
+    """'interreflection': the reference's deeper volpath ``max_depth`` (2 = direct light only)"""
 
 
 def sphere_errors(dome, camera, mat: SurfaceMaterial, cfg: RecoveryConfig = RecoveryConfig(), radius: float = 0.1,
@@ -211,10 +216,13 @@ def run_sweeps(cfg: SweepConfig, progress=None) -> dict[str, list[dict]]:
             out[name] = motion_sweep(dome, cam, cfg.speeds, cfg.flow_methods)
         elif name == "subsurface":
             out[name] = subsurface_sweep(dome, cam, cfg.subsurface_mfp)
+        elif name == "interreflection":  # on the capture's performer: diffcap.validation.validate runs it
+            continue
         else:
             from ..core.errors import ConfigError
 
-            raise ConfigError(f"sweeps.enabled: unknown sweep {name!r} (roughness, dome_radius, motion, subsurface)")
+            raise ConfigError(f"sweeps.enabled: unknown sweep {name!r} (roughness, dome_radius, motion, subsurface, "
+                              "interreflection)")
         if progress is not None:
             progress(1)
     return out

@@ -32,6 +32,7 @@ from ..recover import mapfiles
 from . import figures as fg
 from ..recover.photometric.normals import angle_deg
 from ..recover.photometric.pipeline import PhotometricConfig
+from ..recover.photometric.samples import RecoveryConfig
 from .sweeps import SweepConfig, _stats, image_errors
 
 
@@ -147,32 +148,35 @@ def sweep_figures(sweeps: dict, fig_dir: Path) -> list[str]:
     if "roughness" in sweeps:
         r = sweeps["roughness"]
         x = [row["alpha"] for row in r]
-        fg.curves(fig_dir / "sweep_roughness.png", x,
-                {"specular normal mean (deg)": [row["specular_normal_deg"]["mean"] for row in r],
-                 "diffuse normal mean (deg)": [row["diffuse_normal_g_deg"]["mean"] for row in r],
-                 "specular intensity bias (x10)": [10 * row["specular_rel"]["bias"] for row in r]},
-                "GGX alpha", "error (deg; bias x10)", "Roughness sweep (noise-free sphere): specular errors vs GGX alpha")
+        fg.curve_panels(fig_dir / "sweep_roughness.png", x, [
+            ("normal error, mean (deg)", {"specular normal": [row["specular_normal_deg"]["mean"] for row in r],
+                                          "diffuse normal (G)": [row["diffuse_normal_g_deg"]["mean"] for row in r]}),
+            ("specular intensity bias (%)", {"rho_s bias": [100 * row["specular_rel"]["bias"] for row in r]})],
+            "GGX alpha of the sphere", "Roughness sweep (noise-free sphere; recovery's reference lobe at alpha "
+            f"{RecoveryConfig().alpha_ref:g}): errors vs GGX alpha")
         names.append("sweep_roughness.png")
     if "dome_radius" in sweeps:
         r = sweeps["dome_radius"]
-        ys = {}
+        nrm_, alb_ = {}, {}
         for nf in (True, False):
             rows = [row for row in r if row["near_field"] == nf]
-            tag = "near-field" if nf else "distant"
-            ys[f"diffuse normal, {tag} (deg)"] = [row["diffuse_normal_g_deg"]["mean"] for row in rows]
-            ys[f"albedo |rel| x100, {tag}"] = [100 * row["albedo_rel"]["G"]["mean"] for row in rows]
-        fg.curves(fig_dir / "sweep_dome_radius.png", sorted({row["radius_m"] for row in r}), ys, "dome radius (m)", "error (deg; albedo |rel| x100)",
-                  "Dome-radius sweep: near-field correction on/off")
+            tag = "near-field correction" if nf else "distant-light model"
+            nrm_[tag] = [row["diffuse_normal_g_deg"]["mean"] for row in rows]
+            alb_[tag] = [100 * row["albedo_rel"]["G"]["mean"] for row in rows]
+        fg.curve_panels(fig_dir / "sweep_dome_radius.png", sorted({row["radius_m"] for row in r}),
+                        [("diffuse normal (G) error, mean (deg)", nrm_), ("albedo |rel| (G), mean (%)", alb_)],
+                        "dome radius (m)", "Dome-radius sweep (noise-free sphere): near-field correction on/off")
         names.append("sweep_dome_radius.png")
     if "motion" in sweeps:
         r = sweeps["motion"]
-        ys = {}
+        nrm_, alb_ = {}, {}
         for m in sorted({row["flow"] for row in r}):
             rows = [row for row in r if row["flow"] == m]
-            ys[f"diffuse normal, flow={m} (deg)"] = [row["diffuse_normal_g_deg"]["mean"] for row in rows]
-            ys[f"albedo |rel| x100, flow={m}"] = [100 * row["albedo_rel"]["G"]["mean"] for row in rows]
-        fg.curves(fig_dir / "sweep_motion.png", sorted({row["speed_m_s"] for row in r}), ys, "head speed (m/s)", "error (deg; albedo |rel| x100)",
-                  "Motion sweep: textured sphere moving during the 1/24 s interval")
+            nrm_[f"flow = {m}"] = [row["diffuse_normal_g_deg"]["mean"] for row in rows]
+            alb_[f"flow = {m}"] = [100 * row["albedo_rel"]["G"]["mean"] for row in rows]
+        fg.curve_panels(fig_dir / "sweep_motion.png", sorted({row["speed_m_s"] for row in r}),
+                        [("diffuse normal (G) error, mean (deg)", nrm_), ("albedo |rel| (G), mean (%)", alb_)],
+                        "head speed (m/s)", "Motion sweep: textured sphere moving during the 1/24 s interval")
         names.append("sweep_motion.png")
     if "subsurface" in sweeps:
         r = sweeps["subsurface"]
@@ -199,7 +203,7 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
     perf = cap.performer()
     metrics = {"capture": str(cap.root), "recovered": str(rec), "frames": {}, "layer": cfg.layer,
                "geometry": recovered_geometry(rec)}
-    hist_n = {"diffuse (G)": [], "specular": []}
+    hist_n = {"output": [], "diffuse (G)": [], "specular (trusted)": []}
     va = []
     scales = {}  # figure kind -> {unit: colour-scale maximum} of the last frame (stated in the report)
     layout_mask = None
@@ -223,10 +227,13 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
             dn = angle_deg(est["normal_diffuse_g"], gt["normal"])
             sn = angle_deg(est["normal_specular"], gt["normal"])
             ms = skin & (est["spec_conf"] > 0.5)
+            on = angle_deg(est["normal"], gt["normal"])
+            hist_n["output"].append(on[skin])
             hist_n["diffuse (G)"].append(dn[skin])
-            hist_n["specular"].append(sn[ms])
+            hist_n["specular (trusted)"].append(sn[ms])
             va.append((np.degrees(np.arccos(np.clip(cos[ma], -1, 1))), dn[ma], np.abs(rel[..., 1][ma])))
-            sheets.append((cam.name, [("diffuse normal (G)", dn, skin, "deg"), ("specular normal (trusted)", sn, ms, "deg"),
+            sheets.append((cam.name, [("output normal", on, skin, "deg"), ("diffuse normal (G)", dn, skin, "deg"),
+                                      ("specular normal (trusted)", sn, ms, "deg"),
                                       ("albedo |rel| (G)", np.abs(rel[..., 1]), ma, "|rel|")]))
         scales["image"] = _image_error_figure(fig_dir / f"{frame_name(f)}_image_errors.png", sheets, f)
         # merged UV maps
@@ -254,6 +261,20 @@ def validate(capture_dir, recovered_dir, out, cfg: PhotometricConfig, vcfg: Vali
         mitsuba_env.init("rgb")
         metrics["sweeps"] = _run(vcfg.sweeps)
         figs += sweep_figures(metrics["sweeps"], fig_dir)
+    if run_sweeps and "interreflection" in vcfg.sweeps.enabled:
+        from .effects import capture_interreflection
+
+        rows = capture_interreflection(cap, perf, frames[0], cfg.recovery, vcfg.sweeps)
+        if rows:
+            metrics["interreflection"] = rows
+            fg.bars(fig_dir / "interreflection.png", [r["region"] for r in rows],
+                    {"direct light only": [r["error_direct"] for r in rows],
+                     f"with inter-reflection (max_depth {rows[0]['depth']})": [r["error_deep"] for r in rows],
+                     "change between the two": [r["change"] for r in rows]},
+                    "output-normal error or change, mean (deg)",
+                    f"Inter-reflection: recovered normals per facial region ({rows[0]['camera']}, frame {rows[0]['frame']}, "
+                    "noise-free)")
+            figs.append("interreflection.png")
     write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=_json_default))
     metrics["figure_scales"] = scales
     write_text(out / "report.md", report_markdown(metrics, frames, [c.name for c in cap.hs], figs))
@@ -276,6 +297,38 @@ def _json_default(o):
 
 def _f(x, nd=2):
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+
+def effects_markdown(metrics: dict) -> list[str]:
+    """The report's section on the effects the fast renderer leaves out (subsurface sweep, inter-reflection)."""
+    sss = metrics.get("sweeps", {}).get("subsurface", [])
+    ir = metrics.get("interreflection", [])
+    if not sss and not ir:
+        return []
+    L = ["## Effects the fast renderer leaves out", ""]
+    if sss:
+        L += ["Subsurface scattering (bumpy sphere, fast renderer's screen-space diffusion; mean free path as a multiple "
+              "of skin1's, 0 = none). Ma et al. 2007: the diffuse normals blur, the specular normals stay sharp.", "",
+              "| mean free path | diffuse n (G) deg | diffuse n (R) deg | specular n deg |", "|---|---|---|---|"]
+        for r in sss:
+            L.append(f"| {r['mfp_x_skin1']:g} x | {_f(r['diffuse_normal_g_deg']['mean'])} | "
+                     f"{_f(r['diffuse_normal_r_deg']['mean'])} | {_f(r['specular_normal_deg']['mean'])} |")
+        d0, d1, s0, s1 = (sss[0]["diffuse_normal_g_deg"]["mean"], sss[-1]["diffuse_normal_g_deg"]["mean"],
+                          sss[0]["specular_normal_deg"]["mean"], sss[-1]["specular_normal_deg"]["mean"])
+        L += ["", f"Diffuse (G) {_f(d0)} -> {_f(d1)} deg, specular {_f(s0)} -> {_f(s1)} deg from the first to the last row: "
+              + ("the claim holds here." if (d1 - d0) > 2 * abs(s1 - s0) else "the claim does not hold here."), ""]
+    if ir:
+        r0 = ir[0]
+        L += [f"Inter-reflection (reference renderer, stokes + volpath, max_depth {r0['depth']} against 2 at the same seed, "
+              f"{r0['spp']} spp, added to the fast renderer's noise-free images; camera {r0['camera']}, frame {r0['frame']}, "
+              "one ray per pixel centre; output normal recovered with the preset's settings):", "",
+              "| region | pixels | extra light (cross full) | n error, direct only (deg) | with inter-reflection (deg) | "
+              "mean change (deg) |", "|---|---|---|---|---|---|"]
+        for r in ir:
+            L.append(f"| {r['region']} | {r['pixels']} | {100 * r['extra']:.2f} % | {_f(r['error_direct'])} | "
+                     f"{_f(r['error_deep'])} | {_f(r['change'])} |")
+        L.append("")
+    return L
 
 
 def report_markdown(metrics: dict, frames, cams, figs) -> str:
@@ -308,7 +361,8 @@ def report_markdown(metrics: dict, frames, cams, figs) -> str:
               f"{_f(m['albedo_rel']['G']['mean'], 3)}/{_f(m['albedo_rel']['B']['mean'], 3)}; specular |rel| "
               f"{_f(m['specular_rel']['mean'], 3)} (bias {_f(m['specular_rel']['bias'], 3)}).", "",
               f"![image errors](figures/{frame_name(f)}_image_errors.png)", "",
-              "Per camera (rows): diffuse-normal error, specular-normal error (where trusted), albedo |rel|; "
+              "Per camera (rows): output-normal error, diffuse-normal (G) error, specular-normal error (where trusted), "
+              "albedo |rel|; "
               "colour scales are the rounded-up 95th percentiles, written on each colour bar.", "",
               f"![uv errors](figures/{frame_name(f)}_uv_errors.png)", "", "UV: tangent-normal error, albedo |rel| (scales on the colour bars).", ""]
     if metrics.get("view_angle"):
@@ -329,6 +383,7 @@ def report_markdown(metrics: dict, frames, cams, figs) -> str:
                 L.append(f"| {key} | {_f(r['diffuse_normal_g_deg']['mean'])} | {_f(r['specular_normal_deg']['mean'])} | "
                          f"{_f(r['albedo_rel']['G']['mean'], 4)} | {_f(r['specular_rel']['bias'], 3)} |")
             L.append("")
+    L += effects_markdown(metrics)
     L += ["## What causes the residuals", "",
           "- **Diffuse normals / albedo**: the dome is tabulated exactly (LED positions, disk emission, polarized Fresnel "
           "transmission in, analyzer-dependent Fresnel exit), to first order in p/R (near field); with `shadowing` the LEDs "
