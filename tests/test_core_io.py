@@ -31,6 +31,33 @@ def test_exr_round_trip_float_half_uint(tmp_path):
     assert read_metadata(p) == {"frame": 3}
 
 
+def test_exr_read_only_some_layers(tmp_path):
+    """``only`` returns (and checks) just the layers asked for; the bytes written do not depend on
+    OpenEXR's thread count (compression runs per scanline block)."""
+    import OpenEXR
+
+    from diffcap.core import exr
+
+    rng = np.random.default_rng(1)
+    rgb = rng.random((40, 33, 3), dtype=np.float32)
+    rad = rgb * 2
+    rad[3, 4, 1] = np.nan  # an unread layer's NaN does not fail a read of the other layer
+    p = write_exr(tmp_path / "s.exr", {"rgb": rgb, "radiance": rad, "": rgb[..., :1] + 1})
+    ch = read_exr(p, only=["rgb"])
+    assert sorted(ch) == ["rgb.B", "rgb.G", "rgb.R"]
+    np.testing.assert_array_equal(read_layers(p, {"rgb": "RGB"})["rgb"], rgb)
+    assert sorted(read_exr(p, only=[""])) == ["Y"]
+    with pytest.raises(InputError, match="radiance.G holds 1 NaN"):
+        read_layers(p, ["radiance"])
+    data = p.read_bytes()
+    for n in (1, 3):
+        with OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                          {f"rgb.{c}": np.ascontiguousarray(rgb[..., i]) for i, c in enumerate("RGB")}, num_threads=n) as f:
+            f.write(str(tmp_path / f"t{n}.exr"))
+    assert (tmp_path / "t1.exr").read_bytes() == (tmp_path / "t3.exr").read_bytes()
+    assert exr.THREADS >= 1 and len(data) > 0
+
+
 def test_exr_non_contiguous_view_is_written_correctly(tmp_path):
     base = np.arange(5 * 6 * 4, dtype=np.float32).reshape(5, 6, 4)
     view = base[:, ::2, 1]  # non-contiguous

@@ -48,11 +48,21 @@ def _assert_close(a: um.UVMaps, b: um.UVMaps, max_deg: float, rel: float):
         assert not np.any(getattr(b, f)[np.linalg.norm(a.normal_tangent, axis=-1) < 0.5])
 
 
-@pytest.mark.parametrize("recovery", ["plain", "default"])
+def _recovery(name: str) -> core.RecoveryConfig:
+    """'plain' (PLAIN), 'default' (the RecoveryConfig defaults) or 'diffuse_mean' (the defaults with the
+    channel-mean output normal of the eval presets), all with the uniform specular model, no shadow rays."""
+    rc = PLAIN if name == "plain" else core.RecoveryConfig()
+    if name == "diffuse_mean":
+        rc = replace(rc, normal_source="diffuse_mean")
+    return replace(rc, specular_model="uniform", shadowing=False)
+
+
+@pytest.mark.parametrize("recovery", ["plain", "default", "diffuse_mean"])
 def test_fused_matches_numpy_on_sphere(sphere_views, dome, recovery):
-    """Three high-speed views of a rendered sphere; 'default' adds the group ratio and the analyzer's exit Fresnel."""
+    """Three high-speed views of a rendered sphere; 'default' adds the group ratio and the analyzer's exit
+    Fresnel; 'diffuse_mean' takes the output normal (and every channel's albedo) from the channel mean."""
     mesh, views = sphere_views
-    rc = replace(PLAIN if recovery == "plain" else core.RecoveryConfig(), specular_model="uniform", shadowing=False)
+    rc = _recovery(recovery)
     a, b = _both(views, mesh, core.Context.build(dome, rc))
     _assert_close(a, b, max_deg=0.2, rel=2e-3)
     if recovery == "default":  # and the fused maps meet the recovery target themselves (numpy: 0.25 deg)
@@ -123,13 +133,13 @@ def test_fused_rejects_mismatched_stacks(sphere_views, dome):
                     um.MergeConfig(size=64, backend="drjit"))
 
 
-@pytest.mark.parametrize("recovery", ["plain", "default"])
+@pytest.mark.parametrize("recovery", ["plain", "default", "diffuse_mean"])
 def test_fused_image_recovery_matches_numpy(sphere_views, dome, recovery):
     """Per-camera (image-space) recovery: same pixels, maps within the tables' interpolation difference."""
     from diffcap.recover.photometric.pipeline import recover_image, surface_image
 
     mesh, views = sphere_views
-    rc = replace(PLAIN if recovery == "plain" else core.RecoveryConfig(), specular_model="uniform", shadowing=False)
+    rc = _recovery(recovery)
     ctx = core.Context.build(dome, rc)
     cam, cross, par = views[1]
     pos, mask = surface_image(cam, mesh)
@@ -143,7 +153,11 @@ def test_fused_image_recovery_matches_numpy(sphere_views, dome, recovery):
     for k in ("normal", "normal_specular", "normal_diffuse_r", "normal_diffuse_g", "normal_diffuse_b"):
         assert nrm.angle_deg(a[k][m], b[k][m]).max() < 0.2, k
     for k in ("diffuse_full", "specular_full", "spec_conf"):
-        np.testing.assert_allclose(b[k][m], a[k][m], rtol=1e-4, atol=1e-6 * float(np.abs(a[k]).max()))
+        # spec_conf with diffuse_mean: the group ratio is looked up at the channel-mean normal, and the
+        # confidence's smoothstep of S/D amplifies the tables' interpolation difference (cv2.remap's 1/32
+        # pixel weights) on the ramp: 4.7e-6 at most measured on this sphere, so an absolute 1e-5 there
+        atol = 1e-5 if (k == "spec_conf" and recovery == "diffuse_mean") else 1e-6 * float(np.abs(a[k]).max())
+        np.testing.assert_allclose(b[k][m], a[k][m], rtol=1e-4, atol=atol)
     for k in ("albedo", "specular"):
         np.testing.assert_allclose(b[k][m], a[k][m], rtol=2e-3, atol=1e-4 * float(np.abs(a[k]).max()))
 

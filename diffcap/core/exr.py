@@ -21,6 +21,10 @@ import OpenEXR
 from .atomic import atomic_path
 from .errors import InputError
 
+THREADS = max(1, min(8, os.cpu_count() or 1))
+"""OpenEXR's own threads for compressing and decompressing one file's scanline blocks (the bytes
+written and the pixels read do not depend on it)"""
+
 _DEFAULT_COMPONENTS = {1: ("Y",), 2: ("U", "V"), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}
 
 
@@ -88,7 +92,7 @@ def write_exr(
     if metadata:
         header["diffcap"] = json.dumps(dict(metadata), sort_keys=True)
     with atomic_path(path) as tmp:
-        with OpenEXR.File(header, channels) as f:
+        with OpenEXR.File(header, channels, num_threads=THREADS) as f:
             f.write(str(tmp))
     return path
 
@@ -98,6 +102,7 @@ def read_exr(
     *,
     expect: Iterable[str] | None = None,
     allow_nonfinite: bool = False,
+    only: Iterable[str] | None = None,
 ) -> dict[str, np.ndarray]:
     """Read every channel of an EXR into ``{channel name: (H, W) array}``.
 
@@ -105,7 +110,9 @@ def read_exr(
         path: the file.
         expect: channel names that must be present (a layer name alone stands for all of its
             channels, e.g. ``"rgb"`` matches ``rgb.R``...). Missing ones raise InputError.
-        allow_nonfinite: if False, NaN or Inf in any float channel raises InputError.
+        allow_nonfinite: if False, NaN or Inf in any float channel returned raises InputError.
+        only: channel or layer names (as in ``expect``) to return; the others are decoded (a
+            scanline block holds every channel) but dropped unchecked. None: every channel.
 
     Raises:
         InputError: the file is missing, not an EXR, truncated, lacks a channel, or holds
@@ -115,8 +122,8 @@ def read_exr(
     if not path.is_file():
         raise InputError(f"{path}: EXR file not found")
     try:
-        with OpenEXR.File(str(path), separate_channels=True) as f:
-            chans = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
+        with OpenEXR.File(str(path), separate_channels=True, num_threads=THREADS) as f:
+            chans = {name: np.asarray(ch.pixels) for name, ch in f.channels().items()}
     except Exception as exc:  # OpenEXR raises RuntimeError/OSError with long messages
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputError(f"{path}: corrupt or truncated EXR ({msg})") from None
@@ -129,6 +136,9 @@ def read_exr(
                 missing.append(want)
         if missing:
             raise InputError(f"{path}: missing EXR channel(s) {', '.join(missing)}; has {', '.join(sorted(chans))}")
+    if only is not None:
+        keep = tuple(only)
+        chans = {c: a for c, a in chans.items() if c in keep or (c.split(".")[0] if "." in c else "") in keep}
     if not allow_nonfinite:
         for name, a in chans.items():
             if a.dtype.kind == "f" and not np.isfinite(a).all():
@@ -170,14 +180,14 @@ def layer(channels: Mapping[str, np.ndarray], name: str, components: str | Itera
         raise InputError(f"{source}: missing EXR channel(s) {', '.join(missing)}")
     arrs = [channels[k] for k in keys]
     out = np.stack(arrs, axis=-1)
-    return out if out.dtype == np.uint32 else out.astype(np.float32)
+    return out if out.dtype == np.uint32 else out.astype(np.float32, copy=False)
 
 
 def read_layers(path: str | os.PathLike, names: Mapping[str, str | None] | Iterable[str], *,
                 allow_nonfinite: bool = False, shape: tuple[int, int] | None = None) -> dict[str, np.ndarray]:
     """Read named layers from ``path`` as (H, W, C) arrays, checking presence and optional size."""
     names = dict(names) if isinstance(names, Mapping) else {n: None for n in names}
-    chans = read_exr(path, expect=list(names), allow_nonfinite=allow_nonfinite)
+    chans = read_exr(path, expect=list(names), allow_nonfinite=allow_nonfinite, only=list(names))
     out = {n: layer(chans, n, comps, source=path) for n, comps in names.items()}
     if shape is not None:
         for n, a in out.items():

@@ -61,9 +61,8 @@ def available() -> bool:
 
 def implements(cfg) -> bool:
     """Whether these kernels implement a :class:`~diffcap.recover.photometric.samples.RecoveryConfig`: the
-    ``uniform`` specular model without shadow rays, ``diffuse_mean`` normals or ``pattern_fit`` (those run in numpy)."""
-    return (cfg.specular_model == "uniform" and not cfg.shadowing and cfg.normal_source != "diffuse_mean"
-            and not cfg.pattern_fit)
+    ``uniform`` specular model without shadow rays or ``pattern_fit`` (those run in numpy)."""
+    return cfg.specular_model == "uniform" and not cfg.shadowing and not cfg.pattern_fit
 
 
 def require() -> None:
@@ -313,8 +312,13 @@ class _Recovery:
             n, t = self.diffuse_normal(dr, llvm, g, pn)
             nd.append(n)
             T.append(t)
+        n_diff = nd[1]
+        if cfg.normal_source == "diffuse_mean":  # the normal of the channel-mean images; every channel's albedo there
+            Dm = [(d.x + d.y + d.z) * (1.0 / 3.0) for d in D]
+            n_diff, t = self.diffuse_normal(dr, llvm, llvm.Array3f(Dm[1] - Dm[4], Dm[2] - Dm[5], Dm[3] - Dm[6]), pn)
+            T = [t, t, t]
         if self.ratio is not None:
-            r = self.ratio.lookup(dr, llvm, nd[1])
+            r = self.ratio.lookup(dr, llvm, n_diff)
             S = [split(cross[k], par[k], r[k])[1] for k in range(7)]
         else:
             S = [split(cross[k], par[k])[1] for k in range(7)]
@@ -322,7 +326,9 @@ class _Recovery:
         w = _nz(dr, llvm.Array3f(Sm[1] - Sm[4], Sm[2] - Sm[5], Sm[3] - Sm[6]))
         r_dir = _nz(dr, self.radius * w - p) if (cfg.near_field and p is not None) else w
         ns = _nz(dr, r_dir + v)
-        if cfg.diffuse_fresnel:
+        if cfg.diffuse_fresnel and cfg.normal_source == "diffuse_mean":
+            T = [T[0] * _exit_transmission(dr, n_diff, v, cfg.ior, analyzer)] * 3
+        elif cfg.diffuse_fresnel:
             T = [T[c] * _exit_transmission(dr, nd[c], v, cfg.ior, analyzer) for c in range(3)]
         rho = llvm.Array3f(*[dr.select(T[c] > self.T_min, D[0][c] / dr.maximum(T[c], 1e-6), 0.0)
                              for c in range(3)])
@@ -331,10 +337,10 @@ class _Recovery:
                 * _smoothstep(dr, Sm[0] / dr.maximum(dg, 1e-12), cfg.spec_min_ratio, 2 * cfg.spec_min_ratio))
         if cfg.normal_source == "specular":
             nref = ns
-        elif cfg.normal_source == "diffuse":
-            nref = nd[1]
+        elif cfg.normal_source in ("diffuse", "diffuse_mean"):
+            nref = n_diff
         else:
-            nref = _nz(dr, conf * ns + (1.0 - conf) * nd[1])
+            nref = _nz(dr, conf * ns + (1.0 - conf) * n_diff)
         mu = dr.dot(nref, v)
         # np.interp of the directional-albedo table at clip(mu, 0, 1) (end values held)
         f = dr.clip(mu, 0.0, 1.0) * self.n_mu - 0.5

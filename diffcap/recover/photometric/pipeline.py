@@ -199,7 +199,7 @@ def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.
         normal_specular, normal_diffuse_r/g/b, spec_conf, diffuse_full, specular_full, mask.
     """
     shadow = mesh is not None and ctx.cfg.shadowing
-    if use_fused(backend) and fused_ok(ctx.cfg, shadow):  # the dome specular model, shadows, diffuse_mean: numpy
+    if use_fused(backend) and fused_ok(ctx.cfg, shadow):  # the dome specular model and shadows: numpy
         from . import fused
 
         return fused.recover_image(camera, cross, parallel, position, mask, ctx)
