@@ -58,6 +58,27 @@ def test_exr_read_only_some_layers(tmp_path):
     assert exr.THREADS >= 1 and len(data) > 0
 
 
+def test_exr_compressions_are_lossless(tmp_path):
+    """Every offered compression reads back the same values; an unknown one is refused (and the
+    photometric config refuses it up front)."""
+    from diffcap.core.exr import COMPRESSION
+    from diffcap.recover.photometric.pipeline import PhotometricConfig
+
+    rng = np.random.default_rng(2)
+    a = rng.random((37, 21, 3), dtype=np.float32)
+    a[5:20] = 0
+    for c in COMPRESSION:
+        p = write_exr(tmp_path / f"{c}.exr", {"a": a, "h": a[..., 0]}, half=["h"], compression=c)
+        ch = read_exr(p)
+        np.testing.assert_array_equal(layer(ch, "a"), a)
+        np.testing.assert_array_equal(ch["h"], a[..., 0].astype(np.float16))
+    with pytest.raises(ValueError, match="compression"):
+        write_exr(tmp_path / "x.exr", {"a": a}, compression="jpeg")
+    assert not (tmp_path / "x.exr").exists()
+    with pytest.raises(ValueError, match="compression"):
+        PhotometricConfig(compression="zstd")
+
+
 def test_exr_non_contiguous_view_is_written_correctly(tmp_path):
     base = np.arange(5 * 6 * 4, dtype=np.float32).reshape(5, 6, 4)
     view = base[:, ::2, 1]  # non-contiguous

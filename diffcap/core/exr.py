@@ -25,6 +25,10 @@ THREADS = max(1, min(8, os.cpu_count() or 1))
 """OpenEXR's own threads for compressing and decompressing one file's scanline blocks (the bytes
 written and the pixels read do not depend on it)"""
 
+COMPRESSION = {"zip": OpenEXR.ZIP_COMPRESSION, "rle": OpenEXR.RLE_COMPRESSION, "none": OpenEXR.NO_COMPRESSION}
+"""lossless scanline compressions :func:`write_exr` offers: 'zip' (the default, smallest), 'rle' (far
+less CPU to write and read, larger where the data vary, small where they repeat), 'none'"""
+
 _DEFAULT_COMPONENTS = {1: ("Y",), 2: ("U", "V"), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}
 
 
@@ -46,8 +50,10 @@ def write_exr(
     half: bool | Iterable[str] = False,
     components: Mapping[str, str | Iterable[str]] | None = None,
     metadata: Mapping[str, object] | None = None,
+    compression: str = "zip",
 ) -> Path:
-    """Write layers to one scanline EXR (ZIP compression), atomically.
+    """Write layers to one scanline EXR (ZIP compression unless ``compression`` names another of
+    :data:`COMPRESSION`), atomically.
 
     Args:
         path: destination ``.exr``.
@@ -88,7 +94,9 @@ def write_exr(
             channels[cname] = np.ascontiguousarray(arr[..., i], dtype=dt)
     if not channels:
         raise ValueError("write_exr: no layers")
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    if compression not in COMPRESSION:
+        raise ValueError(f"EXR compression must be one of {', '.join(COMPRESSION)}, got {compression!r}")
+    header = {"compression": COMPRESSION[compression], "type": OpenEXR.scanlineimage}
     if metadata:
         header["diffcap"] = json.dumps(dict(metadata), sort_keys=True)
     with atomic_path(path) as tmp:

@@ -60,8 +60,9 @@ def map_frames(root: str | os.PathLike) -> list[int]:
     return list_frames(root, MAPS)
 
 
-def _write(path: Path, layers: dict, metadata: dict) -> None:
-    exr.write_exr(path, layers, components={k: c for k, c in COMPONENTS.items() if k in layers}, metadata=metadata)
+def _write(path: Path, layers: dict, metadata: dict, compression: str = "zip") -> None:
+    exr.write_exr(path, layers, components={k: c for k, c in COMPONENTS.items() if k in layers}, metadata=metadata,
+                  compression=compression)
 
 
 def _read(path: Path, known, require) -> dict[str, np.ndarray]:
@@ -80,12 +81,14 @@ def _read(path: Path, known, require) -> dict[str, np.ndarray]:
     return out
 
 
-def write_maps(root: str | os.PathLike, f: int, layers: dict[str, np.ndarray], **metadata) -> None:
-    """Write frame f's ``maps.exr`` (any subset of the layers above; header ``frame`` + ``metadata``)."""
+def write_maps(root: str | os.PathLike, f: int, layers: dict[str, np.ndarray], compression: str = "zip",
+               **metadata) -> None:
+    """Write frame f's ``maps.exr`` (any subset of the layers above; header ``frame`` + ``metadata``;
+    ``compression``: one of :data:`diffcap.core.exr.COMPRESSION`, all lossless)."""
     bad = sorted(set(layers) - set(UV_LAYERS))
     if bad:
         raise ValueError(f"maps.exr: unknown layer(s) {bad}")
-    _write(maps_path(root, f), layers, {"frame": int(f), **metadata})
+    _write(maps_path(root, f), layers, {"frame": int(f), **metadata}, compression)
 
 
 def read_maps(root: str | os.PathLike, f: int, require=("albedo", "specular", "normal_tangent")) -> dict[str, np.ndarray]:
@@ -94,9 +97,11 @@ def read_maps(root: str | os.PathLike, f: int, require=("albedo", "specular", "n
     return _read(maps_path(root, f), UV_LAYERS, require)
 
 
-def write_view(root: str | os.PathLike, f: int, camera: str, layers: dict[str, np.ndarray]) -> None:
-    """Write one camera's image-space estimates, ``frames/fNNNN/views/<camera>.exr``."""
-    _write(view_path(root, f, camera), layers, {"frame": int(f), "camera": camera})
+def write_view(root: str | os.PathLike, f: int, camera: str, layers: dict[str, np.ndarray],
+               compression: str = "zip") -> None:
+    """Write one camera's image-space estimates, ``frames/fNNNN/views/<camera>.exr`` (``compression`` as
+    :func:`write_maps`)."""
+    _write(view_path(root, f, camera), layers, {"frame": int(f), "camera": camera}, compression)
 
 
 def read_view(root: str | os.PathLike, f: int, camera: str) -> dict[str, np.ndarray]:

@@ -66,6 +66,15 @@ class PhotometricConfig:
     """subframe alignment"""
     image_maps: bool = True
     """also write the per-camera image-space estimates (needed by ``diffcap validate``)"""
+    compression: str = "zip"
+    """EXR compression of the written maps (``maps.exr``, ``views/<cam>.exr``), all lossless: 'zip'
+    (smallest), 'rle' (far less CPU to write, larger files), 'none' (diffcap.core.exr.COMPRESSION)"""
+
+    def __post_init__(self):
+        from ...core.exr import COMPRESSION
+
+        if self.compression not in COMPRESSION:
+            raise ValueError(f"compression must be one of {', '.join(COMPRESSION)}, got {self.compression!r}")
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -239,13 +248,20 @@ def uv_layers(maps: UVMaps) -> dict[str, np.ndarray]:
     return out
 
 
+PREVIEW_MAX = 1024
+"""largest tile of the preview contact sheet: bigger maps are previewed every k-th texel (4096^2 -> 1024^2)"""
+
+
 def preview_maps(maps: UVMaps) -> np.ndarray:
-    """uint8 contact sheet: albedo | specular | object normal | tangent normal."""
-    m = maps.weight > 0
-    alb = linear_to_srgb8(maps.albedo)
-    spec = colormap8(maps.specular, 0.0, max(1.5, float(np.percentile(maps.specular[m], 99))) if m.any() else 1.0)
+    """uint8 contact sheet: albedo | specular | object normal | tangent normal (maps larger than
+    :data:`PREVIEW_MAX` texels subsampled to it)."""
+    k = max(1, -(-maps.weight.shape[0] // PREVIEW_MAX))
+    w, alb, sp, nn, nt = (a[::k, ::k] for a in (maps.weight, maps.albedo, maps.specular, maps.normal, maps.normal_tangent))
+    m = w > 0
+    alb = linear_to_srgb8(alb)
+    spec = colormap8(sp, 0.0, max(1.5, float(np.percentile(sp[m], 99))) if m.any() else 1.0)
     spec[~m] = 0
-    return contact_sheet([alb, spec, normals_to_rgb8(maps.normal, m), normals_to_rgb8(maps.normal_tangent, m)], cols=4)
+    return contact_sheet([alb, spec, normals_to_rgb8(nn, m), normals_to_rgb8(nt, m)], cols=4)
 
 
 def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: Context, mesh, layout=None,
@@ -321,12 +337,12 @@ def surface_image(camera, mesh, backend: str = "auto", normals: bool = False):
     return pos.reshape(H, W, 3), mask, nrm.reshape(H, W, 3)
 
 
-def write_frame(out: Path, f: int, maps: UVMaps, images: dict) -> None:
+def write_frame(out: Path, f: int, maps: UVMaps, images: dict, compression: str = "zip") -> None:
     """Write a frame's views/<cam>.exr, preview and, last (it marks the frame complete), maps.exr."""
     for cam, im in images.items():
-        mapfiles.write_view(out, f, cam, im)
+        mapfiles.write_view(out, f, cam, im, compression)
     write_png(out / "previews" / f"{frame_name(f)}.png", preview_maps(maps))
-    mapfiles.write_maps(out, f, uv_layers(maps))
+    mapfiles.write_maps(out, f, uv_layers(maps), compression)
 
 
 def frame_done(out: Path, f: int, cameras, image_maps: bool) -> bool:
@@ -348,8 +364,8 @@ def recover_and_write(cap: CaptureFolder, out: Path, f: int, cfg: PhotometricCon
     if layout is None:
         layout = texel_layout(mesh, cfg.merge.size, cfg.merge.parts)
     maps, _ = recover_frame(cap, f, cfg, ctx, mesh, layout=layout,
-                            on_image=lambda cam, im: mapfiles.write_view(out, f, cam, im))
-    write_frame(out, f, maps, {})
+                            on_image=lambda cam, im: mapfiles.write_view(out, f, cam, im, cfg.compression))
+    write_frame(out, f, maps, {}, cfg.compression)
     return layout
 
 
