@@ -16,13 +16,14 @@ measured per-view pass times.
 ``--frame PRESET --performer DIR``: instead, WHOLE FRAMES of a capture preset, both LED paths in
 one run on the same frame and machine: ``diffcap.capture.dataset.capture`` (the real command's
 code: renders, sensor model, EXR and preview writes, frame.json) once with ``led_sampling = "all"``
-(the original path) and once with ``led_sampling = --new-sampling`` (default ``"interleaved"``, at
-``--new-spp``), each into its own
+(the original path) and once with ``led_sampling = --new-sampling`` (default ``"unit"``, the
+capture_default preset's path, at ``--new-spp``; with ``--new-visibility time|frame`` once more with
+that cached visibility, compared with the shadow rays on the same samples), each into its own
 run folder under ``--work``; wall and CPU seconds of each, their ratio; then the relative RMSE of
 the written ``radiance`` layers against a high-spp reference (the original exact path,
 ``--ref-spp``, seed 999) on a sample of the frame's images (hs00 at ``--ref-subframes`` and the
 first MV view), luminance, over the pixels fully covered by the face (coverage > 0.999).
-``--scaling``: per-pass seconds of both paths against resolution, LED count (dome) and views.
+``--scaling``: per-pass seconds of the three LED paths against resolution, LED count (dome) and views.
 
     .venv/bin/python benchmarks/bench_capture.py [--performer DIR] [--width 64] [--quick]
     .venv/bin/python benchmarks/bench_capture.py --frame capture_default --performer DIR [--work DIR]
@@ -62,7 +63,7 @@ def main(argv=None):
     ap.add_argument("--frame", default=None, metavar="PRESET", help="time whole frames of this capture preset")
     ap.add_argument("--frame-index", type=int, default=0, help="which frame (--frame)")
     ap.add_argument("--new-spp", type=int, default=None, help="spp of the new path (default: the preset's)")
-    ap.add_argument("--new-sampling", default="interleaved", choices=("unit", "interleaved"),
+    ap.add_argument("--new-sampling", default="unit", choices=("unit", "interleaved"),
                     help="led_sampling of the new path (--frame)")
     ap.add_argument("--new-visibility", default="rays", choices=("rays", "time", "frame"),
                     help="--frame: also render the new path with this cached visibility, and compare it with rays")
@@ -70,7 +71,7 @@ def main(argv=None):
     ap.add_argument("--ref-subframes", default="0,1,3,19", help="hs00 subframes compared with the reference")
     ap.add_argument("--work", default="runs/bench_capture", help="folder for the run folders of --frame")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override of the --frame preset for both paths (e.g. views.high_speed_scale=0.0625)")
+                    help="override of the --frame preset for every path (e.g. views.high_speed_scale=0.0625)")
     ap.add_argument("--scaling", action="store_true", help="pass cost against resolution, LEDs and views")
     args = ap.parse_args(argv)
     if args.frame:
