@@ -55,16 +55,22 @@ def colormap8(x: np.ndarray, vmin: float, vmax: float, cmap: int = cv2.COLORMAP_
     return bgr[..., ::-1]
 
 
-def contact_sheet(images: list[np.ndarray], cols: int, pad: int = 2) -> np.ndarray:
-    """Tile uint8 RGB images of equal size into a grid (row-major)."""
+def contact_sheet(images: list[np.ndarray], cols: int, pad: int = 2, labels: list[str] | None = None) -> np.ndarray:
+    """Tile uint8 RGB images of equal size into a grid (row-major); ``labels``: one caption per image,
+    written in a strip above it."""
     if not images:
         raise ValueError("contact_sheet: no images")
     h, w = images[0].shape[:2]
     rows = (len(images) + cols - 1) // cols
-    sheet = np.zeros((rows * (h + pad) + pad, cols * (w + pad) + pad, 3), np.uint8)
+    scale = max(0.35, min(1.0, w / 700.0))
+    top = int(round(26 * scale)) if labels else 0
+    sheet = np.zeros((rows * (h + pad + top) + pad, cols * (w + pad) + pad, 3), np.uint8)
     for i, im in enumerate(images):
         im = im if im.ndim == 3 else np.repeat(im[..., None], 3, axis=-1)
         r, c = divmod(i, cols)
-        y, x = pad + r * (h + pad), pad + c * (w + pad)
+        y, x = pad + r * (h + pad + top) + top, pad + c * (w + pad)
         sheet[y:y + h, x:x + w] = im
+        if labels and i < len(labels):
+            cv2.putText(sheet, str(labels[i]), (x + 4, y - max(4, top // 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.6 * scale,
+                        (255, 255, 255), 1, cv2.LINE_AA)
     return sheet

@@ -253,15 +253,18 @@ PREVIEW_MAX = 1024
 
 
 def preview_maps(maps: UVMaps) -> np.ndarray:
-    """uint8 contact sheet: albedo | specular | object normal | tangent normal (maps larger than
-    :data:`PREVIEW_MAX` texels subsampled to it)."""
+    """uint8 contact sheet, captioned: albedo | specular | object normal | tangent normal (maps larger
+    than :data:`PREVIEW_MAX` texels subsampled to it)."""
     k = max(1, -(-maps.weight.shape[0] // PREVIEW_MAX))
     w, alb, sp, nn, nt = (a[::k, ::k] for a in (maps.weight, maps.albedo, maps.specular, maps.normal, maps.normal_tangent))
     m = w > 0
     alb = linear_to_srgb8(alb)
-    spec = colormap8(sp, 0.0, max(1.5, float(np.percentile(sp[m], 99))) if m.any() else 1.0)
+    vmax = max(1.5, float(np.percentile(sp[m], 99))) if m.any() else 1.0
+    spec = colormap8(sp, 0.0, vmax)
     spec[~m] = 0
-    return contact_sheet([alb, spec, normals_to_rgb8(nn, m), normals_to_rgb8(nt, m)], cols=4)
+    return contact_sheet([alb, spec, normals_to_rgb8(nn, m), normals_to_rgb8(nt, m)], cols=4,
+                         labels=["albedo (sRGB)", f"specular rho_s, viridis 0-{vmax:.2g}", "object-space normal (xyz->rgb)",
+                                 "tangent-space normal (xyz->rgb)"])
 
 
 def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: Context, mesh, layout=None,
