@@ -321,7 +321,8 @@ def effects_markdown(metrics: dict) -> list[str]:
         r0 = ir[0]
         L += [f"Inter-reflection (reference renderer, stokes + volpath, max_depth {r0['depth']} against 2 at the same seed, "
               f"{r0['spp']} spp, added to the fast renderer's noise-free images; camera {r0['camera']}, frame {r0['frame']}, "
-              "one ray per pixel centre; output normal recovered with the preset's settings):", "",
+              "one ray per pixel centre; output normal recovered with the preset's settings; one seed, so the "
+              "per-region values carry the reference's Monte Carlo noise: raise `interreflection_spp` to reduce it):", "",
               "| region | pixels | extra light (cross full) | n error, direct only (deg) | with inter-reflection (deg) | "
               "mean change (deg) |", "|---|---|---|---|---|---|"]
         for r in ir:
