@@ -53,13 +53,15 @@ class LossWeights:
     map: float = 1.0
     """Latent mapping (L_map)."""
     e2e: float = 1.0
-    """Stage 3: geometry / textures decoded from mapped latents vs truth."""
+    """Stage 3: geometry decoded from the mapped latents vs truth (end to end from the crops)."""
+    e2e_tex: float = 1.0
+    """Stage 3: textures decoded from the mapped latents vs truth."""
     render: float = 0.0
     """Stage 3: differentiable-render L1 against the crops (0 = off)."""
 
 
 TERM_WEIGHT = {"rec": "rec", "cyc": "cyc", "exp": "exp", "view": "view", "geo": "geo", "pos": "pos",
-               "cro": "cro", "kl": "kl", "map": "map", "e2e": "e2e", "render": "render"}
+               "cro": "cro", "kl": "kl", "map": "map", "e2e": "e2e", "e2e_tex": "e2e_tex", "render": "render"}
 
 
 def l1(a, b):

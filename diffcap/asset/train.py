@@ -307,7 +307,8 @@ class Trainer:
         pg, pt = mdl.map(ze)
         G_hat = mdl.geom.decode(pg)  # the inference path of Eq. 19: canonical pose (fixed in stage 3)
         T_hat = mdl.tex.decode(pt)
-        terms["e2e.e2e"] = L.l2(G_hat, Gt, Mt) / mdl.geom.offset_scale + L.l1(T_hat, Tt) / mdl.tex.wrinkle_scale
+        terms["e2e.e2e"] = L.l2(G_hat, Gt, Mt) / mdl.geom.offset_scale
+        terms["e2e.e2e_tex"] = L.l1(T_hat, Tt) / mdl.tex.wrinkle_scale
         if self.cfg.loss.render > 0 and (self.step % self.cfg.render.every == 0):
             terms["render.render"] = self._render_term(t, v, pg, pt)
         return terms
@@ -518,7 +519,7 @@ def check_model_args(saved: dict, wanted: dict, where) -> None:
 
 ALL_TERMS = [f"{n}.{t}" for n, ts in (("expr", ("rec", "cyc", "exp", "view", "cro", "kl")),
                                       ("geom", ("rec", "cyc", "geo", "pos", "cro", "kl")),
-                                      ("tex", ("rec", "cyc", "kl")), ("map", ("map",)), ("e2e", ("e2e",)),
+                                      ("tex", ("rec", "cyc", "kl")), ("map", ("map",)), ("e2e", ("e2e", "e2e_tex")),
                                       ("render", ("render",))) for t in ts]
 EVAL_KEYS = ["geo_rmse_vae", "geo_rmse_infer", "geo_rmse_mean_shape", "geo_rmse_infer_mm", "tex_l1_vae",
              "tex_l1_infer", "tex_l1_neutral", "tex_l1_vae_wrinkle", "tex_l1_infer_wrinkle", "tex_l1_neutral_wrinkle",
