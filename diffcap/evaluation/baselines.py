@@ -103,6 +103,8 @@ class LaineNet(nn.Module):
         self.G = geometry_size
         self.register_buffer("mean", torch.zeros(3 * geometry_size ** 2))
         self.register_buffer("basis", torch.zeros(n_pca, 3 * geometry_size ** 2))
+        self.register_buffer("img_mean", torch.zeros(3, image_size, image_size))
+        self.register_buffer("img_std", torch.ones(()))
 
     def set_pca(self, train_geometry: torch.Tensor) -> None:
         """PCA of (N, 3, G, G) training maps: mean and the first components scaled by sigma / sqrt(N)."""
@@ -113,8 +115,14 @@ class LaineNet(nn.Module):
         self.mean.copy_(mu.float())
         self.basis.copy_((Vh[:k] * (S[:k, None] / math.sqrt(len(X)))).float())
 
+    def set_input_norm(self, train_images: torch.Tensor) -> None:
+        """Standardise the input: subtract the training crops' mean image, divide by their std."""
+        X = train_images.flatten(0, -4).double()
+        self.img_mean.copy_(X.mean(0).float())
+        self.img_std.fill_(float((X - X.mean(0)).std()))
+
     def forward(self, img: torch.Tensor) -> torch.Tensor:
-        c = self.fc(self.drop(self.conv(img).flatten(1)))
+        c = self.fc(self.drop(self.conv((img - self.img_mean) / self.img_std).flatten(1)))
         return (self.mean + c @ self.basis).view(-1, 3, self.G, self.G)
 
 
@@ -159,16 +167,32 @@ class DAM(nn.Module):
         self.fc_i = nn.Linear(self.enc_i.out_features, cfg.z)
         self.register_buffer("geo_mean", torch.zeros(3, geometry_size, geometry_size))
         self.register_buffer("tex_mean", torch.zeros(7, texture_size, texture_size))
+        self.register_buffer("geo_scale", torch.ones(()))
+        self.register_buffer("tex_scale", torch.ones(()))
+        self.register_buffer("img_mean", torch.zeros(3, image_size, image_size))
+        self.register_buffer("img_std", torch.ones(()))
+
+    def set_statistics(self, G, Gm, T, images) -> None:
+        """Means and RMS departures of the training frames: geometry (masked) and texture offsets
+        are standardised by them, as the images fed to the image encoder are."""
+        self.geo_mean.copy_(G.mean(0))
+        self.tex_mean.copy_(T.mean(0))
+        self.geo_scale.fill_(max(float(masked_rmse(G, self.geo_mean.expand_as(G), Gm)), 1e-6))
+        self.tex_scale.fill_(max(float((T - self.tex_mean).pow(2).mean().sqrt()), 1e-6))
+        X = images.flatten(0, -4).double()
+        self.img_mean.copy_(X.mean(0).float())
+        self.img_std.fill_(max(float((X - X.mean(0)).std()), 1e-6))
 
     def encode(self, G, T):
-        h = torch.cat([self.enc_g(G - self.geo_mean), self.enc_t(T - self.tex_mean)], 1)
+        h = torch.cat([self.enc_g((G - self.geo_mean) / self.geo_scale), self.enc_t((T - self.tex_mean) / self.tex_scale)], 1)
         return self.head(h)["z"]
 
     def decode(self, z, view):
-        return self.dec_g(z) + self.geo_mean, self.dec_t(torch.cat([z, view], 1)) + self.tex_mean
+        return (self.dec_g(z) * self.geo_scale + self.geo_mean,
+                self.dec_t(torch.cat([z, view], 1)) * self.tex_scale + self.tex_mean)
 
     def encode_image(self, img):
-        return self.fc_i(self.enc_i(img))
+        return self.fc_i(self.enc_i((img - self.img_mean) / self.img_std))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -202,6 +226,7 @@ def train_laine(data, cfg: LaineConfig, seed: int, log_path: Path) -> tuple[Lain
     k = max(1, min(cfg.pca, len(fit) - 1))
     net = LaineNet(data.images.shape[-1], data.geometry.shape[-1], k, cfg)
     net.set_pca(data.geometry[fit])
+    net.set_input_norm(data.images[fit])
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     V = len(data.views)
     best, best_state, log = math.inf, None, _Log(log_path)
@@ -233,8 +258,8 @@ def train_dam(data, cfg: DAMConfig, seed: int, log_path: Path) -> tuple[DAM, dic
     gen = torch.Generator().manual_seed(seed + 1)
     S, G, T = data.images.shape[-1], data.geometry.shape[-1], data.textures.shape[-1]
     net = DAM(S, G, T, cfg)
-    net.geo_mean.copy_(data.geometry[fit].mean(0))
-    net.tex_mean.copy_(data.textures[fit].mean(0))
+    net.set_statistics(data.geometry[fit], data.geometry_mask[fit], data.textures[fit], data.images[fit])
+    gs, ts_ = net.geo_scale, net.tex_scale
     views = view_directions(data)
     V = len(data.views)
     log = _Log(log_path)
@@ -246,8 +271,8 @@ def train_dam(data, cfg: DAMConfig, seed: int, log_path: Path) -> tuple[DAM, dic
         v = torch.randint(V, (cfg.batch_size,), generator=gen)
         mu, lv = net.encode(data.geometry[f], data.textures[f])
         Gh, Th = net.decode(reparameterize(mu, lv, True), views[f, v])
-        loss = (masked_rmse(Gh, data.geometry[f], data.geometry_mask[f]) ** 2 + (Th - data.textures[f]).abs().mean()
-                + cfg.kl * kl_divergence(mu, lv))
+        loss = ((masked_rmse(Gh, data.geometry[f], data.geometry_mask[f]) / gs) ** 2
+                + (Th - data.textures[f]).abs().mean() / ts_ + cfg.kl * kl_divergence(mu, lv))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -267,7 +292,7 @@ def train_dam(data, cfg: DAMConfig, seed: int, log_path: Path) -> tuple[DAM, dic
         v = torch.randint(V, (cfg.batch_size,), generator=gen)
         z = net.encode_image(data.images[f, v])
         Gh, _ = net.decode(z, views[f, v])
-        loss = F.mse_loss(z, target[f]) + masked_rmse(Gh, data.geometry[f], data.geometry_mask[f]) ** 2
+        loss = F.mse_loss(z, target[f]) + (masked_rmse(Gh, data.geometry[f], data.geometry_mask[f]) / gs) ** 2
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -5,8 +5,9 @@ killed resumes from its ``last.pt``):
 
 1. ``dataset/``: the training set, built from the performer's truth (or the protocol's given set).
 2. ``train/ours``, ``train/no_disentangle``, ``train/no_pose_aug``: ``diffcap train`` runs of the
-   asset (or a given checkpoint). The evaluation uses ``last.pt``: the end of the schedule, so no
-   checkpoint selection saw the test segments.
+   asset (or a given checkpoint). The evaluation uses each run's ``best.pt``: the checkpoint
+   selected on the *validation* segments (``diffcap.asset.train``), the rule the baselines follow
+   too; no training step and no selection saw the test segments.
 3. ``baselines/laine``, ``baselines/lombardi``: the re-implemented baselines, selected on the
    validation frames (:func:`diffcap.evaluation.baselines.split_indices`).
 4. Measurements on the test segments (truth read here, for comparison only): Table 2 and the
@@ -111,7 +112,9 @@ def _train_assets(cfg: ProtocolConfig, data_dir: Path, out: Path) -> dict[str, P
         tc = load_config(cfg.asset.preset, [*cfg.asset.overrides, *extra, f"seed={cfg.seed}"])
         if not (_complete(d) and (d / "last.pt").is_file()):
             train(tc, data_dir, d, resume=(d / "last.pt").is_file())
-        paths[name] = d / "last.pt"
+        if not (d / "best.pt").is_file():
+            raise InputError(f"{d}: the training run has no best.pt (validation-selected checkpoint)")
+        paths[name] = d / "best.pt"
     return paths
 
 
