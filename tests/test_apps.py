@@ -306,7 +306,8 @@ def test_grl_reverses_and_scales_the_gradient():
 @pytest.mark.slow
 def test_retargeted_driver_animates_the_performer(retargeted):
     """The retargeted result follows the driver's expressions: well below the neutral face's
-    error (bench_apps seeds 0-2 measured 0.58-0.70 of it)."""
+    error (bench_apps seeds 0-2 measured 0.44-0.47 of it at e26b780, 0.58-0.70 before the trainer's
+    stage 3 fine-tuned the expression VAE)."""
     neutral, _, after = retargeted
     assert after < 0.8 * neutral, (after, neutral)
 
@@ -314,9 +315,10 @@ def test_retargeted_driver_animates_the_performer(retargeted):
 @pytest.mark.slow
 def test_retargeting_beats_no_finetuning(retargeted):
     """Fine-tuning with the discriminator (then the locked refinement) beats the checkpoint as
-    is on the held-out driver clip. bench_apps seeds 0-2 measured retargeted / as is = 0.838,
-    0.841, 0.918 (mean 0.866, sample std 0.045; seed 0 is this set-up): the bound 0.95 lies
-    above the worst seed and near mean + 2 std (0.956)."""
+    is on the held-out driver clip. bench_apps seeds 0-2 measured retargeted / as is = 0.684,
+    0.816, 0.867 at e26b780 (mean 0.789, sample std 0.094; seed 0 is this set-up; before the
+    trainer's stage 3 fine-tuned the expression VAE: 0.838, 0.841, 0.918): the bound 0.95 lies
+    above the worst seed of either and below mean + 2 std (0.978)."""
     _, before, after = retargeted
     assert after < 0.95 * before, (after, before)
 
@@ -354,3 +356,24 @@ def test_exported_roughness_is_the_assets_neutral_map(app_ckpt, app_set, footage
     (tmp_path / "old" / "manifest.json").unlink()
     b = Asset.load(tmp_path / "old" / "last.pt")
     assert b.roughness_source == "none" and np.all(b.roughness(0.9) == np.float32(0.9))
+
+
+def test_map_vertices_read_only_covered_texels(app_ckpt):
+    """Asset.map_vertices (the ICT retargeting score's vertices): garbage in masked-out texels
+    moves none of them, and does move vertices that are left out."""
+    from diffcap.apps.predict import Asset
+
+    a = Asset.load(app_ckpt)
+    G = a.model.cfg.geometry_size
+    hole = np.ones((G, G), np.float32)
+    hole[G // 4:G // 2, G // 3:2 * G // 3] = 0.0
+    a.ck["geometry_mask"] = torch.from_numpy(hole)
+    ids = a.map_vertices()
+    g = np.random.default_rng(0).normal(0.0, 0.01, (1, G, G, 3)).astype(np.float32)
+    g2 = g.copy()
+    g2[0][hole < 0.5] = 1.0  # a metre away
+    v, v2 = a.vertices(g)[0], a.vertices(g2)[0]
+    assert 0 < len(ids) < a.template.n_vertices
+    assert np.abs(v[ids] - v2[ids]).max() < 2e-6  # weights below 1e-6 on masked-out texels
+    moved = np.nonzero(np.abs(v2 - v).max(1) > 1e-3)[0]
+    assert len(moved) > 0 and not np.isin(moved, ids).any()

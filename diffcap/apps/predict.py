@@ -138,7 +138,8 @@ class Asset:
 
     def map_vertices(self) -> np.ndarray:
         """Ids of the template vertices the geometry map drives and its mask covers: UV inside the
-        map's box and a bilinear mask sample of 1 (all four texels around the vertex valid). The
+        map's box and a bilinear mask sample of 1 (to 1e-6: the texels around the vertex that weigh
+        in are all valid). The
         others keep the template's position (:meth:`vertices`) or sample masked-out texels."""
         from ..asset.render_loss import sample_vertices, uv_to_grid
 
@@ -148,7 +149,7 @@ class Asset:
         u0, v0, u1, v1 = self.box
         inside = (uv[:, 0] >= u0) & (uv[:, 0] <= u1) & (uv[:, 1] >= v0) & (uv[:, 1] <= v1)
         m = torch.from_numpy(np.repeat(self.geometry_mask[None], 3, 0))
-        on = sample_vertices(m, uv_to_grid(uv, self.box)).numpy()[:, 0] > 0.999
+        on = sample_vertices(m, uv_to_grid(uv, self.box)).numpy()[:, 0] > 1.0 - 1e-6
         return np.nonzero(inside & on)[0]
 
     @torch.no_grad()
