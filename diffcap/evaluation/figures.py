@@ -106,12 +106,12 @@ def geometry_panel(path: Path, title: str, truth_mm: np.ndarray, preds_mm: dict,
 def curves(path: Path, title: str, x, series: dict, xlabel: str, ylabel: str, refs: dict | None = None) -> Path:
     """Line plot of ``series`` (name -> values over ``x``); ``refs`` name -> constant drawn dashed."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
+    fig, ax = plt.subplots(figsize=(7.6, 3.8), layout="constrained")
     for name, y in series.items():
         ax.plot(x, y, marker="o", ms=3, label=name)
-    for name, y in (refs or {}).items():
-        ax.axhline(y, ls="--", lw=0.8, color="grey")
-        ax.text(x[0], y, f" {name}", fontsize=7, va="bottom", color="grey")
+    dashes = [(4, 2), (1, 1.5), (6, 2, 1, 2), (2, 3)]
+    for i, (name, y) in enumerate((refs or {}).items()):  # in the legend: close values would overlap as text
+        ax.axhline(y, lw=1.0, color="grey", dashes=dashes[i % len(dashes)], label=f"{name} ({y:.4g})")
     if all(float(v).is_integer() for v in x):
         from matplotlib.ticker import MaxNLocator
 
@@ -120,7 +120,7 @@ def curves(path: Path, title: str, x, series: dict, xlabel: str, ylabel: str, re
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return _save(fig, path)
 
 

@@ -35,8 +35,9 @@ def write_report(path: Path, res: dict, cfg) -> Path:
           + (f" {cfg.runtime_note}" if cfg.runtime_note else ""), "",
           f"Test segments: {', '.join(res['split']['test_segments'])} "
           f"({len(res['split']['test_frames'])} frames); no training step and no checkpoint selection saw them "
-          "(the asset is evaluated at its last checkpoint; the baselines are selected on validation frames taken "
-          "from the training segments). Ground truth is read only here, for the comparisons.", "",
+          "(one rule for every method: each asset run, ours and every ablation, is evaluated at its `best.pt`, "
+          "selected on the validation segments; the baselines keep their weights with the best geometry RMSE on "
+          "the same validation segments). Ground truth is read only here, for the comparisons.", "",
           f"{res['lpips']}.", ""]
     L += ["## Where the numbers come from", ""]
     L += _table(["method", "run folder"], [[k, f"`{v}`"] for k, v in res["sources"].items()])
