@@ -55,8 +55,9 @@ class SweepConfig:
     subsurface scattering), on a bumpy (normal-mapped) sphere; the fast renderer's screen-space diffusion"""
     dome: str = "fastage"
     """dome preset of the sweeps"""
-    interreflection_spp: int = 4
-    """'interreflection': reference-renderer samples per pixel (28 renders: 14 conditions at two depths)"""
+    interreflection_spp: int = 64
+    """'interreflection': reference-renderer samples per pixel (28 renders: 14 conditions at two depths; at 1/32
+    size their time is mostly scene loading: 4, 16 and 64 spp each took 3-4 min on the loaded 2-core box)"""
     interreflection_depth: int = 4
     """'interreflection': the reference's deeper volpath ``max_depth`` (2 = direct light only)"""
 
