@@ -388,11 +388,14 @@ def report_markdown(metrics: dict, frames, cams, figs) -> str:
     L += ["## What causes the residuals", "",
           "- **Diffuse normals / albedo**: the dome is tabulated exactly (LED positions, disk emission, polarized Fresnel "
           "transmission in, analyzer-dependent Fresnel exit), to first order in p/R (near field); with `shadowing` the LEDs "
-          "the face hides from a point (shadow rays against the geometry) are taken out. What remains on a head: normal-map "
-          "detail tilted far from the geometric normal (the renderer's normal-map horizon check and terminator term are not "
-          "modelled), shadows that move during the interval (traced on the reference-time geometry), "
-          "motion during the 1/24 s interval (normals turn; flow aligns positions only), pixel footprints that straddle normal-map detail "
-          "(the truth is a box average of normals, the estimate a ratio of averaged radiances), and grazing views (T_out -> 0).",
+          "the face hides from a point (shadow rays against the geometry) are taken out. What remains on a head: pixel "
+          "footprints that span strongly curved geometry, creases or two parts (the truth is a box average of normals, the "
+          "estimate the normal of averaged radiances; at low resolution most of the error, docs/RECOVERY_ACCURACY.md), "
+          "light that arrives after more than one bounce (inter-reflection, above), shadows that move during the interval "
+          "(traced on the reference-time geometry), motion during the 1/24 s interval (normals turn; flow aligns positions "
+          "only), normal-map detail tilted far from the interpolated normal (the renderer's normal-map horizon check and "
+          "terminator term are not modelled), and grazing views (T_out -> 0). Shot noise: the pattern fit "
+          "(`pattern_fit`) weights each group's seven images by their variance.",
           "- **Specular normals** (`specular_model = dome`): the measured gradient direction is inverted against the "
           "dome's LED-by-LED response to the reference lobe (rim cut, discrete units, Fresnel, shadowing, the lat/lon "
           "polarizers through the analyzer). Where the lobe falls mostly outside the dome or between its units the "
