@@ -16,7 +16,7 @@ folders were measured and how they were rendered.
 
 Run:  .venv/bin/python benchmarks/bench_recover_e2e.py CAPTURE [--preset photometric_paper]
       [--geometry truth|DIR] [--frames 2] [--profile] [--set KEY=VALUE ...]
-Goal (issue "Scale"): <= 10 s per frame on 2 CPU cores with peak RSS < 4 GB. Prints seconds, the
+Goal: <= 10 s per frame on 2 CPU cores with peak RSS < 4 GB. Prints seconds, the
 ratio to the goal and the peak RSS.
 """
 from __future__ import annotations

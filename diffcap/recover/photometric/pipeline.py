@@ -243,8 +243,8 @@ def uv_layers(maps: UVMaps) -> dict[str, np.ndarray]:
     out = {"albedo": maps.albedo, "specular": maps.specular, "normal": maps.normal,
            "normal_tangent": maps.normal_tangent, "normal_specular": maps.normal_specular,
            "weight": maps.weight, "views": maps.views.astype(np.float32)}
-    for c, ch in enumerate("rgb"):
-        out[f"normal_diffuse_{ch}"] = np.ascontiguousarray(maps.normal_diffuse[:, :, c])
+    for c, ch in enumerate("rgb"):  # views: the EXR writer copies each channel out once anyway
+        out[f"normal_diffuse_{ch}"] = maps.normal_diffuse[:, :, c]
     return out
 
 
@@ -295,6 +295,10 @@ def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: C
     views = [(cam, loader(cam)) for cam in capture.hs]
     dvs = [depth_view(cam, mesh, cfg.merge) for cam in capture.hs]
     maps = merge_uv(views, mesh, layout, ctx, cfg.merge, depth_views=dvs, progress=progress)
+    if use_fused(cfg.merge.backend):  # hand the kernels' freed temporaries (accumulator, texel tables) back
+        import drjit as dr
+
+        dr.flush_malloc_cache()
     return maps, images
 
 
