@@ -21,6 +21,10 @@ from diffcap.core.errors import ConfigError
 
 SHORT = ["schedule.stage1_steps=200", "schedule.stage2_steps=50", "schedule.stage3_steps=100",
          "schedule.eval_interval=100"]
+# The toy run behind the loss-curve, view-swap and CLI tests: 100 / 25 / 25 steps measured loss ratios
+# 0.21-0.35 (bounds 0.6 / 0.5) and a median view-swap ratio of 0.33 (bound 0.7); SHORT has 2.3x its steps.
+TOY_SHORT = ["schedule.stage1_steps=100", "schedule.stage2_steps=25", "schedule.stage3_steps=25",
+             "schedule.eval_interval=100"]
 # Bounds of the full-tiny ICT test: its measured ratios on performer 7 plus one standard deviation
 # of the same ratio over performers 3, 5, 7, 11 (train/README.md).
 GEO_FULL, TEX_FULL, WRINKLE_FULL = 0.92, 0.91, 0.88
@@ -63,7 +67,7 @@ def toy_run(toy_set, tmp_path_factory):
     from diffcap.asset.train import load_config, train
 
     out = tmp_path_factory.mktemp("toy_run")
-    train(load_config("tiny", SHORT), toy_set, out)
+    train(load_config("tiny", TOY_SHORT), toy_set, out)
     return out
 
 
