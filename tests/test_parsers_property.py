@@ -241,3 +241,15 @@ def test_pickled_foreign_object_is_refused_and_runs_nothing(tmp_path):
     with pytest.raises(InputError):
         load_checkpoint(plain)
     assert not marker.exists()
+
+
+def test_calibration_with_non_utf8_text_is_one_input_error(tmp_path):
+    """A camera-name string whose bytes are not UTF-8 (found by the mutation test above) is an
+    InputError naming the file, not a UnicodeDecodeError."""
+    from diffcap.core.errors import InputError
+    from diffcap.stage.cameras import read_calibration
+
+    p = tmp_path / "calibration.yml"
+    p.write_bytes(b'%YAML 1.2\n---\ncamera_count: 2\ncameras: "mv00,\x80v01"\nmv00:\n   kind: machine_vision\n')
+    with pytest.raises(InputError, match="not UTF-8"):
+        read_calibration(p)

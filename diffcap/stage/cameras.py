@@ -223,5 +223,9 @@ def read_calibration(path: str | Path) -> list[Camera]:
                 msg = _cv_message(exc) if isinstance(exc, cv2.error) else str(exc).splitlines()[0] if str(exc) else ""
                 raise InputError(f"{path}: camera {name!r} is malformed ({msg})") from None
         return cams
+    except UnicodeDecodeError:  # a string node whose bytes are not UTF-8 (the binding decodes them)
+        raise InputError(f"{path}: not a readable OpenCV FileStorage file (a text entry is not UTF-8)") from None
+    except (cv2.error, SystemError) as exc:  # e.g. a root that is not a map
+        raise InputError(f"{path}: not a readable OpenCV FileStorage file ({_cv_message(exc)})") from None
     finally:
         fs.release()
