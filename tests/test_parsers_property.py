@@ -253,3 +253,33 @@ def test_calibration_with_non_utf8_text_is_one_input_error(tmp_path):
     p.write_bytes(b'%YAML 1.2\n---\ncamera_count: 2\ncameras: "mv00,\x80v01"\nmv00:\n   kind: machine_vision\n')
     with pytest.raises(InputError, match="not UTF-8"):
         read_calibration(p)
+
+
+def test_calibration_with_a_misspelt_matrix_key_is_one_input_error(tmp_path):
+    """A matrix node whose ``cols`` key is misspelt (found by mutating the test's file) made
+    OpenCV's FileStorage reader corrupt its heap and abort the process; the reader is PyYAML's
+    safe loader now and names the entry."""
+    from diffcap.core.errors import InputError
+    from diffcap.stage.cameras import read_calibration, write_calibration
+    from diffcap.stage.dome import load_dome
+
+    p = tmp_path / "calibration.yml"
+    write_calibration([c.scaled(1 / 64) for c in load_dome("fastage_small").cameras[:2]], p)
+    text = p.read_text()
+    i = text.index("cols:", text.index("mv01:"))
+    p.write_text(text[:i] + "ceols:" + text[i + 5:])
+    with pytest.raises(InputError, match=r"camera 'mv01' is malformed \((K|dist|R|t): no cols\)"):
+        read_calibration(p)
+
+
+def test_calibration_written_by_opencv_reads_back_exactly(tmp_path):
+    from diffcap.stage.cameras import read_calibration, write_calibration
+    from diffcap.stage.dome import load_dome
+
+    cams = load_dome("fastage_small").cameras
+    got = read_calibration(write_calibration(cams, tmp_path / "calibration.yml"))
+    assert [c.name for c in got] == [c.name for c in cams]
+    for a, b in zip(cams, got):
+        assert (a.kind, a.width, a.height, a.fps, a.bit_depth, a.polarizer_deg) == (b.kind, b.width, b.height, b.fps, b.bit_depth, b.polarizer_deg)
+        for k in ("K", "dist", "R", "t"):
+            assert np.array_equal(getattr(a, k), getattr(b, k)), k

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import yaml
 
 from ..core.atomic import atomic_path
 from ..core.errors import InputError
@@ -180,52 +181,118 @@ def write_calibration(cameras, path: str | Path) -> Path:
     return path
 
 
-def _cv_message(exc: Exception) -> str:
-    """The one informative line of an OpenCV error (``(-215:Assertion failed) buf in function 'open'``)."""
-    text = " ".join(str(exc).split())
-    return text.split(" error: ", 1)[-1] if " error: " in text else text
+MAX_CALIBRATION_BYTES = 4 << 20
+"""Largest calibration file read (a rig of hundreds of cameras is tens of kB)."""
+
+_CAMERA_KEYS = ("kind", "K", "dist", "R", "t", "image_width", "image_height", "fps", "bit_depth", "exposure_s",
+                "full_well_e", "read_noise_e", "polarizer_deg")
+"""The entries of one camera's map (the first five are a string and four matrices, the rest numbers)."""
+
+
+class _Matrix(dict):
+    """The mapping (rows, cols, dt, data) of one ``!!opencv-matrix`` node."""
+
+
+class _CalibrationLoader(yaml.SafeLoader):
+    """PyYAML's safe loader plus OpenCV's ``!!opencv-matrix`` tag (kept as its mapping)."""
+
+
+_CalibrationLoader.add_constructor(
+    "tag:yaml.org,2002:opencv-matrix", lambda loader, node: _Matrix(loader.construct_mapping(node, deep=True)))
+
+
+def _number(v, what: str) -> float:
+    """A finite number (a YAML int or float, or a string that parses as one: ``1e5``)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+        raise ValueError(f"{what} is not a number")
+    try:
+        x = float(v)
+    except ValueError:
+        raise ValueError(f"{what} is not a number") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{what} is not finite")
+    return x
+
+
+def _matrix(node, what: str, shape: tuple[int, int]) -> np.ndarray:
+    """A ``!!opencv-matrix`` of ``shape`` (a vector may be stored as a row or a column) -> float64."""
+    if not isinstance(node, _Matrix):
+        raise ValueError(f"{what} is not an opencv-matrix")
+    missing = [k for k in ("rows", "cols", "dt", "data") if k not in node]
+    if missing:
+        raise ValueError(f"{what}: no {', '.join(missing)}")
+    rows, cols, data = node["rows"], node["cols"], node["data"]
+    if type(rows) is not int or type(cols) is not int:
+        raise ValueError(f"{what}: rows and cols must be integers")
+    if node.get("dt") not in ("d", "f"):
+        raise ValueError(f"{what}: element type {node.get('dt')!r} is not 'd' or 'f'")
+    allowed = (shape, shape[::-1]) if 1 in shape else (shape,)
+    if (rows, cols) not in allowed:
+        raise ValueError(f"{what} is {rows}x{cols}, not {shape[0]}x{shape[1]}")
+    if not isinstance(data, list) or len(data) != rows * cols:
+        raise ValueError(f"{what}: data must be a list of {rows * cols} numbers")
+    return np.array([_number(x, what) for x in data], np.float64).reshape(shape)
 
 
 def read_calibration(path: str | Path) -> list[Camera]:
-    """Read cameras written by :func:`write_calibration`; a malformed file raises InputError."""
+    """Read cameras written by :func:`write_calibration`; a malformed file raises InputError.
+
+    The file is parsed with PyYAML's safe loader (plus OpenCV's ``!!opencv-matrix`` tag), not
+    with OpenCV: OpenCV's FileStorage reader corrupts its heap and aborts the whole process on
+    some malformed matrices (one whose ``cols`` key is misspelt), which no exception handler can
+    catch. Every value is type- and shape-checked before a :class:`Camera` is built.
+    """
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: calibration file not found")
+    if path.stat().st_size > MAX_CALIBRATION_BYTES:
+        raise InputError(f"{path}: larger than {MAX_CALIBRATION_BYTES >> 20} MiB: not a calibration file")
     try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError) as exc:  # OpenCV's binding raises SystemError on some bytes
-        raise InputError(f"{path}: not a readable OpenCV FileStorage file ({_cv_message(exc)})") from None
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not a readable OpenCV FileStorage file (byte {exc.start} is not UTF-8)") from None
+    if text.startswith("%YAML:"):  # OpenCV < 4 writes a directive PyYAML does not parse
+        text = text.split("\n", 1)[1] if "\n" in text else ""
     try:
-        if not fs.isOpened():
-            raise InputError(f"{path}: not a readable OpenCV FileStorage file")
-        names_node = fs.getNode("cameras")
-        if names_node.empty() or not names_node.isString():
-            raise InputError(f"{path}: no 'cameras' entry (a comma-separated list of camera names)")
-        cams = []
-        for name in names_node.string().split(","):
-            try:
-                n = fs.getNode(name)
-            except (cv2.error, SystemError) as exc:
-                raise InputError(f"{path}: camera {name!r}: {_cv_message(exc)}") from None
-            if n.empty():
-                raise InputError(f"{path}: camera {name!r} listed but missing")
-            try:
-                pol = n.getNode("polarizer_deg").real()
-                cams.append(Camera(
-                    name=name, kind=n.getNode("kind").string(), width=int(n.getNode("image_width").real()),
-                    height=int(n.getNode("image_height").real()), K=n.getNode("K").mat().astype(np.float64),
-                    dist=n.getNode("dist").mat().reshape(5).astype(np.float64),
-                    R=n.getNode("R").mat().astype(np.float64), t=n.getNode("t").mat().reshape(3).astype(np.float64),
-                    fps=n.getNode("fps").real(), bit_depth=int(n.getNode("bit_depth").real()),
-                    exposure_s=n.getNode("exposure_s").real(), full_well_e=n.getNode("full_well_e").real(),
-                    read_noise_e=n.getNode("read_noise_e").real(), polarizer_deg=None if pol < 0 else pol))
-            except (AttributeError, ValueError, TypeError, SystemError, cv2.error) as exc:
-                msg = _cv_message(exc) if isinstance(exc, cv2.error) else str(exc).splitlines()[0] if str(exc) else ""
-                raise InputError(f"{path}: camera {name!r} is malformed ({msg})") from None
-        return cams
-    except UnicodeDecodeError:  # a string node whose bytes are not UTF-8 (the binding decodes them)
-        raise InputError(f"{path}: not a readable OpenCV FileStorage file (a text entry is not UTF-8)") from None
-    except (cv2.error, SystemError) as exc:  # e.g. a root that is not a map
-        raise InputError(f"{path}: not a readable OpenCV FileStorage file ({_cv_message(exc)})") from None
-    finally:
-        fs.release()
+        root = yaml.load(text, Loader=_CalibrationLoader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = " ".join(str(getattr(exc, "problem", None) or type(exc).__name__).split())
+        raise InputError(f"{path}: not a readable OpenCV FileStorage YAML file ({problem}{at})") from None
+    except (RecursionError, ValueError, TypeError) as exc:  # deeply nested, or an unhashable key
+        raise InputError(f"{path}: not a readable OpenCV FileStorage YAML file ({type(exc).__name__})") from None
+    if not isinstance(root, dict):
+        raise InputError(f"{path}: not a readable OpenCV FileStorage file (its root is not a map)")
+    names = root.get("cameras")
+    if not isinstance(names, str) or not names:
+        raise InputError(f"{path}: no 'cameras' entry (a comma-separated list of camera names)")
+    cams = []
+    for name in names.split(","):
+        n = root.get(name)
+        if n is None:
+            raise InputError(f"{path}: camera {name!r} listed but missing")
+        try:
+            if not isinstance(n, dict):
+                raise ValueError("not a map")
+            missing = [k for k in _CAMERA_KEYS if k not in n]
+            if missing:
+                raise ValueError(f"no {', '.join(missing)}")
+            if not isinstance(n["kind"], str):
+                raise ValueError("kind is not a string")
+            num = {k: _number(n[k], k) for k in _CAMERA_KEYS[5:]}
+            for k in ("image_width", "image_height", "bit_depth"):
+                if num[k] != int(num[k]) or num[k] < 1:
+                    raise ValueError(f"{k} must be a positive integer")
+            pol = num["polarizer_deg"]
+            cams.append(Camera(
+                name=name, kind=n["kind"], width=int(num["image_width"]), height=int(num["image_height"]),
+                K=_matrix(n["K"], "K", (3, 3)), dist=_matrix(n["dist"], "dist", (1, 5)).reshape(5),
+                R=_matrix(n["R"], "R", (3, 3)), t=_matrix(n["t"], "t", (3, 1)).reshape(3),
+                fps=num["fps"], bit_depth=int(num["bit_depth"]), exposure_s=num["exposure_s"],
+                full_well_e=num["full_well_e"], read_noise_e=num["read_noise_e"],
+                polarizer_deg=None if pol < 0 else pol))
+        except (ValueError, TypeError, OverflowError) as exc:
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise InputError(f"{path}: camera {name!r} is malformed ({msg})") from None
+    return cams
