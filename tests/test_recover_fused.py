@@ -124,6 +124,32 @@ def test_without_llvm_16_auto_falls_back_and_drjit_names_the_fix(monkeypatch):
         um.use_fused("drjit")
 
 
+def test_drjit_refuses_a_recovery_the_kernels_do_not_implement(dome, tmp_path, capsys):
+    """An explicit 'drjit' for the dome specular model with shadow rays (photometric_head) is one line and exit
+    code 2 before the run folder exists; 'auto' takes it (on numpy), and photometric_paper runs on the kernels."""
+    from diffcap.cli import main
+    from diffcap.core.errors import ConfigError
+    from diffcap.recover.cli import load_eval_preset
+
+    out = tmp_path / "rec"
+    assert main(["recover", "photometric", str(tmp_path / "capture"), "--geometry", str(tmp_path / "geo"),
+                 "--out", str(out), "--preset", "photometric_head", "--set", "merge.backend='drjit'"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    for part in ('merge.backend = "drjit"', "recovery.specular_model = 'dome'", "recovery.shadowing = true",
+                 "recovery.pattern_fit = true", '"auto"', '"numpy"'):
+        assert part in err[0], (part, err[0])
+    assert not out.exists()
+    assert load_eval_preset("photometric_head", ["merge.backend='auto'"])[0].merge.backend == "auto"
+    assert load_eval_preset("photometric_paper", ["merge.backend='drjit'"])[0].merge.backend == "drjit"
+    with pytest.raises(ConfigError, match=r"implement recovery.pattern_fit = true; set"):  # only what is asked for
+        load_eval_preset("photometric_paper", ["merge.backend='drjit'", "recovery.pattern_fit=true"])
+    # and the entry points themselves never fall back silently: merge_uv before it reads any view
+    with pytest.raises(ConfigError, match="recovery.shadowing = true"):
+        um.merge_uv([], None, None, core.Context.build(dome, replace(PLAIN, specular_model="uniform")),
+                    um.MergeConfig(backend="drjit"))
+
+
 def test_fused_rejects_mismatched_stacks(sphere_views, dome):
     mesh, views = sphere_views
     cam, cross, par = views[0]

@@ -59,10 +59,24 @@ def available() -> bool:
         return False
 
 
+def unimplemented(cfg) -> list[str]:
+    """The settings of a :class:`~diffcap.recover.photometric.samples.RecoveryConfig` these kernels do not
+    implement, as ``recovery.key = value`` strings (empty: they run it). They implement the ``uniform``
+    specular model without shadow rays and without ``pattern_fit``; the rest runs in numpy only."""
+    out = []
+    if cfg.specular_model != "uniform":
+        out.append(f"recovery.specular_model = {cfg.specular_model!r} (the dome's LED-by-LED specular model)")
+    if cfg.shadowing:
+        out.append("recovery.shadowing = true (shadow rays)")
+    if cfg.pattern_fit:
+        out.append("recovery.pattern_fit = true")
+    return out
+
+
 def implements(cfg) -> bool:
-    """Whether these kernels implement a :class:`~diffcap.recover.photometric.samples.RecoveryConfig`: the
-    ``uniform`` specular model without shadow rays or ``pattern_fit`` (those run in numpy)."""
-    return cfg.specular_model == "uniform" and not cfg.shadowing and not cfg.pattern_fit
+    """Whether these kernels implement a :class:`~diffcap.recover.photometric.samples.RecoveryConfig`
+    (:func:`unimplemented` is empty)."""
+    return not unimplemented(cfg)
 
 
 def require() -> None:

@@ -32,7 +32,7 @@ from ...core.preview import colormap8, contact_sheet, linear_to_srgb8, normals_t
 from .. import mapfiles
 from . import flow as flw
 from .samples import Context, RecoveryConfig, analyzer_axes, recover_samples
-from .uvmerge import MergeConfig, UVMaps, depth_view, merge_uv, texel_layout, use_fused
+from .uvmerge import MergeConfig, UVMaps, depth_view, merge_uv, refuse_unimplemented, texel_layout, use_fused
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,7 @@ class PhotometricConfig:
 
         if self.compression not in COMPRESSION:
             raise ValueError(f"compression must be one of {', '.join(COMPRESSION)}, got {self.compression!r}")
+        refuse_unimplemented(self.merge.backend, self.recovery)  # before any output is written
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -208,7 +209,8 @@ def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.
         normal_specular, normal_diffuse_r/g/b, spec_conf, diffuse_full, specular_full, mask.
     """
     shadow = mesh is not None and ctx.cfg.shadowing
-    if use_fused(backend) and fused_ok(ctx.cfg, shadow):  # the dome specular model and shadows: numpy
+    refuse_unimplemented(backend, replace(ctx.cfg, shadowing=shadow))
+    if use_fused(backend) and fused_ok(ctx.cfg, shadow):  # 'auto': the dome specular model and shadows run in numpy
         from . import fused
 
         return fused.recover_image(camera, cross, parallel, position, mask, ctx)

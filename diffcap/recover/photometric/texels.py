@@ -43,8 +43,9 @@ class MergeConfig:
     dilate_px: int = 2
     """texels the merged maps are grown past the charts' borders"""
     backend: str = "auto"
-    """'drjit' (compiled Dr.Jit LLVM kernels, :mod:`diffcap.recover.photometric.fused`), 'numpy' (the tiled reference
-    path), or 'auto' (drjit where its LLVM backend runs)"""
+    """'drjit' (compiled Dr.Jit LLVM kernels, :mod:`diffcap.recover.photometric.fused`; refused for a recovery they
+    do not implement: the 'dome' specular models, shadowing, pattern_fit), 'numpy' (the tiled reference path), or
+    'auto' (drjit where its LLVM backend runs and the kernels implement the recovery, else numpy)"""
 
     def __post_init__(self):
         _check_backend(self.backend)

@@ -17,7 +17,9 @@ normalized; specular normals additionally by their confidence). Texels are proce
 
 That is the numpy reference path (``backend = "numpy"``). By default (``"auto"``) the same math
 runs as compiled Dr.Jit kernels, :mod:`diffcap.recover.photometric.fused`, about 4x faster at 4096^2
-(benchmarks/bench_recover.py); the z-buffers of :func:`depth_view` follow the same switch.
+(benchmarks/bench_recover.py); the z-buffers of :func:`depth_view` follow the same switch. The kernels
+implement the ``uniform`` specular model without shadow rays or pattern fit: for any other recovery
+'auto' runs the numpy path, and an explicit ``"drjit"`` is refused (:func:`refuse_unimplemented`).
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ from concurrent.futures import ThreadPoolExecutor
 import cv2
 import numpy as np
 
+from ...core.errors import ConfigError
 from ...core.structures import Mesh
 from . import fused
 from . import tangent as tan
@@ -46,6 +49,16 @@ def use_fused(backend: str) -> bool:
         fused.require()
         return True
     return fused.available()
+
+
+def refuse_unimplemented(backend: str, recovery) -> None:
+    """Raise :class:`~diffcap.core.errors.ConfigError` when ``backend`` is 'drjit' and the fused kernels do
+    not implement ``recovery`` (a :class:`~diffcap.recover.photometric.samples.RecoveryConfig`; see
+    :func:`diffcap.recover.photometric.fused.unimplemented`). 'auto' runs such a recovery on the numpy path."""
+    missing = fused.unimplemented(recovery) if backend == "drjit" else []
+    if missing:
+        raise ConfigError(f'merge.backend = "drjit": the fused Dr.Jit kernels do not implement {"; ".join(missing)}; '
+                          'set merge.backend = "auto" (runs it in numpy) or "numpy"')
 
 
 def depth_view(camera, mesh: Mesh, cfg: MergeConfig, parts=None) -> DepthView:
@@ -132,7 +145,8 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
         depth_views: optional precomputed :class:`DepthView` per view.
         progress: optional callable(n_texels_done) for a progress bar.
     """
-    if use_fused(cfg.backend) and fused.implements(ctx.cfg):  # the dome specular model and shadowing run in numpy
+    refuse_unimplemented(cfg.backend, ctx.cfg)
+    if use_fused(cfg.backend) and fused.implements(ctx.cfg):  # 'auto': the dome specular model and shadowing run in numpy
         return fused.merge(views, mesh, layout, ctx, cfg, depth_views, progress)
     S = layout.size
     surf = texel_surface(mesh, layout)
