@@ -125,9 +125,9 @@ def curves(path: Path, title: str, x, series: dict, xlabel: str, ylabel: str, re
 
 
 def bars(path: Path, title: str, groups: list[str], series: dict, ylabel: str) -> Path:
-    """Grouped bars: ``series`` name -> values per group."""
+    """Grouped bars: ``series`` name -> values per group; the legend right of the axes."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
+    fig, ax = plt.subplots(figsize=(7.6, 3.6), layout="constrained")
     n = len(series)
     w = 0.8 / max(n, 1)
     x = np.arange(len(groups))
@@ -138,7 +138,7 @@ def bars(path: Path, title: str, groups: list[str], series: dict, ylabel: str) -
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside the axes: bars fill the top
     return _save(fig, path)
 
 

@@ -217,7 +217,7 @@ def _table2(pred, data, methods, figs: Path):
                fids, per_frame, "frame id (test segments)", "geometry RMSE (normalised units, [-1, 1])",
                refs={f"paper {k}": v for k, v in PAPER_TABLE2.items()})
     fig.bars(figs / "table2_geometry_rmse.png", "Table 2: geometry RMSE (test segments)", list(table),
-             {"measured": [table[m]["geo_rmse"] for m in table]}, "geometry RMSE (normalised units)")
+             {"measured": [table[m]["geo_rmse"] for m in table]}, "geometry RMSE (normalised units, [-1, 1])")
     k = data.test_idx[0]
     G = data.norm.inverse(data.geometry[k].permute(1, 2, 0).numpy()) * 1000.0
     fig.geometry_panel(figs / "geometry_first_test_frame.png",
@@ -316,7 +316,7 @@ def _view_ablation(cfg, pred, data, run, ts, figs: Path) -> dict:
     table = {m: {v: _mean(x) for v, x in d.items()} for m, d in per.items()}
     views = list(table["ours"])
     fig.bars(figs / "ablation_view_disentanglement.png", "Geometry RMSE vs input view (with / without disentanglement)",
-             views, {m: [table[m][v] for v in views] for m in table}, "geometry RMSE (normalised units)")
+             views, {m: [table[m][v] for v in views] for m in table}, "geometry RMSE (normalised units, [-1, 1])")
     spread = {m: float(np.std([table[m][v] for v in views])) for m in table}
     return {"geo_rmse_by_view": table, "std_over_views": spread}
 
