@@ -71,6 +71,25 @@ def test_indicator_channel_changes_output():
     assert (a - c).abs().max() > 1e-4
 
 
+def test_expression_encoder_sees_the_standardised_crop():
+    """E_e encodes (img - in_mean) / in_scale; a state dict without the statistics (written
+    before they existed) loads as the identity (zero mean, unit scale) and encodes the raw crop."""
+    torch.manual_seed(0)
+    cfg = load_config("tiny").model
+    m = FacialAsset(cfg).eval()
+    img = torch.rand(2, 3, cfg.image_size, cfg.image_size)
+    mean = torch.rand(1, 3, cfg.image_size, cfg.image_size)
+    with torch.no_grad():
+        raw = m.expr.head(m.expr.enc((img - mean) / 0.25))["exp"][0]
+        m.expr.set_input_statistics(mean, 0.25)
+        assert torch.allclose(m.expr.encode(img)["exp"][0], raw, atol=1e-6)
+        old = {k: v for k, v in m.state_dict().items() if not k.startswith("expr.in_")}
+        m2 = FacialAsset(cfg).eval()
+        m2.load_state_dict(old)
+        assert torch.equal(m2.expr.in_mean, torch.zeros_like(mean)) and float(m2.expr.in_scale) == 1.0
+        assert torch.allclose(m2.expr.encode(img)["exp"][0], m2.expr.head(m2.expr.enc(img))["exp"][0])
+
+
 def test_rotation_6d_is_orthonormal():
     R = rotation_from_6d(torch.randn(64, 6, dtype=torch.float64))
     eye = torch.eye(3, dtype=torch.float64).expand(64, 3, 3)

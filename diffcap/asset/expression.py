@@ -13,7 +13,13 @@ from .nets import Decoder, Encoder, GaussianHead, NetConfig
 
 
 class ExpressionVAE(nn.Module):
-    """E_e and D_e.
+    """E_e and D_e. The encoder sees the *standardised* crop ``(img - in_mean) / in_scale``:
+    buffers set by the trainer from the training crops (their mean crop over frames and views, and
+    the RMS of the crops' departure from it); the decoder reconstructs the crop itself. A crop's
+    expression changes only a few per cent of its pixels' values: on raw crops the encoder's
+    features were dominated by the shared face and lighting, and its Z_e carried too little
+    expression for M_e to map (train/README.md). A model built without statistics (zero mean,
+    unit scale) encodes the raw crop.
 
     Args:
         size: crop side S; z_exp, z_view: latent sizes (paper: 256 each); net: layer widths.
@@ -24,10 +30,23 @@ class ExpressionVAE(nn.Module):
         self.enc = Encoder(3, size, net.enc_channels)
         self.head = GaussianHead(self.enc.out_features, {"exp": z_exp, "view": z_view})
         self.dec = Decoder(z_exp + z_view, 3, size, net.dec_channels, indicator=True)
+        self.register_buffer("in_mean", torch.zeros(1, 3, size, size))
+        self.register_buffer("in_scale", torch.ones(()))
+
+    def _load_from_state_dict(self, state, prefix, *args, **kwargs):
+        # checkpoints written before the input statistics existed encode raw crops
+        state.setdefault(prefix + "in_mean", torch.zeros_like(self.in_mean))
+        state.setdefault(prefix + "in_scale", torch.ones_like(self.in_scale))
+        super()._load_from_state_dict(state, prefix, *args, **kwargs)
+
+    def set_input_statistics(self, mean: torch.Tensor, scale: float) -> None:
+        """Mean training crop (1, 3, S, S) and the RMS departure from it (the encoder's input units)."""
+        self.in_mean.copy_(mean.reshape(self.in_mean.shape))
+        self.in_scale.fill_(max(float(scale), 1e-6))
 
     def encode(self, img: torch.Tensor) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
         """(B, 3, S, S) -> {"exp": (mu, logvar), "view": (mu, logvar)}, each (B, D)."""
-        return self.head(self.enc(img))
+        return self.head(self.enc((img - self.in_mean) / self.in_scale))
 
     def decode(self, ze: torch.Tensor, zv: torch.Tensor, indicator: torch.Tensor | None = None) -> torch.Tensor:
         """(Z_e (B, De), Z_v (B, Dv), indicator (B,) or None = 0) -> image (B, 3, S, S)."""

@@ -244,6 +244,9 @@ class Trainer:
             sq_t = sum(float((d.textures[c] - base).pow(2).sum()) for c in chunks)
             dev_t = math.sqrt(sq_t / (len(d.train_idx) * d.neutral.numel()))
             self.model.tex.wrinkle_scale.fill_(max(dev_t, 1e-4))
+            mean_i = d.train_mean("images").mean(1)  # (1, 3, S, S): over frames and views
+            sq_i = sum(float((d.images[c] - mean_i[:, None]).pow(2).sum()) for c in chunks)
+            self.model.expr.set_input_statistics(mean_i, math.sqrt(sq_i / (len(d.train_idx) * d.images[0].numel())))
         self.gen = torch.Generator().manual_seed(cfg.seed + 1)
         self.step, self.best, self.best_metrics = 0, math.inf, None
         self.opt, self.opt_stage, self.tables = None, None, None
