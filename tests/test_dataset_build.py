@@ -136,3 +136,43 @@ def test_crop_renders_are_the_same_bytes_across_processes_threads_and_load(tmp_p
             b.kill()
             b.wait()
     assert len(digests) == 1, digests
+
+
+def test_crops_follow_lamberts_law_without_light_selection_noise(mi_rgb):
+    """A grey diffuse sphere under two point lights at 4 spp: every fully covered pixel away from the
+    terminators holds Lambert's law for the lights that reach it, those lit by one light included
+    (a render of both lights at once, where Mitsuba's ``direct`` picks one light per sample, left
+    black the pixels whose 4 samples all drew the hidden light)."""
+    from diffcap.dataset import crops
+    from diffcap.dataset.layout import PointLight
+    from diffcap.testing.scenes import uv_sphere
+
+    r, albedo = 0.1, 0.5
+    P, F, UV, N, _ = uv_sphere(r, 96, 192).render_arrays()
+    cam = crops.look_at_camera(np.array([0.0, 0.0, 0.5]), np.zeros(3), 30.0, 64)
+    lights = (PointLight((0.6, 0.0, 0.2), (0.5, 0.5, 0.5)), PointLight((-0.6, 0.1, 0.2), (0.3, 0.3, 0.3)))
+    imgs, masks = crops.render_crops(P, F, UV, np.full((8, 8, 3), albedo, np.float32), {"v": cam}, lights,
+                                     spp=4, seed=1, normals=N)
+    # the sphere at every pixel centre: first hit X, normal n, and Lambert's radiance albedo/pi I cos / d^2
+    d, o = cam.pixel_rays(), cam.center
+    b = d @ o
+    disc = b ** 2 - (o @ o - r * r)
+    X = o + (-b - np.sqrt(np.maximum(disc, 0)))[..., None] * d
+    n = X / r
+    expect, cos = np.zeros(d.shape[:2]), []
+    for L in lights:
+        w = np.asarray(L.position) - X
+        dist = np.linalg.norm(w, axis=-1)
+        cos.append(np.einsum("hwc,hwc->hw", n, w) / dist)
+        expect += albedo / np.pi * L.intensity[0] * np.maximum(cos[-1], 0) / dist ** 2
+    cos = np.stack(cos)
+    sel = (masks["v"] == 1) & (disc > 0) & (-np.einsum("hwc,hwc->hw", n, d) > 0.3) & (np.abs(cos).min(0) > 0.15)
+    one_light = sel & ((cos > 0).sum(0) == 1)
+    assert sel.sum() > 800 and one_light.sum() > 300, (sel.sum(), one_light.sum())
+    img = imgs["v"]
+    np.testing.assert_array_equal(img[..., 0], img[..., 1])
+    rel = np.abs(img[..., 0][sel] / expect[sel] - 1)
+    # what is left is the pixel footprint's noise (4 samples over a shading gradient): measured median 0.7 %,
+    # max 6.9 % on these pixels; picking one light per sample makes a one-light pixel 0, 0.5, 1, 1.5 or 2 x its value
+    assert not np.any(img[..., 0][one_light] == 0)
+    assert np.median(rel) < 0.02 and rel.max() < 0.15, (np.median(rel), rel.max())

@@ -6,7 +6,12 @@ The caller sets the variant (``diffcap.core.mitsuba_env.init("rgb")``); Mitsuba 
 
 Shading model: a diffuse BSDF with the albedo texture (linear RGB) on the whole mesh, lit by a few
 point lights (stored with the training set, ``lights.json``), ``direct`` integrator, box pixel
-filter, black background. It is not the asset's: the stage-3 render loss renders the whole PBR
+filter, black background. :func:`render_crops` renders each light on its own, all with the same seed
+(so the same pixel samples), and sums the images: Mitsuba's ``direct`` picks one emitter per sample,
+so a render of all the lights at once left black pixels at low spp where every sample drew a light
+hidden from that point, and put a binomial factor on every pixel lit by only some of the lights
+(tests/test_dataset_build.py's two-light sphere at 4 spp: 7.5 % of its one-light pixels black, median
+error 49 %; now 0 and 0.7 %). With point lights the only noise left is the pixel footprint's. It is not the asset's: the stage-3 render loss renders the whole PBR
 stack with the capture's skin material (``diffcap.asset.render_loss``), so on a ground-truth set
 it compares that against these diffuse crops (no specular lobe, no normal map in them).
 """
@@ -109,8 +114,11 @@ def render_crops(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albed
     mesh = face_mesh(positions, faces, uv, albedo, normals=normals)
     crops, masks = {}, {}
     for k, (vid, cam) in enumerate(cameras.items()):
-        scene = mi.load_dict(scene_dict(mesh, cam, lights, spp, rgba=True), optimize=False)
-        img = np.array(mi.render(scene, spp=spp, seed=seed * 1009 + k), np.float32)
-        crops[vid] = np.ascontiguousarray(img[..., :3])
-        masks[vid] = np.ascontiguousarray(np.clip(img[..., 3], 0.0, 1.0))
+        rgb = None
+        for one in [[L] for L in lights] or [[]]:  # one render per light, summed (module docstring)
+            scene = mi.load_dict(scene_dict(mesh, cam, one, spp, rgba=True), optimize=False)
+            img = np.array(mi.render(scene, spp=spp, seed=seed * 1009 + k), np.float32)
+            rgb = img[..., :3] if rgb is None else rgb + img[..., :3]
+        crops[vid] = np.ascontiguousarray(rgb)
+        masks[vid] = np.ascontiguousarray(np.clip(img[..., 3], 0.0, 1.0))  # the same pixel samples for every light
     return crops, masks
