@@ -256,9 +256,11 @@ def test_calibration_with_non_utf8_text_is_one_input_error(tmp_path):
 
 
 def test_calibration_with_a_misspelt_matrix_key_is_one_input_error(tmp_path):
-    """A matrix node whose ``cols`` key is misspelt (found by mutating the test's file) made
-    OpenCV's FileStorage reader corrupt its heap and abort the process; the reader is PyYAML's
-    safe loader now and names the entry."""
+    """A matrix node whose ``cols`` key is misspelt: a fuzz of this file (seed 1, one process
+    reading mutation after mutation) aborted the process under OpenCV's FileStorage reader
+    (``malloc(): invalid size``) within seconds, the last file read having this edit in camera
+    mv01's ``t``; in a fresh process that one file gives OpenCV's assertion error, so the heap
+    damage shows at a later allocation. The reader is PyYAML's safe loader now and names the entry."""
     from diffcap.core.errors import InputError
     from diffcap.stage.cameras import read_calibration, write_calibration
     from diffcap.stage.dome import load_dome

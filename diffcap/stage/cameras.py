@@ -238,9 +238,9 @@ def read_calibration(path: str | Path) -> list[Camera]:
     """Read cameras written by :func:`write_calibration`; a malformed file raises InputError.
 
     The file is parsed with PyYAML's safe loader (plus OpenCV's ``!!opencv-matrix`` tag), not
-    with OpenCV: OpenCV's FileStorage reader corrupts its heap and aborts the whole process on
-    some malformed matrices (one whose ``cols`` key is misspelt), which no exception handler can
-    catch. Every value is type- and shape-checked before a :class:`Camera` is built.
+    with OpenCV: reading malformed matrices (a misspelt ``cols`` key) with OpenCV's FileStorage
+    reader damaged its heap, and a process reading such files later aborted (``malloc(): invalid
+    size``), which no exception handler can catch. Every value is type- and shape-checked before a :class:`Camera` is built.
     """
     path = Path(path)
     if not path.is_file():
