@@ -24,10 +24,13 @@ from diffcap.core.errors import ConfigError
 # 0.21-0.35 (bounds 0.6 / 0.5) and a median view-swap ratio of 0.33 (bound 0.7).
 TOY_SHORT = ["schedule.stage1_steps=100", "schedule.stage2_steps=25", "schedule.stage3_steps=25",
              "schedule.eval_interval=100"]
-# Bounds of the ICT test's Eq. 19 ratios: measured with training seed 0 plus twice the change that
-# training seed 1 makes (geometry 0.624 / 0.612, face texture 0.877 / 0.917, wrinkle region
-# 0.861 / 0.928: 0.648, 0.957, 0.996; rounded up).
-GEO_FULL, TEX_FULL, WRINKLE_FULL = 0.70, 0.96, 1.0
+# Bounds of the ICT test's Eq. 19 ratios (the whole tiny preset, as the removed slow test trained):
+# the texture bounds are that test's (its measured ratios plus one standard deviation over
+# performers 3, 5, 7, 11), kept; the geometry bound is tightened from its 0.92 to the seed-0 ratio
+# plus twice the change training seed 1 makes (0.624 / 0.612: 0.648, rounded up). Measured now,
+# seed 0 (seed 1): face texture 0.877 (0.917), wrinkle region 0.861 (0.928): seed 1 would not pass
+# the texture bounds (train/README.md).
+GEO_FULL, TEX_FULL, WRINKLE_FULL = 0.70, 0.91, 0.88
 MICRO = ["schedule.stage1_steps=6", "schedule.stage2_steps=4", "schedule.stage3_steps=4",
          "schedule.eval_interval=3", "schedule.log_interval=1", "optim.batch_size=2"]
 
@@ -100,8 +103,8 @@ def test_tiny_heldout_beats_mean_shape_and_neutral_texture(tiny_run):
     0.505x (0.591x) in the wrinkle region; Eq. 19 from single crops 0.624x (0.612x) the mean
     shape, 0.877x (0.917x) the neutral texture, 0.861x (0.928x) in the wrinkle region; best.pt
     at step 700 (800). The run is bit-for-bit repeatable (seeded, one torch thread, crops the
-    same bytes under load); the Eq. 19 bounds are the seed-0 ratios plus twice the seed-1 change
-    (the wrinkle region's bound is the baseline itself)."""
+    same bytes under load); the Eq. 19 bounds are above (``GEO_FULL``, ``TEX_FULL``,
+    ``WRINKLE_FULL``)."""
     out, result = tiny_run
     m = result["test"]
     assert result["checkpoint"] == "best.pt" and result["best_step"] >= 500  # selected in stage 2 or 3
