@@ -111,14 +111,21 @@ def render_crops(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albed
     """
     import mitsuba as mi
 
+    from ..stage.scene import sensor_dict
+
     mesh = face_mesh(positions, faces, uv, albedo, normals=normals)
     crops, masks = {}, {}
-    for k, (vid, cam) in enumerate(cameras.items()):
-        rgb = None
-        for one in [[L] for L in lights] or [[]]:  # one render per light, summed (module docstring)
-            scene = mi.load_dict(scene_dict(mesh, cam, one, spp, rgba=True), optimize=False)
-            img = np.array(mi.render(scene, spp=spp, seed=seed * 1009 + k), np.float32)
-            rgb = img[..., :3] if rgb is None else rgb + img[..., :3]
-        crops[vid] = np.ascontiguousarray(rgb)
-        masks[vid] = np.ascontiguousarray(np.clip(img[..., 3], 0.0, 1.0))  # the same pixel samples for every light
+    if not cameras:
+        return crops, masks
+    for one in [[L] for L in lights] or [[]]:  # one render per light, summed (module docstring)
+        # one scene per light holds every camera as its own sensor: a load per light, not per (light, view)
+        d = scene_dict(mesh, next(iter(cameras.values())), one, spp, rgba=True)
+        del d["sensor"]
+        for k, cam in enumerate(cameras.values()):
+            d[f"sensor{k:03d}"] = sensor_dict(cam, spp=spp, near_clip=CROP_NEAR_CLIP, film={"pixel_format": "rgba"})
+        scene = mi.load_dict(d, optimize=False)
+        for k, vid in enumerate(cameras):
+            img = np.array(mi.render(scene, sensor=k, spp=spp, seed=seed * 1009 + k), np.float32)
+            crops[vid] = np.ascontiguousarray(img[..., :3]) if vid not in crops else crops[vid] + img[..., :3]
+            masks[vid] = np.ascontiguousarray(np.clip(img[..., 3], 0.0, 1.0))  # the same pixel samples for every light
     return crops, masks
