@@ -303,6 +303,8 @@ def whole_frames(args):
     from diffcap.capture.fast import FastRenderer, spec_key
     from diffcap.capture.reference import luminance
 
+    from diffcap.capture.layout import mv_rel, subframe_rel, truth_rel
+
     job = CaptureJob(cfg_old, args.performer, d0)
     src = performer_source(job.run, maps=job.run.maps(job._maps_frame(f)))
     start = job.frame_start(f)
@@ -311,10 +313,10 @@ def whole_frames(args):
     if hs is not None:
         for k in (int(x) for x in args.ref_subframes.split(",")):
             s = job.subs[k]
-            checks.append((hs, s, f"hs/{hs.name}/{s.name}.exr", start if cfg_old.static else start + s.time_offset))
+            checks.append((hs, s, truth_rel(subframe_rel(hs.name, s.name)), start if cfg_old.static else start + s.time_offset))
     if job.mv:
         s = job.subs[job.dome.config.timing.machine_vision_slot]
-        checks.append((job.mv[0], s, f"mv/{job.mv[0].name}.exr", start if cfg_old.static else start + s.time_offset))
+        checks.append((job.mv[0], s, truth_rel(mv_rel(job.mv[0].name)), start if cfg_old.static else start + s.time_offset))
     errs = {name: [] for name, _ in paths}
     t_ref = time.perf_counter()
     for cam, s, rel, t in checks:

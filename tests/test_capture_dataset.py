@@ -69,10 +69,14 @@ def test_layout_and_channels(full_capture):
     hs = sorted((f0 / "hs" / "hs00").glob("*.exr"))
     assert [p.stem for p in hs] == sorted(s["name"] for s in sched)
     ch = exr.read_exr(hs[0])
-    for layer in ("rgb", "radiance", "diffuse", "specular"):
-        assert all(f"{layer}.{c}" in ch for c in "RGB")
+    assert sorted(ch) == ["rgb.B", "rgb.G", "rgb.R"]  # the recorded file holds what the camera records only
+    truth = f0 / "truth" / "hs" / "hs00" / hs[0].name  # and the rendered truth its own file
+    ch = exr.read_exr(truth)
+    assert sorted(ch) == sorted(f"{layer}.{c}" for layer in ("radiance", "diffuse", "specular") for c in "RGB")
     rad = exr.layer(ch, "radiance")
     assert np.allclose(rad, exr.layer(ch, "diffuse") + exr.layer(ch, "specular"), atol=1e-6)
+    assert exr.read_metadata(truth) == exr.read_metadata(hs[0])
+    assert sorted(p.name for p in (f0 / "truth" / "mv").glob("*.exr")) == sorted(p.name for p in (f0 / "mv").glob("*.exr"))
     meta = exr.read_metadata(hs[0])
     assert meta["k"] == sched[0]["k"] and meta["analyzer_deg"] == 90.0 and meta["bit_depth"] == 12
     gt = exr.read_exr(f0 / "gt" / "hs00.exr")
@@ -130,6 +134,54 @@ def test_check_catches_corruption(full_capture, tmp_path, capsys):
     assert f"{gone}: missing" in r.stderr
     assert "calibration.yml" in r.stderr
     assert "3 problem(s)" in r.stderr or "problem(s)" in r.stderr
+
+
+def test_truth_layers_of_a_format_1_capture_still_read(full_capture, tmp_path):
+    """Captures written before the recorded and truth files were split (``diffcap.capture/1``)
+    kept every layer in the recorded file; the truth reader finds them there when ``truth/`` is
+    absent, and recovery's reader still refuses them."""
+    from diffcap.capture.layout import CaptureFolder
+    from diffcap.capture.truth import CaptureTruth
+    from diffcap.core.errors import InputError
+
+    c = tmp_path / "old"
+    shutil.copytree(full_capture, c)
+    cam = CaptureTruth(full_capture).hs[0]
+    new = {layer: CaptureTruth(full_capture).subframe(0, cam, 3, layer) for layer in ("rgb", "radiance")}
+    new["parts"] = CaptureTruth(full_capture).components(0, cam, "gx", "lat")
+    for d in c.glob("frames/f*"):
+        for t in d.glob("truth/**/*.exr"):
+            rec = d / t.relative_to(d / "truth")
+            layers = {**exr.read_layers(rec, {"rgb": "RGB"}), **exr.read_layers(t, {k: "RGB" for k in ("radiance", "diffuse", "specular")})}
+            exr.write_exr(rec, layers, metadata=exr.read_metadata(rec))
+        shutil.rmtree(d / "truth")
+    old = CaptureTruth(c)
+    for layer in ("rgb", "radiance"):
+        assert np.array_equal(old.subframe(0, cam, 3, layer), new[layer])
+    assert all(np.array_equal(a, b) for a, b in zip(old.components(0, cam, "gx", "lat"), new["parts"]))
+    with pytest.raises(InputError, match="rendered truth, not a recording"):
+        CaptureFolder(c).subframe(0, cam, 3, "radiance")
+
+
+def test_recorded_compression_changes_the_file_not_the_pixels(performer_dir, full_capture, tmp_path):
+    import OpenEXR
+
+    out = tmp_path / "rle"
+    r = _cli("synth", "capture", *CAPTURE, "--performer", performer_dir, "--out", out, "--frames", "0:1",
+             "--set", "recorded_compression=rle")
+    assert r.returncode == 0, r.stderr
+    rel = sorted((full_capture / "frames/f0000/hs/hs00").glob("*.exr"))[3].relative_to(full_capture)
+
+    def compression(p):
+        with OpenEXR.File(str(p), header_only=True) as f:
+            return f.header()["compression"]
+
+    assert compression(out / rel) == OpenEXR.RLE_COMPRESSION
+    assert compression(full_capture / rel) == OpenEXR.ZIP_COMPRESSION
+    a, b = (exr.read_layers(root / rel, {"rgb": "RGB"})["rgb"] for root in (out, full_capture))
+    assert np.array_equal(a, b)
+    t = Path("frames/f0000/truth") / rel.relative_to("frames/f0000")
+    assert (out / t).read_bytes() == (full_capture / t).read_bytes()  # the truth stays ZIP, same bytes
 
 
 def test_bad_input_is_one_line(performer_dir, tmp_path, full_capture, capsys):

@@ -69,11 +69,8 @@ def _strip_truth(cap: Path) -> None:
         shutil.rmtree(d / "gt")
         info = json.loads((d / "frame.json").read_text())
         (d / "frame.json").write_text(json.dumps({k: v for k, v in info.items() if k == "frame"}))
-        for p in list(d.glob("hs/*/*.exr")) + list(d.glob("mv/*.exr")):
-            ch = exr.read_exr(p)
-            rgb = exr.layer(ch, "rgb", "RGB")
-            p.unlink()
-            exr.write_exr(p, {"rgb": rgb})
+        assert set(exr.read_exr(next(d.glob("hs/*/*.exr")))) == {"rgb.R", "rgb.G", "rgb.B"}  # recorded only
+        shutil.rmtree(d / "truth")
     for p in cap.glob("frames/f*/previews/gt_*.png"):
         p.unlink()
     man = json.loads((cap / "manifest.json").read_text())

@@ -111,7 +111,7 @@ def test_nan_subframe(capture_dir, tmp_path):
     ch = exr.read_exr(f)
     img = exr.layer(ch, "rgb", "RGB")
     img[3, 4, 1] = np.nan
-    exr.write_exr(f, {"rgb": img, "radiance": exr.layer(ch, "radiance", "RGB")})
+    exr.write_exr(f, {"rgb": img})
     with pytest.raises(InputError, match=r"k09_gz_lat.exr: channel rgb.G holds 1 NaN/Inf"):
         _recover(cap, tmp_path)
 

@@ -67,6 +67,10 @@ class CaptureConfig:
     """store the pure-diffuse and pure-specular radiance of each image (ground truth for separation)"""
     previews: bool = True
     """write PNG previews per frame"""
+    recorded_compression: Literal["zip", "rle", "none"] = "zip"
+    """lossless EXR compression of the recorded images (``mv/``, ``hs/``: the ``rgb`` layer alone,
+    the files recovery reads). 'zip' is the smallest; 'rle' and 'none' cost far less CPU to read
+    (docs/SCALE.md). The rendered truth beside them (``truth/``) is always ZIP."""
     views: ViewsConfig = field(default_factory=ViewsConfig)
     """cameras and their sizes"""
     sensor: SensorConfig = field(default_factory=SensorConfig)

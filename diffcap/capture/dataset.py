@@ -25,8 +25,9 @@ from ..stage.cameras import read_calibration, write_calibration
 from ..stage.schedule import subframes as schedule_subframes
 from . import camera_model
 from .config import CaptureConfig
+from .layout import RECORDED, mv_rel, subframe_rel, truth_rel
 
-FORMAT = "diffcap.capture/1"
+FORMAT = "diffcap.capture/2"
 GT_COMPONENTS = {"alpha": None, "albedo": "RGB", "specular": None, "roughness": None, "normal": "XYZ",
                  "geo_normal": "XYZ", "position": "XYZ", "uv": "UV", "depth": None, "part": None}
 
@@ -61,9 +62,9 @@ class _FrameWriter:
         self.dir = frame_dir(root, f)
         self.files: dict[str, str] = {}
 
-    def exr(self, rel: str, layers: dict, components=None, metadata=None):
+    def exr(self, rel: str, layers: dict, components=None, metadata=None, compression: str = "zip"):
         p = self.dir / rel
-        exr.write_exr(p, layers, components=components, metadata=metadata)
+        exr.write_exr(p, layers, components=components, metadata=metadata, compression=compression)
         self.files[rel] = sha256_file(p)
 
     def png(self, rel: str, img8: np.ndarray):
@@ -90,8 +91,8 @@ def frame_complete(root: str | os.PathLike, f: int) -> bool:
     return True
 
 
-def _image_layers(rec, dif, spe, components: bool) -> dict:
-    layers = {"rgb": rec, "radiance": dif + spe}
+def _truth_layers(dif, spe, components: bool) -> dict:
+    layers = {"radiance": dif + spe}
     if components:
         layers["diffuse"], layers["specular"] = dif, spe
     return layers
@@ -202,7 +203,8 @@ class CaptureJob:
             rec = camera_model.record(dif + spe, cam, cfg.sensor, (cfg.seed, f, cam_index[cam.name], mv_slot))
             meta = {"frame": f, "time_s": start + self.subs[mv_slot].time_offset, "pattern": "full", "group": "both",
                     "analyzer_deg": None, **camera_model.metadata(cam, cfg.sensor)}
-            w.exr(f"mv/{cam.name}.exr", _image_layers(rec, dif, spe, cfg.components), metadata=meta)
+            w.exr(mv_rel(cam.name), {RECORDED: rec}, metadata=meta, compression=cfg.recorded_compression)
+            w.exr(truth_rel(mv_rel(cam.name)), _truth_layers(dif, spe, cfg.components), metadata=meta)
             if cfg.previews:
                 w.png(f"previews/{cam.name}.png", linear_to_srgb8(rec, exposure))
         for cam in hs:
@@ -213,7 +215,9 @@ class CaptureJob:
                 t = start if cfg.static else start + s.time_offset
                 meta = {"frame": f, "k": s.index, "time_s": t, "pattern": s.spec.pattern, "group": s.spec.group,
                         "role": s.spec.role, "analyzer_deg": cam.polarizer_deg, **camera_model.metadata(cam, cfg.sensor)}
-                w.exr(f"hs/{cam.name}/{s.name}.exr", _image_layers(rec, dif, spe, cfg.components), metadata=meta)
+                w.exr(subframe_rel(cam.name, s.name), {RECORDED: rec}, metadata=meta,
+                      compression=cfg.recorded_compression)
+                w.exr(truth_rel(subframe_rel(cam.name, s.name)), _truth_layers(dif, spe, cfg.components), metadata=meta)
                 thumbs.append(linear_to_srgb8(rec, exposure))
             if cfg.previews:
                 w.png(f"previews/{cam.name}_subframes.png", contact_sheet(thumbs, cols=10))
@@ -482,9 +486,10 @@ def check(root: str | os.PathLike) -> list[str]:
         hs_names = [c for c, cam in cams.items() if cam.kind == "high_speed"]
         for cam in hs_names:
             for s in sched:
-                rel = f"hs/{cam}/{s['name']}.exr"
-                if rel not in files:
-                    probs.append(f"{d / rel}: missing from frame.json")
+                rel = subframe_rel(cam, s["name"])
+                for r in (rel, truth_rel(rel)):  # the recorded image and its rendered truth
+                    if r not in files:
+                        probs.append(f"{d / r}: missing from frame.json")
     outputs = man.get("outputs") or {}
     for rel, sha in sorted(outputs.items()):
         p = root / rel
@@ -499,6 +504,9 @@ def check(root: str | os.PathLike) -> list[str]:
 
 def _check_exr(p: Path, rel: str, cams: dict) -> list[str]:
     parts = rel.split("/")
+    truth = parts[0] == "truth"
+    if truth:
+        parts = parts[1:]
     cam_name = parts[1] if parts[0] == "hs" else Path(parts[-1]).stem
     try:
         ch = exr.read_exr(p)
@@ -510,6 +518,6 @@ def _check_exr(p: Path, rel: str, cams: dict) -> list[str]:
     shape = next(iter(ch.values())).shape
     if shape != (cam.height, cam.width):
         return [f"{p}: {shape[1]}x{shape[0]} pixels, calibration says {cam.width}x{cam.height}"]
-    need = ("alpha", "depth", "normal") if parts[0] == "gt" else ("rgb", "radiance")
+    need = ("alpha", "depth", "normal") if parts[0] == "gt" else ("radiance",) if truth else (RECORDED,)
     missing = [n for n in need if n not in ch and not any(c.startswith(n + ".") for c in ch)]
     return [f"{p}: missing layer(s) {', '.join(missing)}"] if missing else []

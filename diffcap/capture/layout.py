@@ -6,10 +6,10 @@
 - ``schedule.json``    the subframe schedule, checked against ``dome.toml``'s;
 - ``dome.toml``        the dome (LED positions, polarizers, timing);
 - ``frames/fNNNN/hs/<camera>/kKK_<pattern>_<group>.exr`` and ``frames/fNNNN/mv/<camera>.exr``,
-  layer ``rgb`` only (what the sensors recorded).
+  layer ``rgb`` only (what the sensors recorded; a synthetic capture writes nothing else into them).
 
 Nothing else is opened: not ``performer.json``, not the ``radiance``/``diffuse``/``specular``
-layers, not ``gt/`` nor ``frame.json``. ``manifest.json`` is optional (a user's own capture need not
+layers (``frames/fNNNN/truth/``), not ``gt/`` nor ``frame.json``. ``manifest.json`` is optional (a user's own capture need not
 have one); without it the frames are the ``frames/fNNNN`` folders present. The rendered truth
 beside a synthetic capture is read by :mod:`diffcap.capture.truth`, which only validation and
 evaluation code imports. The writer and checker of the layout are :mod:`diffcap.capture.dataset`.
@@ -42,6 +42,13 @@ def subframe_rel(camera: str, name: str) -> str:
 def mv_rel(camera: str) -> str:
     """``mv/<camera>.exr`` inside a frame folder."""
     return f"mv/{camera}.exr"
+
+
+def truth_rel(rel: str) -> str:
+    """``truth/<rel>``: the rendered truth layers of the recorded image ``rel`` (``hs/...`` or
+    ``mv/...``) inside a frame folder, in a file of their own, so that recovery's reads decode the
+    recorded pixels only."""
+    return f"truth/{rel}"
 
 
 class CaptureFolder:
@@ -112,19 +119,28 @@ class CaptureFolder:
                              f"only {RECORDED!r} (validation opens the capture with diffcap.capture.truth)")
         return layer
 
+    def _image_path(self, f: int, rel: str, layer: str) -> Path:
+        """The file that holds ``layer`` of image ``rel`` in frame f: the recorded file for ``rgb``,
+        ``truth/<rel>`` for a truth layer (a capture of format ``diffcap.capture/1`` kept every layer
+        in the recorded file: read there when ``truth/`` is absent)."""
+        d = self.frame_dir(f)
+        if layer != RECORDED and (d / truth_rel(rel)).is_file():
+            return d / truth_rel(rel)
+        return d / rel
+
     def subframe(self, f: int, camera, k: int, layer: str = RECORDED) -> np.ndarray:
         """Subframe k of one high-speed camera, float32 (H, W, 3); missing/bad files raise InputError."""
         s = subframes(self.dome)[k]
-        p = self.frame_dir(f) / subframe_rel(camera.name, s.name)
+        layer = self._layer(layer)
+        p = self._image_path(f, subframe_rel(camera.name, s.name), layer)
         if not p.is_file():
             raise InputError(f"{p}: missing subframe {s.index} ({s.spec.pattern}, {s.spec.group}) of camera {camera.name}")
-        layer = self._layer(layer)
         return exr.read_layers(p, {layer: "RGB"}, shape=(camera.height, camera.width))[layer]
 
     def mv_image(self, f: int, camera, layer: str = RECORDED) -> np.ndarray:
         """Frame f's machine-vision image of ``camera``, float32 (H, W, 3)."""
-        p = self.frame_dir(f) / mv_rel(camera.name)
+        layer = self._layer(layer)
+        p = self._image_path(f, mv_rel(camera.name), layer)
         if not p.is_file():
             raise InputError(f"{p}: missing machine-vision image of camera {camera.name}, frame {f}")
-        layer = self._layer(layer)
         return exr.read_layers(p, {layer: "RGB"}, shape=(camera.height, camera.width))[layer]

@@ -37,7 +37,7 @@ class CaptureTruth(CaptureFolder):
         k = next((s.index for s in subframes(self.dome) if s.spec.pattern == pattern and s.spec.group == group), None)
         if k is None:
             raise InputError(f"{self.root}: the schedule has no subframe with pattern {pattern!r} in group {group!r}")
-        p = self.frame_dir(f) / subframe_rel(camera.name, subframes(self.dome)[k].name)
+        p = self._image_path(f, subframe_rel(camera.name, subframes(self.dome)[k].name), "diffuse")
         L = exr.read_layers(p, {"diffuse": "RGB", "specular": "RGB"})
         return L["diffuse"], L["specular"]
 
