@@ -315,10 +315,11 @@ def test_retargeted_driver_animates_the_performer(retargeted):
 @pytest.mark.slow
 def test_retargeting_beats_no_finetuning(retargeted):
     """Fine-tuning with the discriminator (then the locked refinement) beats the checkpoint as
-    is on the held-out driver clip. bench_apps seeds 0-2 measured retargeted / as is = 0.684,
-    0.816, 0.867 at e26b780 (mean 0.789, sample std 0.094; seed 0 is this set-up; before the
-    trainer's stage 3 fine-tuned the expression VAE: 0.838, 0.841, 0.918): the bound 0.95 lies
-    above the worst seed of either and below mean + 2 std (0.978)."""
+    is on the held-out driver clip. With the expression encoder reading standardised crops,
+    bench_apps seeds 0-2 measured retargeted / as is = 0.931, 0.842, 0.923 (mean 0.899, sample
+    std 0.049; seed 0 is this set-up; anchor 10 and adversarial 0.03 chosen on seeds 1 and 2).
+    Before that encoder change, with anchor 1 and adversarial 0.01: 0.684, 0.816, 0.867. The
+    bound 0.95 lies above the worst seed of both."""
     _, before, after = retargeted
     assert after < 0.95 * before, (after, before)
 

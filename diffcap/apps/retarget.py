@@ -62,16 +62,19 @@ class RetargetConfig:
     """Weight of the driver's reconstruction L1."""
     discriminator: bool = True
     """Add the identity discriminator on Z_e behind the gradient-reversal layer."""
-    adversarial: float = 0.01
+    adversarial: float = 0.03
     """Scale of the reversed gradient the encoder gets from the discriminator's loss (the
     discriminator itself minimises its loss at full weight). Z_e is compared in M_e's
     standardised units, where a step of the encoder moves it far: at 0.1 and 1.0 the driver's
-    Z_e ended further from the original's than before fine-tuning (docs/APPLICATIONS.md)."""
+    Z_e ended further from the original's than before fine-tuning (docs/APPLICATIONS.md). 0.03
+    with ``anchor`` 10 was chosen on bench_apps' seeds 1 and 2 (docs/APPLICATIONS.md)."""
     grl_ramp: bool = True
     """Ramp the reversed gradient from 0 to ``adversarial`` over phase 1 (:func:`grl_schedule`)."""
-    anchor: float = 1.0
+    anchor: float = 10.0
     """Weight of the anchor: mean square of the original crops' Z_e minus the checkpoint's Z_e,
-    in M_e's standardised units, so the frame M_e was fit in is kept while the driver's Z_e moves."""
+    in M_e's standardised units, so the frame M_e was fit in is kept while the driver's Z_e moves.
+    Since the encoder reads standardised crops, a weak anchor (1 or 0.1) let the driver's Z_e land
+    where the checkpoint's M_e reads nonsense on some drivers (docs/APPLICATIONS.md)."""
     disc_hidden: int = 64
     """Hidden width of the discriminator MLP (two hidden layers); it sees Z_e standardised by
     the mapping MLP's training statistics (Z_e varies by a few percent of its magnitude)."""
