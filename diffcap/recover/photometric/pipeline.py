@@ -31,6 +31,7 @@ from ...core.frames import frame_dir, frame_name
 from ...core.preview import colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
 from .. import mapfiles
 from . import flow as flw
+from . import fused
 from .samples import Context, RecoveryConfig, analyzer_axes, recover_samples
 from .uvmerge import MergeConfig, UVMaps, depth_view, merge_uv, refuse_unimplemented, texel_layout, use_fused
 
@@ -184,13 +185,6 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
     return out[0], out[1]
 
 
-def fused_ok(cfg, shadow: bool) -> bool:
-    """Whether the fused kernels implement a recovery (``shadow``: shadow rays would be cast)."""
-    from . import fused
-
-    return fused.implements(replace(cfg, shadowing=shadow))
-
-
 def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.ndarray, mask: np.ndarray,
                   ctx: Context, backend: str = "auto", mesh=None, normal: np.ndarray | None = None
                   ) -> dict[str, np.ndarray]:
@@ -209,10 +203,9 @@ def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.
         normal_specular, normal_diffuse_r/g/b, spec_conf, diffuse_full, specular_full, mask.
     """
     shadow = mesh is not None and ctx.cfg.shadowing
-    refuse_unimplemented(backend, replace(ctx.cfg, shadowing=shadow))
-    if use_fused(backend) and fused_ok(ctx.cfg, shadow):  # 'auto': the dome specular model and shadows run in numpy
-        from . import fused
-
+    run_cfg = replace(ctx.cfg, shadowing=shadow)  # what this call runs: no shadow rays without a mesh
+    refuse_unimplemented(backend, run_cfg)
+    if use_fused(backend) and fused.implements(run_cfg):  # 'auto': the dome specular model and shadows run in numpy
         return fused.recover_image(camera, cross, parallel, position, mask, ctx)
     H, W = mask.shape
     m = mask.ravel()
@@ -318,8 +311,6 @@ def surface_image(camera, mesh, backend: str = "auto", normals: bool = False):
     F = mesh.faces[(z[mesh.faces] > 1e-3).all(1)]
     H, W = camera.height, camera.width
     if use_fused(backend):
-        from . import fused
-
         tri_img = fused.nearest_triangles(xy, z, F, H, W)
     else:
         from ...performer.raster import rasterize
