@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_subframe_reads.py CAPTURE [--camera hs00] [--k 3] [--repeats 3]
 
-Takes subframe ``k`` of ``camera`` from a rendered capture (any size; ``diffcap synth capture``
+Takes subframe ``k`` of ``camera`` in the first frame of a rendered capture (any size; ``diffcap synth capture``
 with ``components = true``), resizes its noise-free diffuse and specular parts to the camera's full sensor size in ``dome.toml``'s stage
 (bilinear, OpenCV), records it with the capture's own sensor model
 (:func:`diffcap.capture.camera_model.record`, the capture's config) and writes it the two ways a
@@ -51,9 +51,10 @@ def main():
     full = cap.dome.camera(args.camera)  # the stage's own camera: its full sensor size
     size = (full.width, full.height)
     s = subframes(cap.dome)[args.k]
+    f0 = cap.frames[0]
     dif, spe = (cv2.resize(p, size, interpolation=cv2.INTER_LINEAR)
-                for p in cap.components(0, cam, s.spec.pattern, s.spec.group))
-    rec = camera_model.record(dif + spe, full, cfg.sensor, (0, 0, 0, args.k))
+                for p in cap.components(f0, cam, s.spec.pattern, s.spec.group))
+    rec = camera_model.record(dif + spe, full, cfg.sensor, (cfg.seed, f0, 0, args.k))
     meta = camera_model.metadata(full, cfg.sensor)
     print(f"subframe k={args.k} of {args.camera}, {size[0]}x{size[1]}, exr threads {exr.THREADS}", flush=True)
     with tempfile.TemporaryDirectory(dir=os.environ.get("BENCH_TMP")) as tmp:

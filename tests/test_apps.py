@@ -319,7 +319,9 @@ def test_retargeting_beats_no_finetuning(retargeted):
     bench_apps seeds 0-2 measured retargeted / as is = 0.931, 0.842, 0.923 (mean 0.899, sample
     std 0.049; seed 0 is this set-up; anchor 10 and adversarial 0.03 chosen on seeds 1 and 2).
     Before that encoder change, with anchor 1 and adversarial 0.01: 0.684, 0.816, 0.867. The
-    bound 0.95 lies above the worst seed of both."""
+    bound 0.95 lies above the worst seed of both, but now inside mean + 2 std (0.997): this seed
+    passes by 0.019. The run is deterministic here (bench_apps reproduced it to the digit), so
+    a failure means the code or the numerics (another thread count or machine) changed."""
     _, before, after = retargeted
     assert after < 0.95 * before, (after, before)
 

@@ -161,6 +161,48 @@ def test_truth_layers_of_a_format_1_capture_still_read(full_capture, tmp_path):
     assert all(np.array_equal(a, b) for a, b in zip(old.components(0, cam, "gx", "lat"), new["parts"]))
     with pytest.raises(InputError, match="rendered truth, not a recording"):
         CaptureFolder(c).subframe(0, cam, 3, "radiance")
+    # the checker takes the old format as it was written: frame.json lists no truth/ twins
+    from diffcap.capture.dataset import check
+    from diffcap.core.runfolder import sha256_file
+
+    for d in c.glob("frames/f*"):
+        info = json.loads((d / "frame.json").read_text())
+        info["files"] = {r: sha256_file(d / r) for r in info["files"] if not r.startswith("truth/")}
+        (d / "frame.json").write_text(json.dumps(info))
+    man = json.loads((c / "manifest.json").read_text())
+    (c / "manifest.json").write_text(json.dumps({**man, "format": "diffcap.capture/1"}))
+    assert check(c) == []
+    rec = sorted((c / "frames/f0000/hs/hs00").glob("*.exr"))[0]
+    exr.write_exr(rec, exr.read_layers(rec, {"rgb": "RGB"}), metadata=exr.read_metadata(rec))  # radiance lost
+    info = json.loads((c / "frames/f0000/frame.json").read_text())
+    info["files"][rec.relative_to(c / "frames/f0000").as_posix()] = sha256_file(rec)
+    (c / "frames/f0000/frame.json").write_text(json.dumps(info))
+    assert check(c) == [f"{rec}: missing layer(s) radiance"]
+
+
+def test_check_wants_the_recorded_file_alone_and_its_truth_twin(full_capture, performer_dir, tmp_path, capsys):
+    from diffcap.capture.dataset import check
+    from diffcap.core.runfolder import sha256_file
+
+    c = tmp_path / "c"
+    shutil.copytree(full_capture, c)
+    d = c / "frames" / "f0001"
+    rec = sorted((d / "hs" / "hs00").glob("*.exr"))[5]
+    twin = d / "truth" / rec.relative_to(d)
+    both = {**exr.read_layers(rec, {"rgb": "RGB"}), **exr.read_layers(twin, {"radiance": "RGB"})}
+    exr.write_exr(rec, both, metadata=exr.read_metadata(rec))
+    info = json.loads((d / "frame.json").read_text())
+    info["files"][rec.relative_to(d).as_posix()] = sha256_file(rec)
+    mv_twin = "truth/mv/mv11.exr"
+    del info["files"][mv_twin]
+    (d / "frame.json").write_text(json.dumps(info))
+    assert sorted(check(c)) == sorted([f"{rec}: holds radiance beside the recorded 'rgb' (their place is "
+                                       f"truth/{rec.relative_to(d).as_posix()})", f"{d / mv_twin}: missing from frame.json"])
+    # a format-1 folder is read and checked, not resumed into
+    man = json.loads((c / "manifest.json").read_text())
+    (c / "manifest.json").write_text(json.dumps({**man, "format": "diffcap.capture/1"}))
+    r = _main(capsys, "synth", "capture", *CAPTURE, "--performer", performer_dir, "--out", c)
+    assert r.returncode == 2 and "format 'diffcap.capture/1'" in r.stderr and "new --out" in r.stderr
 
 
 def test_recorded_compression_changes_the_file_not_the_pixels(performer_dir, full_capture, tmp_path):

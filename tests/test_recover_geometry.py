@@ -159,7 +159,7 @@ def _write_capture(root, scene):
     write_calibration(list(scene["cams"]) + hs, root / "calibration.yml")
     dump_toml(root / "dome.toml", dome.config)
     write_text(root / "schedule.json", json.dumps(schedule_json(dome)))
-    write_text(root / "manifest.json", json.dumps({"format": "diffcap.capture/1", "frames": [0, 1], "status": "complete"}))
+    write_text(root / "manifest.json", json.dumps({"format": "diffcap.capture/2", "frames": [0, 1], "status": "complete"}))
     for f, imgs, _ in scene["frames"]:
         for cam, img in zip(scene["cams"], imgs):
             exr.write_exr(frame_dir(root, f) / "mv" / f"{cam.name}.exr", {"rgb": img})

@@ -69,12 +69,14 @@ def _strip_truth(cap: Path) -> None:
         shutil.rmtree(d / "gt")
         info = json.loads((d / "frame.json").read_text())
         (d / "frame.json").write_text(json.dumps({k: v for k, v in info.items() if k == "frame"}))
-        assert set(exr.read_exr(next(d.glob("hs/*/*.exr")))) == {"rgb.R", "rgb.G", "rgb.B"}  # recorded only
+        for p in list(d.glob("hs/*/*.exr")) + list(d.glob("mv/*.exr")):  # the recorded files hold rgb alone
+            assert set(exr.read_exr(p)) == {"rgb.R", "rgb.G", "rgb.B"}, p
         shutil.rmtree(d / "truth")
     for p in cap.glob("frames/f*/previews/gt_*.png"):
         p.unlink()
     man = json.loads((cap / "manifest.json").read_text())
     (cap / "manifest.json").write_text(json.dumps({"frames": man["frames"]}))
+    assert not list(cap.rglob("truth")) and not list(cap.rglob("gt"))
 
 
 @pytest.fixture(scope="module")

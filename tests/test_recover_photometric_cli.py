@@ -100,7 +100,7 @@ def test_missing_subframe(capture_dir, tmp_path):
 def test_mismatched_resolution(capture_dir, tmp_path):
     cap = _copy(capture_dir, tmp_path)
     f = cap / "frames" / "f0000" / "hs" / "hs00" / "k05_gx_lon.exr"
-    exr.write_exr(f, {"rgb": np.zeros((10, 12, 3), np.float32), "radiance": np.zeros((10, 12, 3), np.float32)})
+    exr.write_exr(f, {"rgb": np.zeros((10, 12, 3), np.float32)})
     with pytest.raises(InputError, match=r"k05_gx_lon.exr: layer rgb is 12x10, expected 64x36"):
         _recover(cap, tmp_path)
 

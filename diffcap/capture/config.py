@@ -69,8 +69,9 @@ class CaptureConfig:
     """write PNG previews per frame"""
     recorded_compression: Literal["zip", "rle", "none"] = "zip"
     """lossless EXR compression of the recorded images (``mv/``, ``hs/``: the ``rgb`` layer alone,
-    the files recovery reads). 'zip' is the smallest; 'rle' and 'none' cost far less CPU to read
-    (docs/SCALE.md). The rendered truth beside them (``truth/``) is always ZIP."""
+    the files recovery reads). 'zip' is the smallest; 'none' costs the least CPU to read (a third
+    of ZIP's on a 4K subframe) and 'rle' more than ZIP on noisy images (docs/SCALE.md). The rendered
+    truth beside them (``truth/``) is always ZIP."""
     views: ViewsConfig = field(default_factory=ViewsConfig)
     """cameras and their sizes"""
     sensor: SensorConfig = field(default_factory=SensorConfig)

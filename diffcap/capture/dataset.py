@@ -16,7 +16,7 @@ import numpy as np
 
 from ..core import exr
 from ..core.atomic import clean_temporaries, write_text
-from ..core.config import dump_toml, to_dict
+from ..core.config import dump_toml, load_toml, to_dict
 from ..core.errors import ConfigError, InputError
 from ..core.frames import frame_dir
 from ..core.preview import colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
@@ -28,6 +28,9 @@ from .config import CaptureConfig
 from .layout import RECORDED, mv_rel, subframe_rel, truth_rel
 
 FORMAT = "diffcap.capture/2"
+FORMAT_1 = "diffcap.capture/1"
+"""The format before the truth layers moved to ``truth/`` (every layer in the recorded file): read and
+checked, not resumed."""
 GT_COMPONENTS = {"alpha": None, "albedo": "RGB", "specular": None, "roughness": None, "normal": "XYZ",
                  "geo_normal": "XYZ", "position": "XYZ", "uv": "UV", "depth": None, "part": None}
 
@@ -404,6 +407,14 @@ def _render_on_ray(job: CaptureJob, todo: list[int], ray: str, ray_cpus: int) ->
         map_tasks(_render_view, items, address=ray, num_cpus=ray_cpus, on_result=done)
 
 
+def _format_of(root: Path) -> str | None:
+    """The ``format`` of a capture folder's manifest (None without a readable one)."""
+    try:
+        return json.loads((root / "manifest.json").read_text()).get("format")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None, ray: str | None = None,
             ray_cpus: int = 1) -> RunFolder:
     """Render (or resume) a capture: frames ``frames`` (iterable of ints; default ``range(cfg.frames)``).
@@ -413,6 +424,9 @@ def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None, 
     """
     root = Path(out)
     cfg_dict = to_dict(cfg)
+    if _format_of(root) == FORMAT_1:
+        raise ConfigError(f"{root}: a capture of format {FORMAT_1!r} (its truth layers inside the recorded files); "
+                          "it is read and checked, not resumed: use a new --out")
     if root.exists() and not config_matches(root, cfg_dict):
         raise ConfigError(f"{root}: holds a capture with a different config.toml; use a new --out to render this one")
     job = CaptureJob(cfg, performer_dir, root)
@@ -451,8 +465,14 @@ def check(root: str | os.PathLike) -> list[str]:
         man = json.loads((root / "manifest.json").read_text())
     except (OSError, ValueError) as exc:
         return [f"{root / 'manifest.json'}: missing or unreadable ({exc})"]
-    if man.get("format") != FORMAT:
-        probs.append(f"{root / 'manifest.json'}: format {man.get('format')!r}, expected {FORMAT!r}")
+    fmt = man.get("format")
+    if fmt not in (FORMAT, FORMAT_1):
+        probs.append(f"{root / 'manifest.json'}: format {fmt!r}, expected {FORMAT!r} (or {FORMAT_1!r})")
+    split = fmt != FORMAT_1  # format 2: the truth layers in truth/, beside the recorded files
+    try:
+        components = bool(load_toml(root / "config.toml").get("components", True))
+    except (OSError, ValueError, ConfigError, InputError):
+        components = True  # config.toml is checked through the manifest's outputs below
     if man.get("status") != "complete":
         probs.append(f"{root}: capture not complete (status {man.get('status')!r}); rerun the same command to resume")
     try:
@@ -482,14 +502,13 @@ def check(root: str | os.PathLike) -> list[str]:
                 probs.append(f"{p}: checksum mismatch (corrupt or modified)")
                 continue
             if p.suffix == ".exr":
-                probs.extend(_check_exr(p, rel, cams))
-        hs_names = [c for c, cam in cams.items() if cam.kind == "high_speed"]
-        for cam in hs_names:
-            for s in sched:
-                rel = subframe_rel(cam, s["name"])
-                for r in (rel, truth_rel(rel)):  # the recorded image and its rendered truth
-                    if r not in files:
-                        probs.append(f"{d / r}: missing from frame.json")
+                probs.extend(_check_exr(p, rel, cams, split, components))
+        images = [subframe_rel(c, s["name"]) for c, cam in cams.items() if cam.kind == "high_speed" for s in sched]
+        images += [mv_rel(c) for c, cam in cams.items() if cam.kind == "machine_vision"]
+        for rel in images:
+            for r in (rel, truth_rel(rel)) if split else (rel,):  # the recorded image (and its rendered truth)
+                if r not in files:
+                    probs.append(f"{d / r}: missing from frame.json")
     outputs = man.get("outputs") or {}
     for rel, sha in sorted(outputs.items()):
         p = root / rel
@@ -502,7 +521,10 @@ def check(root: str | os.PathLike) -> list[str]:
     return probs
 
 
-def _check_exr(p: Path, rel: str, cams: dict) -> list[str]:
+def _check_exr(p: Path, rel: str, cams: dict, split: bool = True, components: bool = True) -> list[str]:
+    """Problems of one EXR of a frame: its camera, its size and its layers. ``split``: format 2 (a
+    recorded file holds ``rgb`` alone, its ``truth/`` twin the truth layers); else format 1 (the
+    recorded file holds both)."""
     parts = rel.split("/")
     truth = parts[0] == "truth"
     if truth:
@@ -518,6 +540,16 @@ def _check_exr(p: Path, rel: str, cams: dict) -> list[str]:
     shape = next(iter(ch.values())).shape
     if shape != (cam.height, cam.width):
         return [f"{p}: {shape[1]}x{shape[0]} pixels, calibration says {cam.width}x{cam.height}"]
-    need = ("alpha", "depth", "normal") if parts[0] == "gt" else ("radiance",) if truth else (RECORDED,)
-    missing = [n for n in need if n not in ch and not any(c.startswith(n + ".") for c in ch)]
-    return [f"{p}: missing layer(s) {', '.join(missing)}"] if missing else []
+    have = {c.split(".")[0] for c in ch}
+    truth_need = ("radiance", "diffuse", "specular") if components else ("radiance",)
+    if parts[0] == "gt":
+        need = ("alpha", "depth", "normal")
+    elif truth:
+        need = truth_need
+    else:
+        need = (RECORDED,) if split else (RECORDED, "radiance")
+    missing = [n for n in need if n not in have]
+    if missing:
+        return [f"{p}: missing layer(s) {', '.join(missing)}"]
+    extra = sorted(have - {RECORDED}) if split and parts[0] != "gt" and not truth else []
+    return [f"{p}: holds {', '.join(extra)} beside the recorded {RECORDED!r} (their place is {truth_rel(rel)})"] if extra else []

@@ -121,10 +121,10 @@ class CaptureFolder:
 
     def _image_path(self, f: int, rel: str, layer: str) -> Path:
         """The file that holds ``layer`` of image ``rel`` in frame f: the recorded file for ``rgb``,
-        ``truth/<rel>`` for a truth layer (a capture of format ``diffcap.capture/1`` kept every layer
-        in the recorded file: read there when ``truth/`` is absent)."""
+        ``truth/<rel>`` for a truth layer. A frame without a ``truth/`` folder (a capture of format
+        ``diffcap.capture/1``) kept every layer in the recorded file: read there."""
         d = self.frame_dir(f)
-        if layer != RECORDED and (d / truth_rel(rel)).is_file():
+        if layer != RECORDED and (d / "truth").is_dir():
             return d / truth_rel(rel)
         return d / rel
 
