@@ -133,6 +133,31 @@ class _Cfg:
     c: str | None = None
 
 
+def test_titled_grid_places_tiles_and_captions():
+    from diffcap.core.preview import titled_grid
+
+    colours = [np.array([10 + i, 200, 50], np.uint8) for i in range(6)]  # not a grey: no caption pixel matches
+    tiles = [np.broadcast_to(c, (32, 32, 3)).copy() for c in colours]
+    g = titled_grid(tiles, 3, ["a", "b", "c"], ["row one", "row two"], "a title")
+    assert g.dtype == np.uint8 and g.ndim == 3
+
+    def where(c):
+        return np.nonzero((g == c).all(-1))
+
+    # tiles enlarged by 5 (to >= 160 px), in row-major order
+    for i, c in enumerate(colours):
+        r, x = where(c)
+        assert r.max() - r.min() + 1 == 160 and x.max() - x.min() + 1 == 160 and len(r) == 160 * 160
+    r0, x0 = where(colours[0])
+    r1, x1 = where(colours[1])
+    r3, x3 = where(colours[3])
+    assert x1.min() > x0.max() and r1.min() == r0.min() and r3.min() > r0.max() and x3.min() == x0.min()
+    assert (g[:r0.min()] > 200).any()  # the title and column captions are drawn above the tiles
+    assert (g[r0.min():, :x0.min()] > 200).any()  # and the row captions left of them
+    with pytest.raises(ValueError, match="no images"):
+        titled_grid([], 3, [], [], "t")
+
+
 def test_config_errors_name_the_key(tmp_path):
     assert cfgmod.from_dict(_Cfg, {"a": 3, "b": [2, 3]}) == _Cfg(3, (2.0, 3.0))
     with pytest.raises(ConfigError, match=r"unknown key\(s\) zz"):

@@ -77,25 +77,32 @@ def _to8(x: torch.Tensor, kind: str) -> np.ndarray:
 
 
 @torch.no_grad()
-def save_previews(model, data, dev, path: Path, n: int = 3) -> Path:
-    """Rows of [crop | expression recon | true geometry | inferred geometry | true albedo | inferred albedo]."""
+def save_previews(model, data, dev, path: Path, n: int = 3, step: int | None = None) -> Path:
+    """A titled grid: one row per held-out frame (validation, else training), columns [input crop
+    (view 0) | its expression-VAE reconstruction | true geometry map | inferred geometry map | true
+    albedo | inferred albedo] (geometry maps: head-frame x, y, z in [-1, 1] shown as r, g, b)."""
+    split = "val" if data.val_idx else "train"
     idx = (data.val_idx or data.train_idx)[:n]
-    tiles = []
+    tiles, rows = [], []
+    size = data.images.shape[-1]
+
+    def fit(img8):
+        import cv2
+
+        return cv2.resize(img8, (size, size), interpolation=cv2.INTER_NEAREST)
+
     for k in idx:
         I = data.images[k, 0:1].to(dev)
         e = model.expr.encode(I)
         rec = model.expr.decode(e["exp"][0], e["view"][0])
         Gi, _, Ti = model.infer(I)
-        size = data.images.shape[-1]
-
-        def fit(img8):
-            import cv2
-
-            return cv2.resize(img8, (size, size), interpolation=cv2.INTER_NEAREST)
-
         tiles += [_to8(I[0] / 2, "img"), _to8(rec[0] / 2, "img"), fit(_to8(data.geometry[k], "geo")),
                   fit(_to8(Gi[0], "geo")), fit(_to8(data.textures[k, :3], "tex")), fit(_to8(Ti[0, :3], "tex"))]
-    return preview.write_png(path, preview.contact_sheet(tiles, 6))
+        rows.append(f"{split} frame {data.frame_ids[k]}")
+    cols = ["input crop", "E_e/D_e recon", "geometry: truth", "geometry: inferred", "albedo: truth", "albedo: inferred"]
+    title = (f"step {step}: " if step is not None else "") + (
+        f"{split} frames, view {data.views[0]}; crops at exposure 0.5, sRGB; geometry maps xyz in [-1, 1] as rgb")
+    return preview.write_png(path, preview.titled_grid(tiles, 6, cols, rows, title))
 
 
 _GROUP_TITLES = {"loss": "total loss", "expr": "expression VAE", "geom": "geometry VAE", "tex": "texture VAE",

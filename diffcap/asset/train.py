@@ -470,7 +470,8 @@ class Trainer:
             self.model.geom.canonical_pose.copy_(tables["zp"][self.data.train_idx].mean(0))
         m = evaluate(self.model, self.data, self.dev, "val" if self.data.val_idx else "train")
         if self.ranks.is_main:
-            save_previews(self.model, self.data, self.dev, self.out / "previews" / f"step_{self.step:06d}.png")
+            save_previews(self.model, self.data, self.dev, self.out / "previews" / f"step_{self.step:06d}.png",
+                          step=self.step)
         return m
 
     def save(self, name: str) -> Path:

@@ -74,3 +74,36 @@ def contact_sheet(images: list[np.ndarray], cols: int, pad: int = 2, labels: lis
             cv2.putText(sheet, str(labels[i]), (x + 4, y - max(4, top // 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.6 * scale,
                         (255, 255, 255), 1, cv2.LINE_AA)
     return sheet
+
+
+def titled_grid(images: list[np.ndarray], cols: int, col_titles: list[str], row_titles: list[str], title: str,
+                min_side: int = 160, pad: int = 4) -> np.ndarray:
+    """Tile uint8 RGB images of equal size (row-major, ``cols`` per row) under a title line, with a
+    caption above each column and one left of each row (OpenCV text, readable at ``min_side``:
+    smaller tiles are enlarged by pixel repetition)."""
+    if not images:
+        raise ValueError("titled_grid: no images")
+    h, w = images[0].shape[:2]
+    k = max(1, int(np.ceil(min_side / max(h, w))))
+    h, w = h * k, w * k
+    font, fs = cv2.FONT_HERSHEY_SIMPLEX, 0.45
+
+    def text_w(t: str) -> int:
+        return cv2.getTextSize(t, font, fs, 1)[0][0]
+
+    left = max([text_w(t) for t in row_titles] + [0]) + 2 * pad
+    head, cap = 26, 20
+    rows = (len(images) + cols - 1) // cols
+    sheet = np.full((head + cap + rows * (h + pad) + pad, left + cols * (w + pad) + pad, 3), 24, np.uint8)
+    cv2.putText(sheet, title, (pad, 18), font, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    for c, t in enumerate(col_titles[:cols]):
+        x = left + c * (w + pad)
+        cv2.putText(sheet, t, (x + max(0, (w - text_w(t)) // 2), head + 14), font, fs, (230, 230, 230), 1, cv2.LINE_AA)
+    for i, im in enumerate(images):
+        im = im if im.ndim == 3 else np.repeat(im[..., None], 3, axis=-1)
+        r, c = divmod(i, cols)
+        y, x = head + cap + r * (h + pad), left + c * (w + pad)
+        sheet[y:y + h, x:x + w] = np.repeat(np.repeat(im, k, 0), k, 1)
+    for r, t in enumerate(row_titles[:rows]):
+        cv2.putText(sheet, t, (pad, head + cap + r * (h + pad) + h // 2), font, fs, (230, 230, 230), 1, cv2.LINE_AA)
+    return sheet
