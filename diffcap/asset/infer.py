@@ -121,6 +121,10 @@ def infer_folder(checkpoint: str | Path, images: str | Path, out: str | Path, de
             crop8 = preview.linear_to_srgb8(np.clip(img[0].permute(1, 2, 0).cpu().numpy() / 2, 0, 1))
             sheet += [cv2.resize(crop8, (s, s)), cv2.resize(preview.normals_to_rgb8(gn), (s, s), interpolation=cv2.INTER_NEAREST),
                       cv2.resize(alb8, (s, s), interpolation=cv2.INTER_AREA)]
-    preview.write_png(Path(out) / "previews.png", preview.contact_sheet(sheet, 6))
+    names = [str(n)[:20] for n, _ in inputs][:len(sheet) // 3]
+    rows = [" / ".join(names[i:i + 2]) for i in range(0, len(names), 2)]
+    preview.write_png(Path(out) / "previews.png", preview.titled_grid(
+        sheet, 6, ["input crop", "geometry map", "albedo"] * 2, rows,
+        "inferred assets, two inputs a row (named left); geometry maps xyz in [-1, 1] as rgb"))
     rf.finish()
     return [n for n, _ in inputs]

@@ -75,9 +75,12 @@ def _previews(out) -> None:
     face = np.concatenate(face) if any(x.size for x in face) else np.zeros((0, 3), np.float32)
     exposure = preview.auto_exposure(face[None]) if face.size else 1.0
     tiles = [preview.linear_to_srgb8(rgb, exposure) for rgb, _ in crops]
-    preview.write_png(Path(out) / "previews" / "crops.png", preview.contact_sheet(tiles, len(ts.views)))
+    preview.write_png(Path(out) / "previews" / "crops.png", preview.titled_grid(
+        tiles, len(ts.views), [f"view {v}" for v in ts.views], [f"frame {f}" for f in ids],
+        f"training-set crops (linear RGB x {exposure:.3g}, sRGB; one exposure for every tile)"))
     tex = [preview.linear_to_srgb8(np.clip(ts.textures(f)[..., :3], 0, 1)) for f in ids]
-    preview.write_png(Path(out) / "previews" / "albedo.png", preview.contact_sheet(tex, len(tex)))
+    preview.write_png(Path(out) / "previews" / "albedo.png", preview.titled_grid(
+        tex, len(tex), [f"frame {f}" for f in ids], [""], "training-set albedo maps (UV, sRGB)"))
 
 
 
