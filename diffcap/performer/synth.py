@@ -37,10 +37,12 @@ def texture_sheet(maps: PBRMaps, size: int = 256) -> np.ndarray:
     def rs(img):
         return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
 
-    return preview.contact_sheet([rs(preview.linear_to_srgb8(maps.albedo)),
-                                  rs(preview.colormap8(maps.specular, 0.2, 1.6)),
-                                  rs(preview.colormap8(maps.roughness, 0.1, 0.6)),
-                                  rs(preview.normals_to_rgb8(maps.normal))], cols=4)
+    return preview.titled_grid([rs(preview.linear_to_srgb8(maps.albedo)),
+                                rs(preview.colormap8(maps.specular, 0.2, 1.6)),
+                                rs(preview.colormap8(maps.roughness, 0.1, 0.6)),
+                                rs(preview.normals_to_rgb8(maps.normal))], 4,
+                               ["albedo (sRGB)", "specular rho_s, viridis 0.2-1.6", "roughness, viridis 0.1-0.6",
+                                "tangent normal (xyz->rgb)"], [""], "ground-truth PBR maps, neutral (UV)")
 
 
 def synth_performer(cfg: PerformerConfig, out: str | os.PathLike, seed: int, *, n_frames: int | None = None,
@@ -124,10 +126,14 @@ def synth_performer(cfg: PerformerConfig, out: str | os.PathLike, seed: int, *, 
             thumbs.append(shaded(posed, maps.albedo, cfg.preview_size))
             wthumbs.append(preview.colormap8(-fields.height, 0.0, cfg.wrinkles.depth_mm))
     prev = root / "previews"
-    preview.write_png(prev / "frames.png", preview.contact_sheet(thumbs, cols=min(6, len(thumbs))))
+    c = min(6, len(thumbs))
+    rows = [f"frames {', '.join(str(f) for f in sorted(show)[i:i + c])}" for i in range(0, len(thumbs), c)]
+    preview.write_png(prev / "frames.png", preview.titled_grid(thumbs, c, [""] * c, rows,
+                                                               "the performance: posed head, shaded albedo"))
     preview.write_png(prev / "textures.png", texture_sheet(maps0))
     import cv2
     ws = [cv2.resize(x, (cfg.preview_size, cfg.preview_size), interpolation=cv2.INTER_AREA) for x in wthumbs]
-    preview.write_png(prev / "wrinkles.png", preview.contact_sheet(ws, cols=min(6, len(ws))))
+    preview.write_png(prev / "wrinkles.png", preview.titled_grid(
+        ws, c, [""] * c, rows, f"wrinkle depth (UV), viridis 0-{cfg.wrinkles.depth_mm:g} mm"))
     run.finish()
     return root

@@ -34,7 +34,7 @@ from ...core import exr
 from ...core.atomic import write_text
 from ...core.errors import InputError
 from ...core.frames import frame_dir, frame_name
-from ...core.preview import contact_sheet, normals_to_rgb8, write_png
+from ...core.preview import normals_to_rgb8, titled_grid, write_png
 from ...core.runfolder import RunFolder
 from .pipeline import FrameGeometry, GeometryConfig, recover_sequence, select_cameras
 
@@ -134,7 +134,9 @@ def geometry_preview(results: list[FrameGeometry]) -> np.ndarray:
         n = np.cross(np.gradient(g, axis=1), -np.gradient(g, axis=0))
         n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
         tiles.append(normals_to_rgb8(n, r.geometry_mask))
-    return contact_sheet(tiles, cols=min(6, len(tiles)))
+    c = min(6, len(tiles))
+    rows = [f"frames {', '.join(str(r.frame) for r in results[:12][i:i + c])}" for i in range(0, len(tiles), c)]
+    return titled_grid(tiles, c, [""] * c, rows, "recovered geometry maps (pose-free), shaded by their normals (xyz->rgb)")
 
 
 def run_geometry(capture_dir, out, cfg: GeometryRunConfig = GeometryRunConfig(), frames=None, preset: str = ""):

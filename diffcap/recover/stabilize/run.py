@@ -29,7 +29,7 @@ import numpy as np
 from ...core import exr
 from ...core.atomic import write_text
 from ...core.errors import InputError
-from ...core.preview import colormap8, contact_sheet, linear_to_srgb8, write_png
+from ...core.preview import colormap8, linear_to_srgb8, titled_grid, write_png
 from ...core.frames import frame_dir
 from ...core.runfolder import RunFolder, progress
 from .. import mapfiles
@@ -77,7 +77,8 @@ def before_after_sheet(albedo: np.ndarray, stabilized: np.ndarray, neutral: np.n
             e = np.abs(img - neutral).mean(-1) * (mask > 0.5)
             tiles.append(colormap8(e, 0.0, 0.1))
         tiles.append(linear_to_srgb8(stabilized[k], 1.0))
-    return contact_sheet(tiles, cols=3)
+    return titled_grid(tiles, 3, ["|T - N| before (0-0.1)", "|T - N| after (0-0.1)", "stabilized albedo (sRGB)"],
+                       [f"sequence index {k}" for k in idx], "stabilization: albedo departure from the neutral, viridis")
 
 
 def run_stabilize(recovered, out, cfg: StabilizeRunConfig = StabilizeRunConfig(), frames=None,
