@@ -208,7 +208,9 @@ def apply_edit(checkpoint, footage, out, character: Character, cfg: EditConfig =
                                                                            character.maps.specular),
                                                              character.maps.roughness, cfg.material), cfg.view)
     sheet.insert(0, preview.linear_to_srgb8(neutral_img, preview.auto_exposure(neutral_img)))
-    preview.write_png(out / "renders.png", preview.contact_sheet(sheet, len(sheet)))
+    cols = ["character, neutral"] + [f"edited, frame {k}" for k in sorted(pick) if k < len(Vc)][:len(sheet) - 1]
+    preview.write_png(out / "renders.png", preview.titled_grid(
+        sheet, len(sheet), cols, [""], "the edited character rendered (each tile at its own exposure, sRGB)"))
     export.write_glb(out / "sequence.glb", character.mesh, Vc.astype(np.float32), fo.fps)
     rf.finish()
     return EditResult(Vc, offs, pred_off, "topology" if direct else "uv")

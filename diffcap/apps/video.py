@@ -150,7 +150,13 @@ def apply_video(checkpoint, footage, out, cfg: VideoConfig = VideoConfig(), devi
                                   _panel(preview.linear_to_srgb8(np.clip(alb, 0, 1)), s)], axis=1))
     export.write_glb(out / "sequence.glb", asset.template, V, fo.fps)
     export.write_mp4(out / "preview.mp4", pv, fo.fps)
-    preview.write_png(out / "crops.png", preview.contact_sheet([p for p in pv[:: max(1, len(pv) // 12)]], 3))
+    step = max(1, len(pv) // 12)
+    shown = list(range(0, len(pv), step))
+    c = min(3, len(shown))
+    preview.write_png(out / "crops.png", preview.titled_grid(
+        [pv[k] for k in shown], c, ["input crop | geometry map | albedo"] * c,
+        [f"frames {', '.join(str(k) for k in shown[i:i + c])}" for i in range(0, len(shown), c)],
+        "video-driven asset: each panel the footage crop, the decoded geometry map (xyz as rgb), the albedo"))
     rk = len(V) // 2 if cfg.render_frame < 0 else min(cfg.render_frame, len(V) - 1)
     stack = asset.full_textures(W[rk])[0]
     img = render_mesh(asset.template.with_positions(V[rk]), pbr_maps(stack, rough), cfg.view)
