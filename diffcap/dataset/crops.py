@@ -81,16 +81,21 @@ def face_mesh(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albedo: 
     return mesh_object(name, positions, faces, uv, normals, diffuse_texture_bsdf(albedo))
 
 
-def scene_dict(mesh, cam: Camera, lights: Sequence, spp: int = 16, rgba: bool = False,
+def scene_dict(mesh, cam: Camera | Sequence[Camera], lights: Sequence, spp: int = 16, rgba: bool = False,
                integrator: dict | None = None) -> dict:
     """Scene dict: ``mesh`` (from :func:`face_mesh`) under point ``lights`` (:class:`PointLight` or
-    ``point`` :class:`~diffcap.stage.lighting.LightSpec`, e.g. a training set's ``lights()``) seen by ``cam``."""
+    ``point`` :class:`~diffcap.stage.lighting.LightSpec`, e.g. a training set's ``lights()``) seen by ``cam``;
+    a sequence of cameras becomes sensors ``sensor000``, ``sensor001``, ... in that order
+    (``mi.render(scene, sensor=k)``; docs/MITSUBA_FINDINGS.md)."""
     from ..core.errors import InputError
     from ..stage.scene import sensor_dict
 
-    d = {"type": "scene", "integrator": integrator or {"type": "direct", "hide_emitters": True},
-         "sensor": sensor_dict(cam, spp=spp, near_clip=CROP_NEAR_CLIP, film={"pixel_format": "rgba" if rgba else "rgb"}),
-         "face": mesh}
+    film = {"pixel_format": "rgba" if rgba else "rgb"}
+    d = {"type": "scene", "integrator": integrator or {"type": "direct", "hide_emitters": True}, "face": mesh}
+    if isinstance(cam, Camera):
+        d["sensor"] = sensor_dict(cam, spp=spp, near_clip=CROP_NEAR_CLIP, film=film)
+    else:
+        d |= {f"sensor{k:03d}": sensor_dict(c, spp=spp, near_clip=CROP_NEAR_CLIP, film=film) for k, c in enumerate(cam)}
     for k, L in enumerate(lights):
         if getattr(L, "kind", "point") != "point":
             raise InputError(f"the crop renderer lights with point lights only, got a {L.kind!r} light")
@@ -111,19 +116,13 @@ def render_crops(positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, albed
     """
     import mitsuba as mi
 
-    from ..stage.scene import sensor_dict
-
     mesh = face_mesh(positions, faces, uv, albedo, normals=normals)
     crops, masks = {}, {}
     if not cameras:
         return crops, masks
     for one in [[L] for L in lights] or [[]]:  # one render per light, summed (module docstring)
         # one scene per light holds every camera as its own sensor: a load per light, not per (light, view)
-        d = scene_dict(mesh, next(iter(cameras.values())), one, spp, rgba=True)
-        del d["sensor"]
-        for k, cam in enumerate(cameras.values()):
-            d[f"sensor{k:03d}"] = sensor_dict(cam, spp=spp, near_clip=CROP_NEAR_CLIP, film={"pixel_format": "rgba"})
-        scene = mi.load_dict(d, optimize=False)
+        scene = mi.load_dict(scene_dict(mesh, list(cameras.values()), one, spp, rgba=True), optimize=False)
         for k, vid in enumerate(cameras):
             img = np.array(mi.render(scene, sensor=k, spp=spp, seed=seed * 1009 + k), np.float32)
             crops[vid] = np.ascontiguousarray(img[..., :3]) if vid not in crops else crops[vid] + img[..., :3]
