@@ -311,9 +311,9 @@ def test_render_loss_sends_gradients_to_geometry_and_texture(toy_set, tmp_path):
 
 def test_render_loss_in_a_short_real_training(toy_set, tmp_path, capsys):
     """The full PBR render term runs inside a real training (stage 3 of the tiny preset, every
-    step) on the set's stored lights, through ``diffcap train`` in a fresh process (which sets
-    the Mitsuba variant itself); a set without lights.json is refused in one line, before the run
-    folder is written."""
+    step) on the set's stored lights, through ``diffcap train`` in a fresh process, where no
+    caller has set a Mitsuba variant (the Trainer sets it itself, so library callers of ``train()``
+    need not); a set without lights.json is refused in one line, before the run folder is written."""
     import json
     import shutil
     import subprocess

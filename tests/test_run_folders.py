@@ -231,3 +231,22 @@ def test_version_help_and_demo_only(tmp_path, capsys):
     assert not (tmp_path / "demo").exists()
     rc, err = _run(capsys, "synth", "check", tmp_path / "nothing")
     assert rc == 2
+
+
+def test_a_runtime_note_is_documentation_not_config(tmp_path):
+    """A protocol's measured-runtime note is not written into its run's config.toml, so updating
+    the note in eval/ leaves a finished or resumable protocol folder acceptable; a real config
+    change is still refused."""
+    import dataclasses
+
+    from diffcap.core.runfolder import config_matches
+    from diffcap.evaluation.protocol import load_protocol
+
+    cfg = load_protocol("tiny")
+    assert cfg.runtime_note  # the shipped preset carries a note
+    rf = RunFolder(tmp_path / "p", "evaluation", cfg, cfg.seed, resumable=True)
+    assert "runtime_note" not in (rf.path / "config.toml").read_text()
+    assert config_matches(rf.path, dataclasses.replace(cfg, runtime_note="measured again: 1 min"))
+    RunFolder(tmp_path / "p", "evaluation", dataclasses.replace(cfg, runtime_note="other"), cfg.seed, resumable=True)
+    assert not config_matches(rf.path, dataclasses.replace(cfg, seed=cfg.seed + 1, runtime_note=""))
+    assert not config_matches(rf.path, dataclasses.replace(cfg, name="other"))

@@ -16,13 +16,6 @@ def _cmd_train(args) -> int:
     main_rank = os.environ.get("RANK", "0") == "0"  # under torchrun rank 0 alone writes --out (asset.distributed)
     if main_rank:
         prepare_out(args.out, "asset.train", args.force)
-    if cfg.loss.render > 0:  # the render loss renders with Mitsuba: its variant is set here, on the torch device's backend
-        import torch
-
-        from ..core import mitsuba_env
-
-        cuda = cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
-        mitsuba_env.init("rgb", backend="cuda" if cuda else "llvm")
     m = train(cfg, args.data, args.out, stage=args.stage, resume=args.resume)
     if main_rank:
         block = "test" if "test" in m else "val"

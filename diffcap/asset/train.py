@@ -207,9 +207,12 @@ class Trainer:
         ddp.local_batch(cfg.optim.batch_size, self.ranks)  # a global batch that does not split: refused now
         self.ts = TrainingSet.open(data_dir)
         if cfg.loss.render > 0:  # refuse a set without its crops' lights before anything is written
+            from ..core import mitsuba_env
             from .render_loss import crop_lights
 
             crop_lights(self.ts)
+            # the render loss renders with Mitsuba: its RGB variant on the torch device's backend
+            mitsuba_env.init("rgb", backend="cuda" if self.dev.type == "cuda" else "llvm")
         # the run folder first: --out is checked before anything (the streaming cache) is written into it
         self.run_folder = RunFolder(self.out, "asset.train", cfg, cfg.seed, resumable=True,
                                     inputs={"training_set_index": self.ts.root / "index.json"},

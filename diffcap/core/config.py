@@ -176,10 +176,14 @@ def from_dict(cls: type, data: Mapping[str, Any], where: str = "config"):
 
 
 def to_dict(obj: Any) -> Any:
-    """Dataclass (nested) -> plain TOML-serialisable dict (tuples become lists, None dropped)."""
+    """Dataclass (nested) -> plain TOML-serialisable dict (tuples become lists, None dropped).
+
+    Fields marked ``metadata={"documentation": True}`` (a preset's measured-runtime note) are
+    left out: they describe a config, they are not part of it, so a run folder's ``config.toml``
+    and its resume check do not change when the note is updated."""
     if dataclasses.is_dataclass(obj):
         return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)
-                if getattr(obj, f.name) is not None}
+                if getattr(obj, f.name) is not None and not f.metadata.get("documentation")}
     if isinstance(obj, (list, tuple)):
         return [to_dict(v) for v in obj]
     if isinstance(obj, Mapping):

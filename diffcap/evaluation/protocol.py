@@ -109,8 +109,9 @@ class ProtocolConfig:
     """The report says its numbers are small-data numbers."""
     seed: int = 0
     """Seed of every training and render."""
-    runtime_note: str = ""
-    """Measured runtime, quoted in the report."""
+    runtime_note: str = field(default="", metadata={"documentation": True})
+    """Measured runtime, quoted in the report; documentation, not config (not in a run's
+    config.toml, so updating it does not make a finished or resumable run folder refuse)."""
     data: DataConfig = field(default_factory=DataConfig)
     """Frames and training set."""
     asset: AssetConfig = field(default_factory=AssetConfig)
