@@ -148,3 +148,27 @@ def test_compose_full_upsamples_wrinkles_onto_neutral():
     n = out[0, 3:6]
     assert torch.allclose(n.norm(dim=0), torch.ones(64, 64), atol=1e-6)
     assert torch.allclose(n[0], torch.full((64, 64), 0.1 / np.sqrt(1.01)), atol=1e-6)
+
+
+def test_texture_error_weighs_large_residuals_with_its_squared_part():
+    """texture_error: with sq = 0 it is the plain L1 in units of the scale (the tiny preset's loss,
+    unchanged); with sq it adds sq x the mean squared standardised residual. On a sparse residual
+    (one large texel among many tiny ones, as wrinkles are) L1's gradient has the same size at every
+    texel, while the squared part's is proportional to the error: it is what lets the large texel
+    dominate."""
+    from diffcap.asset import losses as L
+
+    g = torch.Generator().manual_seed(0)
+    T = torch.rand(2, 7, 8, 8, generator=g)
+    res = torch.full_like(T, 1e-3) * torch.sign(torch.randn(T.shape, generator=g))
+    res[0, 0, 3, 3] = 0.5
+    rec = (T + res).requires_grad_(True)
+    scale = torch.tensor(0.02)
+    assert torch.equal(L.texture_error(rec, T, scale), L.l1(rec, T) / scale)
+    e = res / scale
+    assert float(L.texture_error(rec, T, scale, 2.0)) == pytest.approx(float(e.abs().mean() + 2.0 * e.pow(2).mean()), rel=1e-6)
+    (gl1,) = torch.autograd.grad(L.texture_error(rec, T, scale), rec)
+    assert float(gl1.abs().max()) == pytest.approx(float(gl1.abs().min()), rel=1e-6)  # sign only
+    (gsq,) = torch.autograd.grad(L.texture_error(rec, T, scale, 1.0) - L.texture_error(rec, T, scale), rec)
+    ratio = float(gsq[0, 0, 3, 3].abs() / gsq[1, 1, 1, 1].abs())
+    assert ratio == pytest.approx(500.0, rel=1e-4)

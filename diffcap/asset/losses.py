@@ -14,6 +14,15 @@ the latent-space terms (L_cyc, KL, O(1) units): L_cyc, which a constant latent s
 exactly, collapsed the texture encoder and the VAE decoded one mean wrinkle map for every frame
 (held-out texture L1 no better than the neutral's). Standardised, L_rec is O(1) as well.
 
+The texture's L_rec is L1 plus ``tex_sq`` times the mean squared standardised residual
+(:func:`texture_error`). Measured (train/README.md, section "Texture loss"): with L1 alone the
+``default`` preset's texture VAE (128² stacks, five levels) stays at the neutral, 0.996-0.999x
+its validation L1 after 300 steps, on both ICT sets tried, while ``tiny``'s (32², three levels)
+reaches 0.72x on the same sets. L1's gradient has the same size at every texel whatever its
+error, so the wrinkles, large residuals on few texels, weigh no more than the many small ones;
+the squared term weighs each texel by its error (with it: 0.73x after 300 steps). ``tiny`` keeps
+L1 alone.
+
 Two departures from the printed equations, where they cannot mean what they say:
 - Eq. 8 reconstructs I^{t,j} from (Z_e^{t,j}, Z_v^{s,i}), which carries view i; we use
   (Z_e^{t,i}, Z_v^{t,j}) (expression swapped across views), the swap that can reconstruct I^{t,j}.
@@ -58,6 +67,9 @@ class LossWeights:
     """Stage 3: textures decoded from the mapped latents vs truth."""
     render: float = 0.0
     """Stage 3: differentiable-render L1 against the crops (0 = off)."""
+    tex_sq: float = 0.0
+    """Not a term weight: the texture L_rec (and the stage-3 e2e_tex term) is L1 + tex_sq x the mean
+    squared residual, both standardised (:func:`texture_error`; 0 = L1 alone)."""
 
 
 TERM_WEIGHT = {"rec": "rec", "cyc": "cyc", "exp": "exp", "view": "view", "geo": "geo", "pos": "pos",
@@ -133,12 +145,23 @@ def geometry_terms(vae, G_ta, G_tb, G_sa, M_t, M_s, sample: bool = True) -> dict
             "geom.cro": cro / 3, "geom.kl": kl}
 
 
-def texture_terms(vae, T, sample: bool = True) -> dict[str, torch.Tensor]:
-    """Eqs. 14-16 + KL for stacks (B, 7, T, T); L_rec in units of ``vae.wrinkle_scale``."""
+def texture_error(rec, T, scale, sq: float = 0.0):
+    """Texture reconstruction error in units of ``scale`` (the VAE's ``wrinkle_scale``): the mean
+    absolute standardised residual, plus ``sq`` x its mean square (module doc)."""
+    if not sq:
+        return l1(rec, T) / scale
+    e = (rec - T) / scale
+    return e.abs().mean() + sq * e.pow(2).mean()
+
+
+def texture_terms(vae, T, sample: bool = True, sq: float = 0.0) -> dict[str, torch.Tensor]:
+    """Eqs. 14-16 + KL for stacks (B, 7, T, T); L_rec (:func:`texture_error`, weight ``sq`` on its
+    squared part) in units of ``vae.wrinkle_scale``."""
     mu, lv = vae.encode(T)["tex"]
     rec = vae.decode(reparameterize(mu, lv, sample))
     mu2 = vae.encode(rec)["tex"][0]
-    return {"tex.rec": l1(rec, T) / vae.wrinkle_scale, "tex.cyc": mse(mu2, mu), "tex.kl": kl_divergence(mu, lv)}
+    return {"tex.rec": texture_error(rec, T, vae.wrinkle_scale, sq), "tex.cyc": mse(mu2, mu),
+            "tex.kl": kl_divergence(mu, lv)}
 
 
 def mapping_terms(mapping, ze, zg, zt) -> dict[str, torch.Tensor]:

@@ -280,7 +280,7 @@ class Trainer:
         t, s = d.geometry_pair(B, self.cfg.augment.window, self.gen)
         terms |= L.geometry_terms(self.model.geom, *self._geometry_batch(t, s))
         f = ddp.shard(self.ranks, d.frames_batch(B, self.gen))
-        terms |= L.texture_terms(self.model.tex, d.textures[f].to(self.dev))
+        terms |= L.texture_terms(self.model.tex, d.textures[f].to(self.dev), sq=self.cfg.loss.tex_sq)
         return terms
 
     def _stage2(self, B):
@@ -294,7 +294,7 @@ class Trainer:
         d, mdl = self.data, self.model
         t, s = d.geometry_pair(B, self.cfg.augment.window, self.gen)
         terms = L.geometry_terms(mdl.geom, *self._geometry_batch(t, s))
-        terms |= L.texture_terms(mdl.tex, d.textures[t].to(self.dev))
+        terms |= L.texture_terms(mdl.tex, d.textures[t].to(self.dev), sq=self.cfg.loss.tex_sq)
         v = torch.randint(len(d.views), (B,), generator=self.gen)
         if self.cfg.schedule.stage3_expression:  # E_e learns from the end-to-end loss, stays a VAE
             I = [x.to(self.dev) for x in ddp.shard(self.ranks, *d.expression_triplet(B, self.gen))]
@@ -314,7 +314,7 @@ class Trainer:
         G_hat = mdl.geom.decode(pg)  # the inference path of Eq. 19: canonical pose (fixed in stage 3)
         T_hat = mdl.tex.decode(pt)
         terms["e2e.e2e"] = L.l2(G_hat, Gt, Mt) / mdl.geom.offset_scale
-        terms["e2e.e2e_tex"] = L.l1(T_hat, Tt) / mdl.tex.wrinkle_scale
+        terms["e2e.e2e_tex"] = L.texture_error(T_hat, Tt, mdl.tex.wrinkle_scale, self.cfg.loss.tex_sq)
         if self.cfg.loss.render > 0 and (self.step % self.cfg.render.every == 0):
             terms["render.render"] = self._render_term(t, v, pg, pt)
         return terms

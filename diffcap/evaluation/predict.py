@@ -4,7 +4,7 @@ A :class:`Prediction` holds the geometry map in the asset's normalised units and
 stack at the model's texture size and at the neutral's full size. Methods:
 
 ==================  ===========================================================================
-ours                the trained asset, Eq. 19 (last checkpoint: the schedule's end, no test-set selection)
+ours                the trained asset, Eq. 19, at the checkpoint its training selected on validation (best.pt)
 ours_static_tex     same geometry, the neutral textures for every frame (static textures, Fig. 15)
 no_wrinkle_maps     an asset trained without wrinkle maps (``model.wrinkle_maps=false``): its texture
                     VAE predicts the stack directly, upsampled as a whole (no full-resolution neutral
