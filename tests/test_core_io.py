@@ -154,6 +154,12 @@ def test_titled_grid_places_tiles_and_captions():
     assert x1.min() > x0.max() and r1.min() == r0.min() and r3.min() > r0.max() and x3.min() == x0.min()
     assert (g[:r0.min()] > 200).any()  # the title and column captions are drawn above the tiles
     assert (g[r0.min():, :x0.min()] > 200).any()  # and the row captions left of them
+    g2 = titled_grid(tiles, 3, ["a", "b", "c"], ["row one", "row two"], "a title", tile_titles=["k00", "", "k02"])
+    r0, x0 = np.nonzero((g2 == colours[0]).all(-1))
+    corner = g2[r0.min():r0.min() + 16, x0.min():x0.min() + 40]
+    assert (corner > 200).all(-1).any() and (corner == 0).all(-1).any()  # white label on its dark strip
+    r1, x1 = np.nonzero((g2 == colours[1]).all(-1))
+    assert len(r1) == 160 * 160  # an empty label leaves its tile whole
     with pytest.raises(ValueError, match="no images"):
         titled_grid([], 3, [], [], "t")
 

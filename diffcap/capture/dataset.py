@@ -19,7 +19,7 @@ from ..core.atomic import clean_temporaries, write_text
 from ..core.config import dump_toml, load_toml, to_dict
 from ..core.errors import ConfigError, InputError
 from ..core.frames import frame_dir
-from ..core.preview import colormap8, contact_sheet, linear_to_srgb8, normals_to_rgb8, write_png
+from ..core.preview import colormap8, linear_to_srgb8, normals_to_rgb8, titled_grid, write_png
 from ..core.runfolder import RunFolder, config_matches, progress, sha256_file, will_replace
 from ..stage.cameras import read_calibration, write_calibration
 from ..stage.schedule import subframes as schedule_subframes
@@ -223,7 +223,11 @@ class CaptureJob:
                 w.exr(truth_rel(subframe_rel(cam.name, s.name)), _truth_layers(dif, spe, cfg.components), metadata=meta)
                 thumbs.append(linear_to_srgb8(rec, exposure))
             if cfg.previews:
-                w.png(f"previews/{cam.name}_subframes.png", contact_sheet(thumbs, cols=10))
+                ana = "no analyzer" if cam.polarizer_deg is None else f"analyzer at {cam.polarizer_deg:g} deg"
+                w.png(f"previews/{cam.name}_subframes.png", titled_grid(
+                    thumbs, 10, [""] * 10, [""], f"{cam.name}, frame {f}: the {len(thumbs)} recorded subframes, "
+                    f"each labelled slot_pattern_group ({ana}; sRGB, exposure x{exposure:g})",
+                    min_side=96, tile_titles=[s.name for s in self.subs]))
         for cam in mv + hs:
             layers, comps = _gt_layers(gt[cam.name])
             w.exr(f"gt/{cam.name}.exr", layers, components=comps,
@@ -236,8 +240,10 @@ class CaptureJob:
                 lo, hi = (float(d[m].min()), float(d[m].max())) if m.any() else (0.0, 1.0)
                 dep = colormap8(d, lo, hi)
                 dep[~m] = 0
-                w.png(f"previews/gt_{cam.name}.png", contact_sheet(
-                    [linear_to_srgb8(g["albedo"]), normals_to_rgb8(g["normal"], g["alpha"]), dep], cols=3))
+                w.png(f"previews/gt_{cam.name}.png", titled_grid(
+                    [linear_to_srgb8(g["albedo"]), normals_to_rgb8(g["normal"], g["alpha"]), dep], 3,
+                    ["diffuse albedo (sRGB)", "shading normal (world xyz -> rgb)", f"depth {lo:.3f}-{hi:.3f} m"],
+                    [""], f"{cam.name}, frame {f}: rendered truth (validation only)", min_side=96))
         return w.files
 
     def _render_gt(self, src, start, cams):

@@ -77,10 +77,11 @@ def contact_sheet(images: list[np.ndarray], cols: int, pad: int = 2, labels: lis
 
 
 def titled_grid(images: list[np.ndarray], cols: int, col_titles: list[str], row_titles: list[str], title: str,
-                min_side: int = 160, pad: int = 4) -> np.ndarray:
+                min_side: int = 160, pad: int = 4, tile_titles: list[str] | None = None) -> np.ndarray:
     """Tile uint8 RGB images of equal size (row-major, ``cols`` per row) under a title line, with a
     caption above each column and one left of each row (OpenCV text, readable at ``min_side``:
-    smaller tiles are enlarged by pixel repetition)."""
+    smaller tiles are enlarged by pixel repetition); ``tile_titles`` labels each tile in its
+    top-left corner, on a dark strip."""
     if not images:
         raise ValueError("titled_grid: no images")
     h, w = images[0].shape[:2]
@@ -104,6 +105,10 @@ def titled_grid(images: list[np.ndarray], cols: int, col_titles: list[str], row_
         r, c = divmod(i, cols)
         y, x = head + cap + r * (h + pad), left + c * (w + pad)
         sheet[y:y + h, x:x + w] = np.repeat(np.repeat(im, k, 0), k, 1)
+        if tile_titles and i < len(tile_titles) and tile_titles[i]:
+            t = tile_titles[i]
+            sheet[y:y + 16, x:x + min(w, text_w(t) + 2 * pad)] = 0
+            cv2.putText(sheet, t, (x + pad, y + 12), font, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
     for r, t in enumerate(row_titles[:rows]):
         cv2.putText(sheet, t, (pad, head + cap + r * (h + pad) + h // 2), font, fs, (230, 230, 230), 1, cv2.LINE_AA)
     return sheet
