@@ -16,13 +16,14 @@ exactly, collapsed the texture encoder and the VAE decoded one mean wrinkle map 
 
 The texture's L_rec is L1 plus ``tex_sq`` times the mean squared standardised residual
 (:func:`texture_error`). Measured (train/README.md, section "Texture loss"): with L1 alone the
-``default`` preset's texture VAE (128² stacks, five levels) stayed at the neutral (0.996-0.999x
-its validation L1) in four of the six runs measured on three sets, and left it (0.82x, 0.87x) in
+``default`` preset's texture VAE (128² stacks, five levels) stayed at the neutral (0.996-1.018x
+its validation L1) in five of the seven runs measured on three sets, and left it (0.82x, 0.87x) in
 two; ``tiny``'s (32², three levels) reached 0.71-0.72x on the two sets it was tried on. L1's
 gradient has the same size at every texel whatever its error, so the wrinkles, large residuals on
 few texels, weigh no more than the many small ones; the squared term weighs each texel by its
-error. With it the 128² VAE trained in both runs made (0.73x after 300 steps of the VAE alone,
-0.82x at the end of a whole run). ``tiny`` keeps L1 alone.
+error. With it, at the preset's learning rate, the 128² VAE left the neutral in every run made
+(0.73-0.86x after 300 steps of the VAE alone, 0.82x at the end of a whole run). ``tiny`` keeps L1
+alone.
 
 Two departures from the printed equations, where they cannot mean what they say:
 - Eq. 8 reconstructs I^{t,j} from (Z_e^{t,j}, Z_v^{s,i}), which carries view i; we use

@@ -4,7 +4,9 @@ Mitsuba's LLVM backend needs libLLVM >= 16 (LLVM 15 aborts in instruction select
 leaves the backend inactive). :func:`find_libllvm` looks for the newest library, and
 :func:`init` points ``DRJIT_LIBLLVM_PATH`` at it *before* drjit is imported, then sets the
 variant. Call :func:`init` once at an entry point (CLI command, test fixture, script); library
-code imports ``mitsuba`` lazily and never sets a variant itself.
+code imports ``mitsuba`` lazily and never sets a variant itself, with one exception: the asset
+``Trainer`` with its render loss on sets the RGB variant of its torch device's backend, which the
+Dr.Jit bridge to torch needs.
 
 Variants (``kind``):
 ``rgb``        ``cuda_ad_rgb`` where a CUDA device is present, else ``llvm_ad_rgb``

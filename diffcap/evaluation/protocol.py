@@ -111,7 +111,8 @@ class ProtocolConfig:
     """Seed of every training and render."""
     runtime_note: str = field(default="", metadata={"documentation": True})
     """Measured runtime, quoted in the report; documentation, not config (not in a run's
-    config.toml, so updating it does not make a finished or resumable run folder refuse)."""
+    config.toml, so updating it does not make a folder written from this version on refuse;
+    folders written before it store the note and are refused once it changes)."""
     data: DataConfig = field(default_factory=DataConfig)
     """Frames and training set."""
     asset: AssetConfig = field(default_factory=AssetConfig)
