@@ -250,3 +250,45 @@ def test_a_runtime_note_is_documentation_not_config(tmp_path):
     RunFolder(tmp_path / "p", "evaluation", dataclasses.replace(cfg, runtime_note="other"), cfg.seed, resumable=True)
     assert not config_matches(rf.path, dataclasses.replace(cfg, seed=cfg.seed + 1, runtime_note=""))
     assert not config_matches(rf.path, dataclasses.replace(cfg, name="other"))
+
+
+def test_a_folder_written_before_a_field_existed_still_resumes(tmp_path):
+    """A stored config that lacks a field added later reads as that field's default (the code's
+    behaviour before the field existed): it resumes when the new config keeps the default and is
+    refused when it does not. A stored documentation field (a protocol's old runtime note) is
+    ignored; a stored key no config knows is still refused."""
+    import dataclasses
+    import tomllib
+
+    import tomli_w
+
+    from diffcap.asset.train import TrainConfig
+    from diffcap.core.config import from_dict
+    from diffcap.core.errors import ConfigError
+    from diffcap.core.runfolder import config_matches
+
+    cfg = from_dict(TrainConfig, {"seed": 0})
+    assert cfg.loss.tex_sq == 0.0
+    rf = RunFolder(tmp_path / "t", "asset.train", cfg, cfg.seed, resumable=True)
+    stored = tomllib.loads((rf.path / "config.toml").read_text())
+    del stored["loss"]["tex_sq"]
+    (rf.path / "config.toml").write_text(tomli_w.dumps(stored))
+    assert config_matches(rf.path, cfg)
+    RunFolder(tmp_path / "t", "asset.train", cfg, cfg.seed, resumable=True)  # resumes
+    (rf.path / "config.toml").write_text(tomli_w.dumps(stored))
+    other = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, tex_sq=1.0))
+    assert not config_matches(rf.path, other)
+    with pytest.raises(ConfigError, match="tex_sq"):
+        RunFolder(tmp_path / "t", "asset.train", other, cfg.seed, resumable=True)
+
+    from diffcap.evaluation.protocol import load_protocol
+
+    pcfg = load_protocol("tiny")
+    rf = RunFolder(tmp_path / "p", "evaluation", pcfg, pcfg.seed, resumable=True)
+    stored = tomllib.loads((rf.path / "config.toml").read_text())
+    (rf.path / "config.toml").write_text(tomli_w.dumps({**stored, "runtime_note": "an old note"}))
+    assert config_matches(rf.path, pcfg)
+    (rf.path / "config.toml").write_text(tomli_w.dumps({**stored, "no_such_key": 1}))
+    assert not config_matches(rf.path, pcfg)
+    with pytest.raises(ConfigError, match="no_such_key"):
+        RunFolder(tmp_path / "p", "evaluation", pcfg, pcfg.seed, resumable=True)

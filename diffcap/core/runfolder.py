@@ -10,6 +10,11 @@ A folder holds one run. Writing into an existing folder (:func:`prepare_out`, :c
 - a run folder of another kind: refused (``--force`` removes its contents first);
 - the same kind with another config, seed or inputs: refused (``--force`` removes its contents first);
 - the same kind, config, seed and inputs: the run resumes (or reruns) into it.
+
+Configs are compared after the stored one is read back through the config's dataclass
+(:func:`stored_config`): a key the stored file lacks takes the field's default, and documentation
+fields are dropped. A field added to a config therefore defaults to the behaviour the code had
+before it existed, so folders written before the field was added still resume.
 """
 from __future__ import annotations
 
@@ -27,7 +32,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from .atomic import write_text
-from .config import PROJECT_ROOT, dump_toml, to_dict
+from .config import PROJECT_ROOT, dump_toml, from_dict, to_dict
 from .errors import ConfigError, InputError
 
 # The kind of run folder each stage writes (the manifest's ``kind``); a stage not listed is its own kind.
@@ -199,6 +204,27 @@ def config_difference(old: Mapping[str, Any], new: Mapping[str, Any], limit: int
     return ", ".join(diff[:limit]) + more
 
 
+def stored_config(old: Mapping[str, Any], config: Any) -> dict[str, Any]:
+    """The stored config ``old`` as ``config`` would be written today.
+
+    When ``config`` is a dataclass, ``old`` is read back through its class: keys it lacks take the
+    fields' defaults and documentation fields are dropped (:func:`~diffcap.core.config.to_dict`).
+    A stored config the class cannot read (an unknown key, a wrong type) is returned unchanged, so
+    it differs and the folder is refused. A plain dict ``config`` leaves ``old`` unchanged.
+    """
+    import dataclasses
+
+    import tomli_w
+    import tomllib
+
+    if not dataclasses.is_dataclass(config) or isinstance(config, type):
+        return dict(old)
+    try:
+        return tomllib.loads(tomli_w.dumps(to_dict(from_dict(type(config), old))))
+    except (ConfigError, TypeError, ValueError):
+        return dict(old)
+
+
 class RunFolder:
     """A stage's output folder.
 
@@ -262,6 +288,7 @@ class RunFolder:
         import tomli_w
 
         new = tomllib.loads(tomli_w.dumps(to_dict(self.config)))
+        old = stored_config(old, self.config)
         what = ""
         if old != new:
             what = f"another config ({config_difference(old, new)})"
@@ -318,12 +345,19 @@ class RunFolder:
 
 def config_matches(root: str | os.PathLike, config: Any) -> bool:
     """True if ``root`` holds no ``config.toml`` yet, or one equal to ``config`` (dict or dataclass),
-    as :class:`RunFolder` writes it (a resumable job's check); also True when the folder is to be
-    replaced (``--force``)."""
+    as :class:`RunFolder` compares them (:func:`stored_config`; a resumable job's check); also True
+    when the folder is to be replaced (``--force``). An unreadable ``config.toml`` does not match."""
     import tomli_w
+    import tomllib
 
     p = Path(root) / "config.toml"
-    return will_replace(root) or not p.is_file() or p.read_text() == tomli_w.dumps(to_dict(config))
+    if will_replace(root) or not p.is_file():
+        return True
+    try:
+        old = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return stored_config(old, config) == tomllib.loads(tomli_w.dumps(to_dict(config)))
 
 
 def progress(iterable=None, total=None, desc: str = "", **kw):
