@@ -172,6 +172,30 @@ def test_another_protocol_in_the_same_folder_is_refused(micro, capsys):
     assert "another protocol" in capsys.readouterr().err
 
 
+def test_a_finished_step_with_another_config_is_refused(micro, tmp_path, capsys):
+    """A training or baseline folder is reused only for the config the protocol gives it: a finished
+    ``train/ours`` copied into a protocol whose asset config differs is refused before anything runs."""
+    import shutil
+
+    from diffcap.core.runfolder import RunFolder
+    from diffcap.evaluation.protocol import load_protocol
+
+    out, _ = micro
+    new = tmp_path / "other"
+    sets = [*MICRO, f"data.performer={out / 'performer'}", f"data.training_set={out / 'dataset'}",
+            "asset.overrides=['schedule.stage1_steps=7']"]
+    cfg = load_protocol("tiny", sets)
+    RunFolder(new, "evaluation", cfg, cfg.seed, resumable=True)  # a protocol run that has not got far yet
+    shutil.copytree(out / "train" / "ours", new / "train" / "ours")
+    stamp = (new / "train/ours/last.pt").stat().st_mtime_ns
+    args = ["eval", "tiny", "--out", str(new)]
+    for s in sets:
+        args += ["--set", s]
+    assert main(args) == 2
+    assert "another config" in capsys.readouterr().err
+    assert (new / "train/ours/last.pt").stat().st_mtime_ns == stamp
+
+
 @pytest.mark.slow
 def test_rerun_resumes(micro):
     out, res = micro

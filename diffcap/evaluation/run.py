@@ -42,6 +42,13 @@ def _complete(folder: Path) -> bool:
     return p.is_file() and json.loads(p.read_text()).get("status") == "complete"
 
 
+def _same_config(folder: Path, config) -> None:
+    """A step's folder (finished or not) is reused only for the config this protocol gives it."""
+    if not config_matches(folder, config):
+        raise ConfigError(f"{folder}: holds a run with another config than this protocol's; "
+                          "use a new --out (or --force)")
+
+
 def _performer(cfg: ProtocolConfig, out: Path):
     """The truth: the ICT performer in OUT/performer (made here once, reused on a rerun), the toy
     performer, or a given performer run folder."""
@@ -110,6 +117,7 @@ def _train_assets(cfg: ProtocolConfig, data_dir: Path, out: Path) -> dict[str, P
             continue
         d = out / "train" / name
         tc = load_config(cfg.asset.preset, [*cfg.asset.overrides, *extra, f"seed={cfg.seed}"])
+        _same_config(d, tc)
         if not (_complete(d) and (d / "last.pt").is_file()):
             train(tc, data_dir, d, resume=(d / "last.pt").is_file())
         if not (d / "best.pt").is_file():
@@ -126,6 +134,7 @@ def _baselines(cfg: ProtocolConfig, data, out: Path):
     for name, c, fn in (("laine", cfg.laine, train_laine), ("lombardi", cfg.lombardi, train_dam)):
         d = out / "baselines" / name
         ck = d / "model.pt"
+        _same_config(d, c)
         if not (_complete(d) and ck.is_file()):
             rf = RunFolder(d, f"evaluation.baseline.{name}", c, cfg.seed)
             net, m = fn(data, c, cfg.seed, d / "curve.csv")
