@@ -196,7 +196,11 @@ def test_meaningless_config_values_are_one_line(tmp_path, capsys):
     rc, err = _run(capsys, *PERF, "--out", tmp_path / "p", "--set", "fit=squash")
     assert rc == 2 and _one_line(err) == ("diffcap: error: performer_tiny.toml.fit: 'squash' is not one of "
                                           "'compress', 'truncate'")
-    assert not (tmp_path / "v").exists() and not (tmp_path / "p").exists()
+    for bad in ("loss.tex_sq=-1", "loss.rec=nan"):
+        rc, err = _run(capsys, "train", "tiny", "--data", tmp_path / "nodata", "--out", tmp_path / "t", "--set", bad)
+        assert rc == 2 and _one_line(err).startswith("diffcap: error: train.loss: loss weights must be finite and >= 0: ")
+        assert bad.split(".")[1].split("=")[0] in err
+    assert not (tmp_path / "v").exists() and not (tmp_path / "p").exists() and not (tmp_path / "t").exists()
 
 
 def test_a_foreign_pickle_is_refused_by_infer(tmp_path, capsys):

@@ -73,6 +73,13 @@ class LossWeights:
     """Not a term weight: the texture L_rec (and the stage-3 e2e_tex term) is L1 + tex_sq x the mean
     squared residual, both standardised (:func:`texture_error`; 0 = L1 alone)."""
 
+    def __post_init__(self):
+        import math
+
+        bad = [f"{k}={v!r}" for k, v in vars(self).items() if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0)]
+        if bad:
+            raise ValueError(f"loss weights must be finite and >= 0: {', '.join(bad)}")
+
 
 TERM_WEIGHT = {"rec": "rec", "cyc": "cyc", "exp": "exp", "view": "view", "geo": "geo", "pos": "pos",
                "cro": "cro", "kl": "kl", "map": "map", "e2e": "e2e", "e2e_tex": "e2e_tex", "render": "render"}
