@@ -172,3 +172,22 @@ def test_texture_error_weighs_large_residuals_with_its_squared_part():
     (gsq,) = torch.autograd.grad(L.texture_error(rec, T, scale, 1.0) - L.texture_error(rec, T, scale), rec)
     ratio = float(gsq[0, 0, 3, 3].abs() / gsq[1, 1, 1, 1].abs())
     assert ratio == pytest.approx(500.0, rel=1e-4)
+
+
+def test_a_checkpoint_without_a_later_model_field_resumes():
+    """Checkpoint model args that lack a field (as if written before it existed; here
+    ``wrinkle_maps``) match a preset that keeps its default and are refused, with the field named,
+    when the preset changes it."""
+    from dataclasses import replace
+
+    from diffcap.asset.model import model_args
+    from diffcap.asset.train import check_model_args
+    from diffcap.core.errors import ConfigError
+
+    cfg = load_config("tiny").model
+    old = model_args(cfg)
+    assert cfg.wrinkle_maps
+    del old["wrinkle_maps"]
+    check_model_args(old, model_args(cfg), "old.pt")
+    with pytest.raises(ConfigError, match="wrinkle_maps"):
+        check_model_args(old, model_args(replace(cfg, wrinkle_maps=False)), "old.pt")
