@@ -175,9 +175,10 @@ def test_texture_error_weighs_large_residuals_with_its_squared_part():
 
 
 def test_a_checkpoint_without_a_later_model_field_resumes():
-    """Checkpoint model args that lack a field (as if written before it existed; here
-    ``wrinkle_maps``) match a preset that keeps its default and are refused, with the field named,
-    when the preset changes it."""
+    """Checkpoint model args that lack a field which declares what its absence means
+    (``wrinkle_maps``: the code had wrinkle maps before the switch existed) match a preset that
+    means the same and are refused, with the field named, when the preset changes it; a missing
+    field without that declaration is refused."""
     from dataclasses import replace
 
     from diffcap.asset.model import model_args
@@ -191,3 +192,7 @@ def test_a_checkpoint_without_a_later_model_field_resumes():
     check_model_args(old, model_args(cfg), "old.pt")
     with pytest.raises(ConfigError, match="wrinkle_maps"):
         check_model_args(old, model_args(replace(cfg, wrinkle_maps=False)), "old.pt")
+    older = model_args(cfg)
+    del older["z_exp"]
+    with pytest.raises(ConfigError, match="z_exp"):
+        check_model_args(older, model_args(cfg), "old.pt")

@@ -182,8 +182,8 @@ def test_a_finished_step_with_another_config_is_refused(micro, tmp_path, capsys)
 
     out, _ = micro
     new = tmp_path / "other"
-    sets = [*MICRO, f"data.performer={out / 'performer'}", f"data.training_set={out / 'dataset'}",
-            "asset.overrides=['schedule.stage1_steps=7']"]
+    sets = [*(s.replace("'schedule.stage1_steps=6'", "'schedule.stage1_steps=7'") for s in MICRO),
+            f"data.performer={out / 'performer'}", f"data.training_set={out / 'dataset'}"]
     cfg = load_protocol("tiny", sets)
     RunFolder(new, "evaluation", cfg, cfg.seed, resumable=True)  # a protocol run that has not got far yet
     shutil.copytree(out / "train" / "ours", new / "train" / "ours")
@@ -192,8 +192,23 @@ def test_a_finished_step_with_another_config_is_refused(micro, tmp_path, capsys)
     for s in sets:
         args += ["--set", s]
     assert main(args) == 2
-    assert "another config" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "holds a run this protocol would not make (schedule.stage1_steps: 6 -> 7)" in err, err
     assert (new / "train/ours/last.pt").stat().st_mtime_ns == stamp
+
+
+def test_a_baseline_folder_with_another_seed_is_refused(tmp_path):
+    """A baseline's seed lives only in its manifest: the reuse check reads it there."""
+    from diffcap.core.errors import ConfigError
+    from diffcap.core.runfolder import RunFolder
+    from diffcap.evaluation.baselines import LaineConfig
+    from diffcap.evaluation.run import _same_config
+
+    c = LaineConfig()
+    RunFolder(tmp_path / "laine", "evaluation.baseline.laine", c, 0).finish()
+    _same_config(tmp_path / "laine", c, 0)
+    with pytest.raises(ConfigError, match=r"would not make \(seed: 0 -> 1\)"):
+        _same_config(tmp_path / "laine", c, 1)
 
 
 @pytest.mark.slow

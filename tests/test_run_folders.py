@@ -196,10 +196,9 @@ def test_meaningless_config_values_are_one_line(tmp_path, capsys):
     rc, err = _run(capsys, *PERF, "--out", tmp_path / "p", "--set", "fit=squash")
     assert rc == 2 and _one_line(err) == ("diffcap: error: performer_tiny.toml.fit: 'squash' is not one of "
                                           "'compress', 'truncate'")
-    for bad in ("loss.tex_sq=-1", "loss.rec=nan"):
+    for bad, shown in (("loss.tex_sq=-1", "tex_sq=-1.0"), ("loss.rec=nan", "rec=nan")):
         rc, err = _run(capsys, "train", "tiny", "--data", tmp_path / "nodata", "--out", tmp_path / "t", "--set", bad)
-        assert rc == 2 and _one_line(err).startswith("diffcap: error: train.loss: loss weights must be finite and >= 0: ")
-        assert bad.split(".")[1].split("=")[0] in err
+        assert rc == 2 and _one_line(err) == f"diffcap: error: train.loss: loss weights must be finite and >= 0: {shown}"
     assert not (tmp_path / "v").exists() and not (tmp_path / "p").exists() and not (tmp_path / "t").exists()
 
 
@@ -257,10 +256,12 @@ def test_a_runtime_note_is_documentation_not_config(tmp_path):
 
 
 def test_a_folder_written_before_a_field_existed_still_resumes(tmp_path):
-    """A stored config that lacks a field added later reads as that field's default (the code's
-    behaviour before the field existed): it resumes when the new config keeps the default and is
-    refused when it does not. A stored documentation field (a protocol's old runtime note) is
-    ignored; a stored key no config knows is still refused."""
+    """A stored config that lacks a field which declares what its absence means (``loss.tex_sq``:
+    L1 alone) reads as that: it resumes when the new config means the same and is refused when it
+    does not. A missing field without that declaration is refused even when the new config keeps
+    its default (``schedule.stage3_expression``'s default is not what the code did before it
+    existed). A stored documentation field (a protocol's old runtime note) is ignored; a stored key
+    no config knows is refused."""
     import dataclasses
     import tomllib
 
@@ -284,6 +285,12 @@ def test_a_folder_written_before_a_field_existed_still_resumes(tmp_path):
     assert not config_matches(rf.path, other)
     with pytest.raises(ConfigError, match="tex_sq"):
         RunFolder(tmp_path / "t", "asset.train", other, cfg.seed, resumable=True)
+    older = tomllib.loads(tomli_w.dumps(stored))
+    del older["schedule"]["stage3_expression"]
+    (rf.path / "config.toml").write_text(tomli_w.dumps(older))
+    assert not config_matches(rf.path, cfg)
+    with pytest.raises(ConfigError, match="stage3_expression"):
+        RunFolder(tmp_path / "t", "asset.train", cfg, cfg.seed, resumable=True)
 
     from diffcap.evaluation.protocol import load_protocol
 

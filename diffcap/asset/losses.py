@@ -34,7 +34,8 @@ Two departures from the printed equations, where they cannot mean what they say:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import torch
 
@@ -69,13 +70,11 @@ class LossWeights:
     """Stage 3: textures decoded from the mapped latents vs truth."""
     render: float = 0.0
     """Stage 3: differentiable-render L1 against the crops (0 = off)."""
-    tex_sq: float = 0.0
+    tex_sq: float = field(default=0.0, metadata={"absent": 0.0})  # before it existed: L1 alone
     """Not a term weight: the texture L_rec (and the stage-3 e2e_tex term) is L1 + tex_sq x the mean
     squared residual, both standardised (:func:`texture_error`; 0 = L1 alone)."""
 
     def __post_init__(self):
-        import math
-
         bad = [f"{k}={v!r}" for k, v in vars(self).items() if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0)]
         if bad:
             raise ValueError(f"loss weights must be finite and >= 0: {', '.join(bad)}")

@@ -51,7 +51,7 @@ class ModelConfig:
     """Width of the pose MLP M_p."""
     map_hidden: list[int] = field(default_factory=lambda: [512, 512])
     """Hidden widths of the mapping MLP M_e."""
-    wrinkle_maps: bool = True
+    wrinkle_maps: bool = field(default=True, metadata={"absent": True})  # before it existed: wrinkle maps
     """Texture VAE decodes wrinkle maps over the neutral (Eq. 14); False: the Sec. 7.3 ablation, direct
     texture prediction upsampled at inference (:class:`~diffcap.asset.texture.TextureVAE`)."""
 

@@ -517,11 +517,11 @@ def _template(ts: TrainingSet) -> dict:
 
 def check_model_args(saved: dict, wanted: dict, where) -> None:
     """Refuse a checkpoint whose architecture differs; names the first differing key. A key the
-    checkpoint lacks (written before the field existed) takes the field's default."""
-    try:
-        saved = model_args(from_dict(ModelConfig, saved, "model"))
-    except ConfigError:
-        pass
+    checkpoint lacks is filled only where its field declares what its absence means
+    (:func:`~diffcap.core.config.fill_absent`)."""
+    from ..core.config import fill_absent
+
+    saved = fill_absent(ModelConfig, saved)
     if saved != wanted:
         diff = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
         k = diff[0]

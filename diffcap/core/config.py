@@ -191,6 +191,37 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+def toml_roundtrip(data: Mapping[str, Any] | Any) -> dict[str, Any]:
+    """A dict or dataclass as it reads back from its TOML file (tuples become lists, None dropped)."""
+    return tomllib.loads(tomli_w.dumps(to_dict(data)))
+
+
+def fill_absent(cls: type, stored: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored config of dataclass ``cls`` (a run folder's ``config.toml``, a checkpoint's model
+    args) as today's code would write it, where that is known.
+
+    - A key the stored dict lacks is filled only when its field declares what its absence means:
+      ``metadata={"absent": value}``, the behaviour the code had before the field existed. That is
+      not always the field's default (a field added with a new behaviour as its default must not
+      declare it), so nothing is filled otherwise and the stored config differs.
+    - Documentation fields (``metadata={"documentation": True}``) are dropped.
+    - Nested dataclass tables are filled the same way; anything else is left as stored.
+    """
+    if not isinstance(stored, Mapping):
+        return stored
+    out = dict(stored)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.metadata.get("documentation"):
+            out.pop(f.name, None)
+        elif f.name in out:
+            if dataclasses.is_dataclass(hints[f.name]):
+                out[f.name] = fill_absent(hints[f.name], out[f.name])
+        elif "absent" in f.metadata:
+            out[f.name] = f.metadata["absent"]
+    return out
+
+
 def dump_toml(path: str | os.PathLike, data: Mapping[str, Any] | Any) -> None:
     """Atomically write a dict or dataclass as TOML."""
     d = to_dict(data)

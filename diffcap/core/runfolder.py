@@ -11,10 +11,10 @@ A folder holds one run. Writing into an existing folder (:func:`prepare_out`, :c
 - the same kind with another config, seed or inputs: refused (``--force`` removes its contents first);
 - the same kind, config, seed and inputs: the run resumes (or reruns) into it.
 
-Configs are compared after the stored one is read back through the config's dataclass
-(:func:`stored_config`): a key the stored file lacks takes the field's default, and documentation
-fields are dropped. A field added to a config therefore defaults to the behaviour the code had
-before it existed, so folders written before the field was added still resume.
+Configs are compared after :func:`stored_config`: a key the stored file lacks is filled only where
+its field declares what its absence means (the behaviour before the field existed; dataclass
+configs only), and documentation fields are dropped. A folder written before such a field existed
+therefore still resumes; one that lacks any other key is refused.
 """
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from .atomic import write_text
-from .config import PROJECT_ROOT, dump_toml, from_dict, to_dict
+from .config import PROJECT_ROOT, dump_toml, fill_absent, toml_roundtrip
 from .errors import ConfigError, InputError
 
 # The kind of run folder each stage writes (the manifest's ``kind``); a stage not listed is its own kind.
@@ -205,24 +205,14 @@ def config_difference(old: Mapping[str, Any], new: Mapping[str, Any], limit: int
 
 
 def stored_config(old: Mapping[str, Any], config: Any) -> dict[str, Any]:
-    """The stored config ``old`` as ``config`` would be written today.
-
-    When ``config`` is a dataclass, ``old`` is read back through its class: keys it lacks take the
-    fields' defaults and documentation fields are dropped (:func:`~diffcap.core.config.to_dict`).
-    A stored config the class cannot read (an unknown key, a wrong type) is returned unchanged, so
-    it differs and the folder is refused. A plain dict ``config`` leaves ``old`` unchanged.
-    """
+    """The stored config ``old`` as ``config`` would be written today: for a dataclass ``config``,
+    :func:`~diffcap.core.config.fill_absent` (keys whose absence has a declared meaning are filled,
+    documentation fields dropped); a plain dict ``config`` leaves ``old`` unchanged."""
     import dataclasses
-
-    import tomli_w
-    import tomllib
 
     if not dataclasses.is_dataclass(config) or isinstance(config, type):
         return dict(old)
-    try:
-        return tomllib.loads(tomli_w.dumps(to_dict(from_dict(type(config), old))))
-    except (ConfigError, TypeError, ValueError):
-        return dict(old)
+    return toml_roundtrip(fill_absent(type(config), old))
 
 
 class RunFolder:
@@ -285,9 +275,7 @@ class RunFolder:
             old = tomllib.loads(cfg_path.read_text(encoding="utf-8")) if cfg_path.is_file() else {}
         except (OSError, ValueError) as exc:
             raise InputError(f"{cfg_path}: unreadable ({exc}); use a new --out (or --force)") from None
-        import tomli_w
-
-        new = tomllib.loads(tomli_w.dumps(to_dict(self.config)))
+        new = toml_roundtrip(self.config)
         old = stored_config(old, self.config)
         what = ""
         if old != new:
@@ -347,17 +335,25 @@ def config_matches(root: str | os.PathLike, config: Any) -> bool:
     """True if ``root`` holds no ``config.toml`` yet, or one equal to ``config`` (dict or dataclass),
     as :class:`RunFolder` compares them (:func:`stored_config`; a resumable job's check); also True
     when the folder is to be replaced (``--force``). An unreadable ``config.toml`` does not match."""
-    import tomli_w
+    return will_replace(root) or config_difference_of(root, config) == ""
+
+
+def config_difference_of(root: str | os.PathLike, config: Any) -> str:
+    """What differs between ``root``'s ``config.toml`` and ``config`` (:func:`config_difference`
+    after :func:`stored_config`): ``""`` when they agree or the folder has none yet; a sentence when
+    the file cannot be read."""
     import tomllib
 
     p = Path(root) / "config.toml"
-    if will_replace(root) or not p.is_file():
-        return True
+    if not p.is_file():
+        return ""
     try:
         old = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    return stored_config(old, config) == tomllib.loads(tomli_w.dumps(to_dict(config)))
+    except (OSError, ValueError) as exc:
+        return f"its config.toml is unreadable ({exc})"
+    new = toml_roundtrip(config)
+    old = stored_config(old, config)
+    return "" if old == new else config_difference(old, new)
 
 
 def progress(iterable=None, total=None, desc: str = "", **kw):

@@ -26,7 +26,7 @@ from ..core import mitsuba_env
 from ..core.atomic import write_text
 from ..core.config import to_dict
 from ..core.errors import ConfigError, InputError
-from ..core.runfolder import RunFolder, config_matches, progress
+from ..core.runfolder import RunFolder, config_difference_of, config_matches, progress
 from . import figures as fig
 from . import metrics as M
 from .protocol import ProtocolConfig
@@ -42,11 +42,16 @@ def _complete(folder: Path) -> bool:
     return p.is_file() and json.loads(p.read_text()).get("status") == "complete"
 
 
-def _same_config(folder: Path, config) -> None:
-    """A step's folder (finished or not) is reused only for the config this protocol gives it."""
-    if not config_matches(folder, config):
-        raise ConfigError(f"{folder}: holds a run with another config than this protocol's; "
-                          "use a new --out (or --force)")
+def _same_config(folder: Path, config, seed: int | None = None) -> None:
+    """A step's folder (finished or not) is reused only for the config (and, where given, the seed)
+    this protocol gives it; the refusal names what differs."""
+    what = config_difference_of(folder, config)
+    if not what and seed is not None and (folder / "manifest.json").is_file():
+        old = json.loads((folder / "manifest.json").read_text()).get("seed")
+        what = "" if old == seed else f"seed: {old!r} -> {seed!r}"
+    if what:
+        raise ConfigError(f"{folder}: holds a run this protocol would not make ({what}); use a new --out "
+                          "(--force redoes every step of the protocol)")
 
 
 def _performer(cfg: ProtocolConfig, out: Path):
@@ -134,7 +139,7 @@ def _baselines(cfg: ProtocolConfig, data, out: Path):
     for name, c, fn in (("laine", cfg.laine, train_laine), ("lombardi", cfg.lombardi, train_dam)):
         d = out / "baselines" / name
         ck = d / "model.pt"
-        _same_config(d, c)
+        _same_config(d, c, cfg.seed)
         if not (_complete(d) and ck.is_file()):
             rf = RunFolder(d, f"evaluation.baseline.{name}", c, cfg.seed)
             net, m = fn(data, c, cfg.seed, d / "curve.csv")
