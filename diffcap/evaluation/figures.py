@@ -103,12 +103,25 @@ def geometry_panel(path: Path, title: str, truth_mm: np.ndarray, preds_mm: dict,
     return _save(fig, path)
 
 
-def curves(path: Path, title: str, x, series: dict, xlabel: str, ylabel: str, refs: dict | None = None) -> Path:
-    """Line plot of ``series`` (name -> values over ``x``); ``refs`` name -> constant drawn dashed."""
+def break_gaps(x, y) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) with a NaN point wherever integer ``x`` (frame ids) jumps by more than 1, so a line
+    plot does not join frames across the gap between two segments."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(x) < 2 or not all(float(v).is_integer() for v in x):
+        return x, y
+    cut = np.flatnonzero(np.diff(x) > 1) + 1
+    return np.insert(x, cut, np.nan), np.insert(y, cut, np.nan)
+
+
+def curves(path: Path, title: str, x, series: dict, xlabel: str, ylabel: str, refs: dict | None = None,
+           frames: bool = False) -> Path:
+    """Line plot of ``series`` (name -> values over ``x``); ``refs`` name -> constant drawn dashed.
+    With ``frames`` (``x`` are frame ids) points are joined only between consecutive frames
+    (:func:`break_gaps`)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7.6, 3.8), layout="constrained")
     for name, y in series.items():
-        ax.plot(x, y, marker="o", ms=3, label=name)
+        ax.plot(*(break_gaps(x, y) if frames else (x, y)), marker="o", ms=3, label=name)
     dashes = [(4, 2), (1, 1.5), (6, 2, 1, 2), (2, 3)]
     for i, (name, y) in enumerate((refs or {}).items()):  # in the legend: close values would overlap as text
         ax.axhline(y, lw=1.0, color="grey", dashes=dashes[i % len(dashes)], label=f"{name} ({y:.4g})")

@@ -229,7 +229,7 @@ def _table2(pred, data, methods, figs: Path):
     fids = [data.frame_ids[k] for k in data.test_idx]
     fig.curves(figs / "fig19_geometry_rmse_per_frame.png", "Fig. 19: geometry RMSE per held-out frame",
                fids, per_frame, "frame id (test segments)", "geometry RMSE (normalised units, [-1, 1])",
-               refs={f"paper {k}": v for k, v in PAPER_TABLE2.items()})
+               refs={f"paper {k}": v for k, v in PAPER_TABLE2.items()}, frames=True)
     fig.bars(figs / "table2_geometry_rmse.png", "Table 2: geometry RMSE (test segments)", list(table),
              {"measured": [table[m]["geo_rmse"] for m in table]}, "geometry RMSE (normalised units, [-1, 1])")
     k = data.test_idx[0]
@@ -356,7 +356,7 @@ def _jitter_ablation(cfg, pred, data, figs: Path) -> dict:
         out[m] = {"rigid_jitter_mm": _mean(j), "rigid_texels": int(rigid.sum()), "frame_pairs": len(pairs)}
         curves[m] = [float(np.sqrt(((P[k][0] - geo[k])[rigid] ** 2).sum(-1).mean())) * scale_mm for k in data.test_idx]
     fig.curves(figs / "ablation_pose_jitter.png", "Rigid-texel position error over the test frames (view 0 input)",
-               [data.frame_ids[k] for k in data.test_idx], curves, "frame id", "rigid-texel error (mm)")
+               [data.frame_ids[k] for k in data.test_idx], curves, "frame id", "rigid-texel error (mm)", frames=True)
     return out
 
 
@@ -400,7 +400,7 @@ def _texture_ablations(cfg, pred, data, run, figs: Path) -> tuple[dict, dict]:
     fids = [data.frame_ids[k] for k in data.test_idx]
     fig.curves(figs / "ablation_textures_per_frame.png", "Dynamic-texel albedo error per held-out frame (view 0 input)",
                fids, {m: [r["albedo_rel_dynamic"] for r in rows] for m, rows in per.items()}, "frame id (test segments)",
-               f"albedo rel. L1, {cfg.ablation.dynamic_fraction:.0%} most dynamic texels")
+               f"albedo rel. L1, {cfg.ablation.dynamic_fraction:.0%} most dynamic texels", frames=True)
     k, T, dev = best[1]
     c = min(cfg.ablation.crop_texels, T.shape[0])
     y0, x0 = _busiest_crop(dev, c)
