@@ -193,7 +193,7 @@ def test_a_finished_step_with_another_config_is_refused(micro, tmp_path, capsys)
         args += ["--set", s]
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert "holds a run this protocol would not make (schedule.stage1_steps: 6 -> 7)" in err, err
+    assert "holds a run with another config (schedule.stage1_steps: 6 -> 7), which this protocol would not make" in err, err
     assert (new / "train/ours/last.pt").stat().st_mtime_ns == stamp
 
 
@@ -207,7 +207,7 @@ def test_a_baseline_folder_with_another_seed_is_refused(tmp_path):
     c = LaineConfig()
     RunFolder(tmp_path / "laine", "evaluation.baseline.laine", c, 0).finish()
     _same_config(tmp_path / "laine", c, 0)
-    with pytest.raises(ConfigError, match=r"would not make \(seed: 0 -> 1\)"):
+    with pytest.raises(ConfigError, match=r"holds a run with another seed \(0 -> 1\), which this protocol would not make"):
         _same_config(tmp_path / "laine", c, 1)
 
 

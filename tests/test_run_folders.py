@@ -303,3 +303,34 @@ def test_a_folder_written_before_a_field_existed_still_resumes(tmp_path):
     assert not config_matches(rf.path, pcfg)
     with pytest.raises(ConfigError, match="no_such_key"):
         RunFolder(tmp_path / "p", "evaluation", pcfg, pcfg.seed, resumable=True)
+
+
+def test_run_difference_names_each_kind_of_difference(tmp_path):
+    """The one same-run query (RunFolder's resume check, the protocol's reuse check) names the
+    first difference: config, seed, inputs, a damaged or missing config.toml."""
+    from diffcap.core.errors import ConfigError
+    from diffcap.core.runfolder import RunFolder, run_difference, sha256_file
+
+    src = tmp_path / "in.csv"
+    src.write_text("a\n")
+    r = tmp_path / "r"
+    RunFolder(r, "synth.performer", {"frames": 3}, seed=0, inputs={"csv": src}).finish()
+
+    def sums():
+        return {"csv": {"sha256": sha256_file(src)}}
+
+    assert run_difference(r, {"frames": 3}, 0, sums()) == ""
+    assert run_difference(r, {"frames": 2}, 0) == "another config (frames: 3 -> 2)"
+    assert run_difference(r, {"frames": 3}, 1) == "another seed (0 -> 1)"
+    assert run_difference(r, {"frames": 3}) == ""  # no seed given: not checked
+    src.write_text("b\n")
+    assert run_difference(r, {"frames": 3}, 0, sums()) == "other inputs (csv changed)"
+    (r / "config.toml").write_text("frames = [\n")
+    assert run_difference(r, {"frames": 3}).startswith("an unreadable config.toml (")
+    with pytest.raises(ConfigError, match=r"holds a performer run with an unreadable config.toml \("):
+        RunFolder(r, "synth.performer", {"frames": 3}, seed=0)
+    (r / "config.toml").unlink()
+    assert run_difference(r, {"frames": 3}) == "no config.toml"
+    with pytest.raises(ConfigError, match=r"holds a performer run with no config.toml; rerun"):
+        RunFolder(r, "synth.performer", {"frames": 3}, seed=0)
+    assert run_difference(tmp_path / "new", {"frames": 3}) == ""

@@ -265,28 +265,9 @@ class RunFolder:
     def _check_same_run(self) -> bool:
         """Refuse to resume into a folder whose run had another config, seed or inputs; True if the
         folder holds an earlier run of this one."""
-        import tomllib
-
-        man = read_manifest(self.path)
-        if man is None:
+        if read_manifest(self.path) is None:
             return False
-        cfg_path = self.path / "config.toml"
-        try:
-            old = tomllib.loads(cfg_path.read_text(encoding="utf-8")) if cfg_path.is_file() else {}
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{cfg_path}: unreadable ({exc}); use a new --out (or --force)") from None
-        new = toml_roundtrip(self.config)
-        old = stored_config(old, self.config)
-        what = ""
-        if old != new:
-            what = f"another config ({config_difference(old, new)})"
-        elif man.get("seed") != self.seed:
-            what = f"another seed ({man.get('seed')} -> {self.seed})"
-        else:
-            sums = {k: v.get("sha256") for k, v in (man.get("inputs") or {}).items() if isinstance(v, Mapping)}
-            changed = [k for k, v in self._input_sums().items() if k in sums and sums[k] != v["sha256"]]
-            if changed:
-                what = f"other inputs ({', '.join(changed)} changed)"
+        what = run_difference(self.path, self.config, self.seed, self._input_sums())
         if what:
             raise ConfigError(f"--out {self.path}: holds a {self.kind} run with {what}; rerun with its settings "
                               "to resume, or use a new --out (or --force to replace it)")
@@ -341,19 +322,48 @@ def config_matches(root: str | os.PathLike, config: Any) -> bool:
 def config_difference_of(root: str | os.PathLike, config: Any) -> str:
     """What differs between ``root``'s ``config.toml`` and ``config`` (:func:`config_difference`
     after :func:`stored_config`): ``""`` when they agree or the folder has none yet; a sentence when
-    the file cannot be read."""
+    the file cannot be read or is missing beside a manifest."""
+    what = run_difference(root, config)
+    return what[len("another config ("):-1] if what.startswith("another config (") else what
+
+
+_ANY_SEED = object()
+
+
+def run_difference(root: str | os.PathLike, config: Any, seed: Any = _ANY_SEED,
+                   input_sums: Mapping[str, Mapping[str, str]] | None = None) -> str:
+    """Whether ``root`` holds a run of ``config`` (:func:`stored_config`), with ``seed`` (checked
+    only where given) and inputs of these checksums (name -> ``{"sha256": ...}``, checked only
+    where given and recorded): ``""`` when it does or the folder has no ``config.toml`` yet, else
+    the first difference, ``"another config (frames: 3 -> 2)"``, ``"another seed (0 -> 1)"``,
+    ``"other inputs (csv changed)"``, ``"an unreadable config.toml (...)"`` or ``"no config.toml"``
+    (a manifest without one). The one
+    same-run query of :class:`RunFolder` and of the steps that reuse a finished folder."""
     import tomllib
 
-    p = Path(root) / "config.toml"
+    root = Path(root)
+    man = read_manifest(root)
+    p = root / "config.toml"
     if not p.is_file():
-        return ""
+        return "" if man is None else "no config.toml"
     try:
         old = tomllib.loads(p.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        return f"its config.toml is unreadable ({exc})"
+        return f"an unreadable config.toml ({exc})"
     new = toml_roundtrip(config)
     old = stored_config(old, config)
-    return "" if old == new else config_difference(old, new)
+    if old != new:
+        return f"another config ({config_difference(old, new)})"
+    if man is None:  # killed between config.toml and the manifest: nothing else recorded
+        return ""
+    if seed is not _ANY_SEED and man.get("seed") != seed:
+        return f"another seed ({man.get('seed')} -> {seed})"
+    if input_sums:
+        sums = {k: v.get("sha256") for k, v in (man.get("inputs") or {}).items() if isinstance(v, Mapping)}
+        changed = [k for k, v in input_sums.items() if k in sums and sums[k] != v["sha256"]]
+        if changed:
+            return f"other inputs ({', '.join(changed)} changed)"
+    return ""
 
 
 def progress(iterable=None, total=None, desc: str = "", **kw):

@@ -26,7 +26,7 @@ from ..core import mitsuba_env
 from ..core.atomic import write_text
 from ..core.config import to_dict
 from ..core.errors import ConfigError, InputError
-from ..core.runfolder import RunFolder, config_difference_of, config_matches, progress
+from ..core.runfolder import RunFolder, config_matches, progress, run_difference
 from . import figures as fig
 from . import metrics as M
 from .protocol import ProtocolConfig
@@ -45,12 +45,9 @@ def _complete(folder: Path) -> bool:
 def _same_config(folder: Path, config, seed: int | None = None) -> None:
     """A step's folder (finished or not) is reused only for the config (and, where given, the seed)
     this protocol gives it; the refusal names what differs."""
-    what = config_difference_of(folder, config)
-    if not what and seed is not None and (folder / "manifest.json").is_file():
-        old = json.loads((folder / "manifest.json").read_text()).get("seed")
-        what = "" if old == seed else f"seed: {old!r} -> {seed!r}"
+    what = run_difference(folder, config) if seed is None else run_difference(folder, config, seed)
     if what:
-        raise ConfigError(f"{folder}: holds a run this protocol would not make ({what}); use a new --out "
+        raise ConfigError(f"{folder}: holds a run with {what}, which this protocol would not make; use a new --out "
                           "(--force redoes every step of the protocol)")
 
 
