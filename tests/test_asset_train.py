@@ -374,3 +374,32 @@ def test_stage3_fine_tunes_the_expression_vae_only_when_asked(toy_set, tmp_path,
     after = torch.load(out / "last.pt", weights_only=True)["model"]
     moved = {k.split(".")[0] for k in before if before[k].is_floating_point() and not torch.equal(before[k], after[k])}
     assert moved == ({"expr", "geom", "tex", "map"} if finetune else {"geom", "tex", "map"}), moved
+
+
+def test_extend_makes_the_steps_of_one_longer_run(toy_set, tmp_path, capsys):
+    """``diffcap train --extend`` with a longer stage 3 continues a finished run: the same loss rows
+    and final weights as one run of the longer schedule; the shorter schedule's test block is kept;
+    a shorter stage 3 or any other change is a one-line refusal."""
+    long3 = [*MICRO, "schedule.stage3_steps=7"]
+    _train(toy_set, tmp_path / "one", extra=["schedule.stage3_steps=7"])
+    _train(toy_set, tmp_path / "ext")
+    base = ["train", "tiny", "--data", str(toy_set), "--out", str(tmp_path / "ext")]
+    sets = [a for s in long3 for a in ("--set", s)]
+    assert main([*base, "--extend", *sets]) == 0
+    one, ext = _rows(tmp_path / "one" / "metrics.csv"), _rows(tmp_path / "ext" / "metrics.csv")
+    assert len(one) == 17 and _strip(one) == _strip(ext)
+    a = torch.load(tmp_path / "one" / "last.pt", weights_only=False)["model"]
+    b = torch.load(tmp_path / "ext" / "last.pt", weights_only=False)["model"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert (tmp_path / "ext" / "metrics.stage3_4.json").is_file() and (tmp_path / "ext" / "metrics.json").is_file()
+    capsys.readouterr()
+    assert main([*base, "--extend", *sets]) == 0  # again: nothing to do, the finished run is reported
+    for extra, msg in ((["schedule.stage3_steps=5"], "--extend makes stage 3 longer: schedule.stage3_steps 5 < the run's 7"),
+                       (["schedule.stage3_steps=9", "loss.kl=0.5"], "only schedule.stage3_steps may differ from the run's "
+                                                                    "config; this differs too: loss.kl: ")):
+        capsys.readouterr()
+        assert main([*base, "--extend", *sets, *[a for s in extra for a in ("--set", s)]]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and msg in err, err
+    assert torch.equal(torch.load(tmp_path / "ext" / "last.pt", weights_only=False)["model"][next(iter(a))],
+                       a[next(iter(a))])  # refused: the run is untouched

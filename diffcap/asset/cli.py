@@ -1,4 +1,4 @@
-"""``diffcap train PRESET --data DIR --out DIR [--stage 1|2|3|all] [--resume] [--set k=v]`` and
+"""``diffcap train PRESET --data DIR --out DIR [--stage 1|2|3|all] [--resume | --extend] [--set k=v]`` and
 ``diffcap infer CHECKPOINT IMAGES --out DIR``."""
 from __future__ import annotations
 
@@ -8,15 +8,18 @@ import os
 def _cmd_train(args) -> int:
     from ..core.errors import InputError
     from ..core.runfolder import prepare_out
-    from .train import load_config, train
+    from .train import extend_run, load_config, train
 
     cfg = load_config(args.preset, args.set or ())
-    if args.resume and args.force:
-        raise InputError("--resume and --force: --force removes the checkpoint --resume continues from; give one")
+    if (args.resume or args.extend) and args.force:
+        raise InputError(f"--{'extend' if args.extend else 'resume'} and --force: --force removes the checkpoint it "
+                         "continues from; give one")
     main_rank = os.environ.get("RANK", "0") == "0"  # under torchrun rank 0 alone writes --out (asset.distributed)
     if main_rank:
         prepare_out(args.out, "asset.train", args.force)
-    m = train(cfg, args.data, args.out, stage=args.stage, resume=args.resume)
+        if args.extend:
+            extend_run(cfg, args.out)
+    m = train(cfg, args.data, args.out, stage=args.stage, resume=args.resume or args.extend)
     if main_rank:
         block = "test" if "test" in m else "val"
         print(f"{block}: " + " ".join(f"{k}={v:.5g}" for k, v in m[block].items()))
@@ -43,6 +46,9 @@ def register(groups) -> None:
     add_out(p, "run folder (checkpoints, CSV logs, plots, previews)")
     p.add_argument("--stage", default="all", choices=["1", "2", "3", "all"], help="train up to the end of this stage")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt (bit-for-bit)")
+    p.add_argument("--extend", action="store_true",
+                   help="continue the run in OUT with a longer stage 3 (raise schedule.stage3_steps with --set; "
+                        "nothing else may differ): the steps of one run of the longer schedule")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. schedule.stage1_steps=50")
     p.set_defaults(func=_cmd_train)
     q = top.add_parser("infer", help="face crops -> geometry + 4K textures with a trained asset (Eq. 19)")

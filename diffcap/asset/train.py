@@ -568,6 +568,44 @@ class _CsvLog:
         self.f.close()
 
 
+def extend_run(cfg: TrainConfig, out: str | os.PathLike) -> None:
+    """Make the training run in ``out`` (finished or stopped) a run of ``cfg``, whose only
+    difference from the run's config may be a longer stage 3 (``schedule.stage3_steps``); then
+    :func:`train` with ``resume=True`` continues it. Stage 3 is the last stage and the learning rate
+    is constant within a stage, so the extended run makes the same steps as one run of the longer
+    schedule (it also evaluated where the shorter one ended). The shorter schedule's test block,
+    ``metrics.json``, is kept as ``metrics.stage3_<steps>.json``. Idempotent: a rerun is a no-op."""
+    import tomllib
+
+    from ..core.config import dump_toml, toml_roundtrip
+    from ..core.runfolder import config_difference, stored_config
+
+    out = Path(out)
+    p = out / "config.toml"
+    if not (out / "last.pt").is_file() or not p.is_file():
+        raise InputError(f"--extend: {out} holds no training run to extend (no last.pt or config.toml)")
+    try:
+        old = stored_config(tomllib.loads(p.read_text(encoding="utf-8")), cfg)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"--extend: {p}: unreadable ({exc})") from None
+    new = toml_roundtrip(cfg)
+    n_old, n_new = old.get("schedule", {}).get("stage3_steps"), cfg.schedule.stage3_steps
+    if not isinstance(n_old, int) or isinstance(n_old, bool):
+        raise InputError(f"--extend: {p}: no integer schedule.stage3_steps")
+    if n_new < n_old:
+        raise ConfigError(f"--extend makes stage 3 longer: schedule.stage3_steps {n_new} < the run's {n_old}")
+    same = {**old, "schedule": {**old["schedule"], "stage3_steps": n_new}}
+    if same != new:
+        raise ConfigError(f"--extend: {out}: only schedule.stage3_steps may differ from the run's config; "
+                          f"this differs too: {config_difference(same, new)}")
+    if n_new == n_old:
+        return
+    m = out / "metrics.json"
+    if m.is_file():
+        m.replace(out / f"metrics.stage3_{n_old}.json")
+    dump_toml(p, cfg)
+
+
 def train(cfg: TrainConfig, data_dir, out, stage: str = "all", resume: bool = False, stop_at: int | None = None) -> dict:
     """Train (or resume) a run. Returns ``{"val": last validation metrics}``, and when the
     schedule is done the contents of metrics.json (``best_step``, ``val``, ``test``, ``split``)."""
