@@ -403,3 +403,27 @@ def test_extend_makes_the_steps_of_one_longer_run(toy_set, tmp_path, capsys):
         assert len(err.splitlines()) == 1 and msg in err, err
     assert torch.equal(torch.load(tmp_path / "ext" / "last.pt", weights_only=False)["model"][next(iter(a))],
                        a[next(iter(a))])  # refused: the run is untouched
+
+
+def test_render_loss_training_is_bit_for_bit(toy_set, tmp_path):
+    """The render term's adjoint sums gradients with atomics, whose order depends on how Dr.Jit's
+    threads are scheduled: the Trainer runs Dr.Jit on the config's thread count (1 in the presets),
+    so two runs give the same bits whatever the load (with 2 threads, two resumes of protocol_default's
+    run under load differed from the first render step on: train/README.md)."""
+    import drjit as dr
+
+    from diffcap.asset.train import Trainer, load_config
+
+    extra = ["loss.render=1.0", "render.size=16", "render.spp=2", "render.every=1", "threads=1"]
+    dr.set_thread_count(2)
+    Trainer(load_config("tiny", MICRO + extra), toy_set, tmp_path / "probe")
+    assert dr.thread_count() == 1
+    _train(toy_set, tmp_path / "a", extra=extra)
+    assert dr.thread_count() == 1  # the probe's; train() restores what it found
+    dr.set_thread_count(2)
+    _train(toy_set, tmp_path / "b", extra=extra)
+    assert dr.thread_count() == 2  # later renders in the process (the protocol's relit ones) keep their count
+    ra, rb = _rows(tmp_path / "a" / "metrics.csv"), _rows(tmp_path / "b" / "metrics.csv")
+    assert any(r["render.render"] for r in ra) and _strip(ra) == _strip(rb)
+    a, b = (torch.load(tmp_path / k / "last.pt", weights_only=True)["model"] for k in ("a", "b"))
+    assert all(torch.equal(a[k], b[k]) for k in a)

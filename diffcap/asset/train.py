@@ -212,7 +212,12 @@ class Trainer:
 
             crop_lights(self.ts)
             # the render loss renders with Mitsuba: its RGB variant on the torch device's backend
-            mitsuba_env.init("rgb", backend="cuda" if self.dev.type == "cuda" else "llvm")
+            # its adjoint sums gradients with atomics: one Dr.Jit thread per torch thread keeps their order, so a
+            # run (and a resume) is bit for bit whatever the load (train/README.md, Render loss)
+            import drjit as dr
+
+            self.drjit_threads_before = dr.thread_count()  # train() restores it: later renders in the process keep theirs
+            mitsuba_env.init("rgb", backend="cuda" if self.dev.type == "cuda" else "llvm", threads=cfg.threads or None)
         # the run folder first: --out is checked before anything (the streaming cache) is written into it
         self.run_folder = RunFolder(self.out, "asset.train", cfg, cfg.seed, resumable=True,
                                     inputs={"training_set_index": self.ts.root / "index.json"},
@@ -609,4 +614,11 @@ def extend_run(cfg: TrainConfig, out: str | os.PathLike) -> None:
 def train(cfg: TrainConfig, data_dir, out, stage: str = "all", resume: bool = False, stop_at: int | None = None) -> dict:
     """Train (or resume) a run. Returns ``{"val": last validation metrics}``, and when the
     schedule is done the contents of metrics.json (``best_step``, ``val``, ``test``, ``split``)."""
-    return Trainer(cfg, data_dir, out, resume=resume).run(stage, stop_at)
+    tr = Trainer(cfg, data_dir, out, resume=resume)
+    try:
+        return tr.run(stage, stop_at)
+    finally:
+        if getattr(tr, "drjit_threads_before", None):
+            import drjit as dr
+
+            dr.set_thread_count(tr.drjit_threads_before)
