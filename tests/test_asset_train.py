@@ -427,3 +427,30 @@ def test_render_loss_training_is_bit_for_bit(toy_set, tmp_path):
     assert any(r["render.render"] for r in ra) and _strip(ra) == _strip(rb)
     a, b = (torch.load(tmp_path / k / "last.pt", weights_only=True)["model"] for k in ("a", "b"))
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_weight_averaging_changes_what_is_kept_not_the_training(toy_set, tmp_path):
+    """optim.ema_decay: the same training steps (loss rows) as without it; validation, best.pt
+    and the test block come from the average, which differs from the trained weights; resuming
+    a run that averages is bit for bit (the average is in last.pt)."""
+    _train(toy_set, tmp_path / "plain")
+    _train(toy_set, tmp_path / "ema", extra=["optim.ema_decay=0.7"])
+    _train(toy_set, tmp_path / "ema2", extra=["optim.ema_decay=0.7"], stop_at=11)  # inside stage 3
+    _train(toy_set, tmp_path / "ema2", extra=["optim.ema_decay=0.7"], resume=True)
+    plain, ema, ema2 = (_rows(tmp_path / k / "metrics.csv") for k in ("plain", "ema", "ema2"))
+    assert len(plain) == 14 and _strip(plain) == _strip(ema) == _strip(ema2)
+    ev_plain, ev_ema = _rows(tmp_path / "plain" / "eval.csv"), _rows(tmp_path / "ema" / "eval.csv")
+    assert [r["step"] for r in ev_plain] == [r["step"] for r in ev_ema]
+    assert ev_plain[-1]["geo_rmse_infer"] != ev_ema[-1]["geo_rmse_infer"]  # the average is evaluated
+    assert [r for r in _rows(tmp_path / "ema2" / "eval.csv") if r["step"] != "11"] == ev_ema
+    last = torch.load(tmp_path / "ema" / "last.pt", weights_only=True)
+    avg = {k[len("module."):]: v for k, v in last["ema"].items() if k.startswith("module.")}
+    assert set(avg) == set(last["model"]) and any(not torch.equal(avg[k], last["model"][k]) for k in avg)
+    best = torch.load(tmp_path / "ema" / "best.pt", weights_only=True)
+    _train(toy_set, tmp_path / "ema3", extra=["optim.ema_decay=0.7"], stop_at=best["step"])  # the average there
+    then = torch.load(tmp_path / "ema3" / "last.pt", weights_only=True)["ema"]
+    assert all(torch.equal(best["model"][k], then["module." + k]) for k in avg)
+    assert any(not torch.equal(best["model"][k], then_raw) for k, then_raw in
+               torch.load(tmp_path / "ema3" / "last.pt", weights_only=True)["model"].items() if k in avg)
+    with pytest.raises(ConfigError, match=r"optim.ema_decay must be in \[0, 1\), got 1.0"):
+        _train(toy_set, tmp_path / "bad", extra=["optim.ema_decay=1.0"])

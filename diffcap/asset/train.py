@@ -77,6 +77,15 @@ class OptimConfig:
     """Learning rate of stage 3."""
     grad_clip: float = 1.0
     """Global gradient-norm clip (0 = off)."""
+    ema_decay: float = field(default=0.0, metadata={"absent": 0.0})
+    """Validation, ``best.pt`` and the test block use an exponential moving average of the weights
+    with this decay per step (0 = off: the weights as trained). Training itself is unchanged:
+    the average only decides what is evaluated and kept (train/README.md, section Weight
+    averaging)."""
+
+    def __post_init__(self):
+        if not (isinstance(self.ema_decay, (int, float)) and 0.0 <= self.ema_decay < 1.0):
+            raise ConfigError(f"optim.ema_decay must be in [0, 1), got {self.ema_decay!r}")
 
 
 @dataclass(frozen=True)
@@ -259,12 +268,20 @@ class Trainer:
         self.step, self.best, self.best_metrics = 0, math.inf, None
         self.opt, self.opt_stage, self.tables = None, None, None
         self._opt_state = None
+        self.ema = None
         if ck:
             self.model.load_state_dict(ck["model"])
             self.step, self.best, self.best_metrics = ck["step"], ck["best"], ck.get("best_metrics")
             self.gen.set_state(ck["gen"])
             torch.set_rng_state(ck["rng"])
             self._opt_state = (ck["opt_stage"], ck["optimizer"])
+        if cfg.optim.ema_decay > 0:
+            from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+            # parameters only: the buffers (template, statistics, canonical pose) are the live model's
+            self.ema = AveragedModel(self.model, multi_avg_fn=get_ema_multi_avg_fn(cfg.optim.ema_decay))
+            if ck and ck.get("ema") is not None:  # a checkpoint written without the average starts it here
+                self.ema.load_state_dict(ck["ema"])
         ddp.seed_rank(cfg.seed, self.ranks, ck.get("rng_ranks") if ck else None)
         self.render_loss = None
 
@@ -401,6 +418,8 @@ class Trainer:
                 for g in self.opt.param_groups:
                     torch.nn.utils.clip_grad_norm_(g["params"], self.cfg.optim.grad_clip)
             self.opt.step()
+            if self.ema is not None:
+                self.ema.update_parameters(self.model)
             self.step += 1
             n0 += B
             bar.update(1)
@@ -418,7 +437,7 @@ class Trainer:
                 score = selection_score(metrics) if st >= 2 and self.data.val_idx else math.inf
                 if score < self.best:
                     self.best, self.best_metrics = score, metrics
-                    self.save("best.pt")
+                    self.save("best.pt", weights=self._evaluated())
                 self.save("last.pt")
                 self.model.train()
         bar.close()
@@ -432,7 +451,7 @@ class Trainer:
             plot_run(self.out)
         result = {"val": metrics}
         if self.step >= b[2] and not self.data.val_idx and not (self.out / "best.pt").is_file():
-            self.save("best.pt")  # no val split: no selection, the final model
+            self.save("best.pt", weights=self._evaluated())  # no val split: no selection, the final model
         if self.step >= b[2] and self.ranks.is_main:
             result = self.final_test()
         if self.run_folder is not None:
@@ -476,16 +495,30 @@ class Trainer:
         if stage_of(self.step - 1, self.cfg.schedule) < 3:  # fixed during stage 3 (its e2e term uses it)
             tables = _latent_tables(self.model, self.data, self.dev)
             self.model.geom.canonical_pose.copy_(tables["zp"][self.data.train_idx].mean(0))
-        m = evaluate(self.model, self.data, self.dev, "val" if self.data.val_idx else "train")
+        model = self._evaluated()
+        model.eval()
+        m = evaluate(model, self.data, self.dev, "val" if self.data.val_idx else "train")
         if self.ranks.is_main:
-            save_previews(self.model, self.data, self.dev, self.out / "previews" / f"step_{self.step:06d}.png",
+            save_previews(model, self.data, self.dev, self.out / "previews" / f"step_{self.step:06d}.png",
                           step=self.step)
         return m
 
-    def save(self, name: str) -> Path:
+    def _evaluated(self) -> FacialAsset:
+        """The weights evaluated and kept: the moving average (with the live model's buffers) when
+        ``optim.ema_decay`` is on, else the model itself."""
+        if self.ema is None:
+            return self.model
+        with torch.no_grad():
+            for a, b in zip(self.ema.module.buffers(), self.model.buffers()):
+                a.copy_(b)
+        return self.ema.module
+
+    def save(self, name: str, weights: torch.nn.Module | None = None) -> Path:
+        """Write a checkpoint: the live weights (or ``weights``: best.pt's evaluated ones) and the
+        training state; with weight averaging on, the average too (``ema``)."""
         from ..core.atomic import atomic_path
 
-        ck = {"model_args": model_args(self.cfg.model), "model": self.model.state_dict(), "step": self.step,
+        ck = {"model_args": model_args(self.cfg.model), "model": (self.model if weights is None else weights).state_dict(), "step": self.step,
               "best": self.best, "best_metrics": self.best_metrics, "gen": self.gen.get_state(), "rng": torch.get_rng_state(),
               "opt_stage": self.opt_stage, "optimizer": self.opt.state_dict() if self.opt else None,
               "norm": asdict(self.data.norm), "image_scale": self.data.image_scale, "views": self.data.views,
@@ -493,6 +526,8 @@ class Trainer:
               "neutral_roughness": torch.tensor(self.ts.neutral_maps().roughness, dtype=torch.float32).half(),
               "template": _template(self.ts), "geometry_uv_box": list(self.ts.geometry_uv_box),
               "geometry_mask": (self.data.train_mean("geometry_mask")[0, 0] > 0.5).float()}
+        if self.ema is not None:
+            ck["ema"] = self.ema.state_dict()
         if self.ranks.active:  # every rank's noise stream (collective: all ranks save in step)
             ck["rng_ranks"] = ddp.rng_states(self.ranks)
         p = self.out / name
