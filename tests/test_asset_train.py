@@ -401,28 +401,56 @@ def test_extend_makes_the_steps_of_one_longer_run(toy_set, tmp_path, capsys):
         assert main([*base, "--extend", *sets, *[a for s in extra for a in ("--set", s)]]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and msg in err, err
+    cfg_text = (tmp_path / "ext" / "config.toml").read_text()
+    capsys.readouterr()
+    import json
+    import shutil
+
+    other = tmp_path / "other_set"  # the same frames, another index.json: another input
+    shutil.copytree(toy_set, other)
+    idx = json.loads((other / "index.json").read_text())
+    (other / "index.json").write_text(json.dumps({**idx, "note": "edited"}))
+    moved = ["train", "tiny", "--data", str(other), "--out", str(tmp_path / "ext")]
+    assert main([*moved, "--extend", *sets, "--set", "schedule.stage3_steps=9"]) == 2
+    assert "holds a training run with other inputs (training_set_index changed); nothing was changed" \
+        in capsys.readouterr().err
+    assert main([*base, "--extend", *sets, "--set", "schedule.stage3_steps=9", "--stage", "2"]) == 2
+    assert "--extend lengthens stage 3: --stage 2" in capsys.readouterr().err
+    assert (tmp_path / "ext" / "config.toml").read_text() == cfg_text  # refused: the run is untouched
+    assert (tmp_path / "ext" / "metrics.json").is_file()
     assert torch.equal(torch.load(tmp_path / "ext" / "last.pt", weights_only=False)["model"][next(iter(a))],
-                       a[next(iter(a))])  # refused: the run is untouched
+                       a[next(iter(a))])
 
 
-def test_render_loss_training_is_bit_for_bit(toy_set, tmp_path):
+def test_render_loss_training_is_bit_for_bit(toy_set, tmp_path, monkeypatch):
     """The render term's adjoint sums gradients with atomics, whose order depends on how Dr.Jit's
-    threads are scheduled: the Trainer runs Dr.Jit on the config's thread count (1 in the presets),
-    so two runs give the same bits whatever the load (with 2 threads, two resumes of protocol_default's
-    run under load differed from the first render step on: train/README.md)."""
+    threads are scheduled: while training, Dr.Jit runs on the config's ``threads`` (1 in tiny and
+    default) and gets its count back after, so two runs give the same bits whatever the load (with
+    2 threads, two resumes of protocol_default's run under load differed from the first render
+    step on: train/README.md). The equality alone would also hold on an idle machine without the
+    fix; the thread counts are what it checks."""
     import drjit as dr
 
-    from diffcap.asset.train import Trainer, load_config
+    from diffcap.asset.train import Trainer
 
+    seen = []
+    term = Trainer._render_term
+
+    def spy(self, *a):
+        seen.append(dr.thread_count())
+        return term(self, *a)
+
+    monkeypatch.setattr(Trainer, "_render_term", spy)
     extra = ["loss.render=1.0", "render.size=16", "render.spp=2", "render.every=1", "threads=1"]
-    dr.set_thread_count(2)
-    Trainer(load_config("tiny", MICRO + extra), toy_set, tmp_path / "probe")
-    assert dr.thread_count() == 1
-    _train(toy_set, tmp_path / "a", extra=extra)
-    assert dr.thread_count() == 1  # the probe's; train() restores what it found
-    dr.set_thread_count(2)
-    _train(toy_set, tmp_path / "b", extra=extra)
-    assert dr.thread_count() == 2  # later renders in the process (the protocol's relit ones) keep their count
+    found = dr.thread_count()
+    try:
+        dr.set_thread_count(2)
+        _train(toy_set, tmp_path / "a", extra=extra)
+        assert seen and set(seen) == {1}, seen
+        assert dr.thread_count() == 2  # later renders in the process (the protocol's relit ones) keep their count
+        _train(toy_set, tmp_path / "b", extra=extra)
+    finally:
+        dr.set_thread_count(found)
     ra, rb = _rows(tmp_path / "a" / "metrics.csv"), _rows(tmp_path / "b" / "metrics.csv")
     assert any(r["render.render"] for r in ra) and _strip(ra) == _strip(rb)
     a, b = (torch.load(tmp_path / k / "last.pt", weights_only=True)["model"] for k in ("a", "b"))

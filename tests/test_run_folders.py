@@ -331,6 +331,6 @@ def test_run_difference_names_each_kind_of_difference(tmp_path):
         RunFolder(r, "synth.performer", {"frames": 3}, seed=0)
     (r / "config.toml").unlink()
     assert run_difference(r, {"frames": 3}) == "no config.toml"
-    with pytest.raises(ConfigError, match=r"holds a performer run with no config.toml; rerun"):
+    with pytest.raises(ConfigError, match=r"holds a performer run with no config.toml; use a new --out"):
         RunFolder(r, "synth.performer", {"frames": 3}, seed=0)
     assert run_difference(tmp_path / "new", {"frames": 3}) == ""

@@ -18,7 +18,9 @@ def _cmd_train(args) -> int:
     if main_rank:
         prepare_out(args.out, "asset.train", args.force)
         if args.extend:
-            extend_run(cfg, args.out)
+            if args.stage not in ("3", "all"):
+                raise InputError(f"--extend lengthens stage 3: --stage {args.stage} would train none of it")
+            extend_run(cfg, args.out, args.data)
     m = train(cfg, args.data, args.out, stage=args.stage, resume=args.resume or args.extend)
     if main_rank:
         block = "test" if "test" in m else "val"

@@ -221,12 +221,8 @@ class Trainer:
 
             crop_lights(self.ts)
             # the render loss renders with Mitsuba: its RGB variant on the torch device's backend
-            # its adjoint sums gradients with atomics: one Dr.Jit thread per torch thread keeps their order, so a
-            # run (and a resume) is bit for bit whatever the load (train/README.md, Render loss)
-            import drjit as dr
-
-            self.drjit_threads_before = dr.thread_count()  # train() restores it: later renders in the process keep theirs
-            mitsuba_env.init("rgb", backend="cuda" if self.dev.type == "cuda" else "llvm", threads=cfg.threads or None)
+            # (its Dr.Jit thread count is set by run(): see there)
+            mitsuba_env.init("rgb", backend="cuda" if self.dev.type == "cuda" else "llvm")
         # the run folder first: --out is checked before anything (the streaming cache) is written into it
         self.run_folder = RunFolder(self.out, "asset.train", cfg, cfg.seed, resumable=True,
                                     inputs={"training_set_index": self.ts.root / "index.json"},
@@ -376,7 +372,24 @@ class Trainer:
 
     def run(self, stage: str = "all", stop_at: int | None = None) -> dict:
         """Train up to the end of ``stage`` (``"1"``, ``"2"``, ``"3"`` or ``"all"``) or ``stop_at``.
-        Returns the last held-out metrics."""
+        Returns the last held-out metrics.
+
+        With the render loss on and ``threads`` set, Dr.Jit runs on ``threads`` threads meanwhile
+        (and gets its count back after): the render term's adjoint sums gradients with atomic adds
+        whose order follows the thread schedule, so with ``threads = 1`` a run and a resume are bit
+        for bit whatever the load (train/README.md, Render loss)."""
+        if self.cfg.loss.render <= 0 or not self.cfg.threads:
+            return self._run(stage, stop_at)
+        import drjit as dr
+
+        before = dr.thread_count()
+        dr.set_thread_count(self.cfg.threads)
+        try:
+            return self._run(stage, stop_at)
+        finally:
+            dr.set_thread_count(before)
+
+    def _run(self, stage: str, stop_at: int | None) -> dict:
         if stage not in STAGES:
             raise ConfigError(f"--stage must be one of {', '.join(STAGES)}, got {stage!r}")
         sch = self.cfg.schedule
@@ -450,7 +463,7 @@ class Trainer:
         if self.ranks.is_main:
             plot_run(self.out)
         result = {"val": metrics}
-        if self.step >= b[2] and not self.data.val_idx and not (self.out / "best.pt").is_file():
+        if self.step >= b[2] and not self.data.val_idx:
             self.save("best.pt", weights=self._evaluated())  # no val split: no selection, the final model
         if self.step >= b[2] and self.ranks.is_main:
             result = self.final_test()
@@ -608,13 +621,15 @@ class _CsvLog:
         self.f.close()
 
 
-def extend_run(cfg: TrainConfig, out: str | os.PathLike) -> None:
+def extend_run(cfg: TrainConfig, out: str | os.PathLike, data_dir: str | os.PathLike) -> None:
     """Make the training run in ``out`` (finished or stopped) a run of ``cfg``, whose only
     difference from the run's config may be a longer stage 3 (``schedule.stage3_steps``); then
     :func:`train` with ``resume=True`` continues it. Stage 3 is the last stage and the learning rate
     is constant within a stage, so the extended run makes the same steps as one run of the longer
     schedule (it also evaluated where the shorter one ended). The shorter schedule's test block,
-    ``metrics.json``, is kept as ``metrics.stage3_<steps>.json``. Idempotent: a rerun is a no-op."""
+    ``metrics.json``, is kept as ``metrics.stage3_<steps>.json``. Everything the continuation
+    checks (the training set, the seed, the inputs) is checked before the folder is touched.
+    Idempotent: a rerun is a no-op."""
     import tomllib
 
     from ..core.config import dump_toml, toml_roundtrip
@@ -640,6 +655,15 @@ def extend_run(cfg: TrainConfig, out: str | os.PathLike) -> None:
                           f"this differs too: {config_difference(same, new)}")
     if n_new == n_old:
         return
+    import dataclasses
+
+    from ..core.runfolder import run_difference, sha256_file
+
+    ts = TrainingSet.open(data_dir)
+    shorter = dataclasses.replace(cfg, schedule=dataclasses.replace(cfg.schedule, stage3_steps=n_old))
+    what = run_difference(out, shorter, cfg.seed, {"training_set_index": {"sha256": sha256_file(ts.root / "index.json")}})
+    if what:
+        raise ConfigError(f"--extend: {out} holds a training run with {what}; nothing was changed")
     m = out / "metrics.json"
     if m.is_file():
         m.replace(out / f"metrics.stage3_{n_old}.json")
@@ -649,11 +673,4 @@ def extend_run(cfg: TrainConfig, out: str | os.PathLike) -> None:
 def train(cfg: TrainConfig, data_dir, out, stage: str = "all", resume: bool = False, stop_at: int | None = None) -> dict:
     """Train (or resume) a run. Returns ``{"val": last validation metrics}``, and when the
     schedule is done the contents of metrics.json (``best_step``, ``val``, ``test``, ``split``)."""
-    tr = Trainer(cfg, data_dir, out, resume=resume)
-    try:
-        return tr.run(stage, stop_at)
-    finally:
-        if getattr(tr, "drjit_threads_before", None):
-            import drjit as dr
-
-            dr.set_thread_count(tr.drjit_threads_before)
+    return Trainer(cfg, data_dir, out, resume=resume).run(stage, stop_at)

@@ -268,6 +268,9 @@ class RunFolder:
         if read_manifest(self.path) is None:
             return False
         what = run_difference(self.path, self.config, self.seed, self._input_sums())
+        if what.startswith(("no config.toml", "an unreadable config.toml")):
+            raise ConfigError(f"--out {self.path}: holds a {self.kind} run with {what}; use a new --out "
+                              "(or --force to replace it)")
         if what:
             raise ConfigError(f"--out {self.path}: holds a {self.kind} run with {what}; rerun with its settings "
                               "to resume, or use a new --out (or --force to replace it)")
