@@ -378,16 +378,12 @@ class Trainer:
         (and gets its count back after): the render term's adjoint sums gradients with atomic adds
         whose order follows the thread schedule, so with ``threads = 1`` a run and a resume are bit
         for bit whatever the load (train/README.md, Render loss)."""
-        if self.cfg.loss.render <= 0 or not self.cfg.threads:
+        if self.cfg.loss.render <= 0:
             return self._run(stage, stop_at)
-        import drjit as dr
+        from ..core import mitsuba_env
 
-        before = dr.thread_count()
-        dr.set_thread_count(self.cfg.threads)
-        try:
+        with mitsuba_env.drjit_threads(self.cfg.threads):
             return self._run(stage, stop_at)
-        finally:
-            dr.set_thread_count(before)
 
     def _run(self, stage: str, stop_at: int | None) -> dict:
         if stage not in STAGES:

@@ -16,6 +16,8 @@ Variants (``kind``):
 """
 from __future__ import annotations
 
+import contextlib
+
 import glob
 import os
 import re
@@ -125,3 +127,20 @@ def init(kind: str = "rgb", backend: str | None = None, threads: int | None = No
 
         dr.set_thread_count(threads)
     return mi
+
+
+@contextlib.contextmanager
+def drjit_threads(n: int | None):
+    """Run the block with Dr.Jit on ``n`` worker threads (``None`` or 0: leave its count), and give
+    Dr.Jit its count back after. Call after :func:`init` (which sets the LLVM path drjit reads)."""
+    if not n:
+        yield
+        return
+    import drjit as dr
+
+    before = dr.thread_count()
+    dr.set_thread_count(n)
+    try:
+        yield
+    finally:
+        dr.set_thread_count(before)
