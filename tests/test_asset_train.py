@@ -480,5 +480,15 @@ def test_weight_averaging_changes_what_is_kept_not_the_training(toy_set, tmp_pat
     assert all(torch.equal(best["model"][k], then["module." + k]) for k in avg)
     assert any(not torch.equal(best["model"][k], then_raw) for k, then_raw in
                torch.load(tmp_path / "ema3" / "last.pt", weights_only=True)["model"].items() if k in avg)
+    # a run with no best.pt (nothing ever scored) tests last.pt's average, as validation would have
+    from diffcap.asset.report import evaluate
+    from diffcap.asset.train import Trainer, load_config
+
+    for f in ("best.pt", "metrics.json"):
+        (tmp_path / "ema" / f).unlink()
+    t = Trainer(load_config("tiny", MICRO + ["optim.ema_decay=0.7"]), toy_set, tmp_path / "ema", resume=True)
+    res = t.final_test()
+    assert res["checkpoint"] == "last.pt" and res["test"] == evaluate(t._evaluated().eval(), t.data, t.dev, "test")
+    assert res["test"] != evaluate(t.model.eval(), t.data, t.dev, "test")
     with pytest.raises(ConfigError, match=r"optim.ema_decay must be in \[0, 1\), got 1.0"):
         _train(toy_set, tmp_path / "bad", extra=["optim.ema_decay=1.0"])

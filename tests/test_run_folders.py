@@ -309,7 +309,7 @@ def test_run_difference_names_each_kind_of_difference(tmp_path):
     """The one same-run query (RunFolder's resume check, the protocol's reuse check) names the
     first difference: config, seed, inputs, a damaged or missing config.toml."""
     from diffcap.core.errors import ConfigError
-    from diffcap.core.runfolder import RunFolder, run_difference, sha256_file
+    from diffcap.core.runfolder import RunFolder, config_difference_of, config_mismatch, run_difference, sha256_file
 
     src = tmp_path / "in.csv"
     src.write_text("a\n")
@@ -321,16 +321,20 @@ def test_run_difference_names_each_kind_of_difference(tmp_path):
 
     assert run_difference(r, {"frames": 3}, 0, sums()) == ""
     assert run_difference(r, {"frames": 2}, 0) == "another config (frames: 3 -> 2)"
+    # the callers' queries: the bare keys, from the same comparison
+    assert config_difference_of(r, {"frames": 2}) == config_mismatch(r, {"frames": 2}) == "frames: 3 -> 2"
+    assert config_difference_of(r, {"frames": 3}) == config_mismatch(r, {"frames": 3}) == ""
     assert run_difference(r, {"frames": 3}, 1) == "another seed (0 -> 1)"
     assert run_difference(r, {"frames": 3}) == ""  # no seed given: not checked
     src.write_text("b\n")
     assert run_difference(r, {"frames": 3}, 0, sums()) == "other inputs (csv changed)"
     (r / "config.toml").write_text("frames = [\n")
     assert run_difference(r, {"frames": 3}).startswith("an unreadable config.toml (")
+    assert config_mismatch(r, {"frames": 3}) == run_difference(r, {"frames": 3})
     with pytest.raises(ConfigError, match=r"holds a performer run with an unreadable config.toml \("):
         RunFolder(r, "synth.performer", {"frames": 3}, seed=0)
     (r / "config.toml").unlink()
-    assert run_difference(r, {"frames": 3}) == "no config.toml"
+    assert run_difference(r, {"frames": 3}) == config_mismatch(r, {"frames": 3}) == "no config.toml"
     with pytest.raises(ConfigError, match=r"holds a performer run with no config.toml; use a new --out"):
         RunFolder(r, "synth.performer", {"frames": 3}, seed=0)
     assert run_difference(tmp_path / "new", {"frames": 3}) == ""

@@ -469,8 +469,9 @@ class Trainer:
         return result
 
     def final_test(self) -> dict:
-        """Evaluate ``best.pt`` (``last.pt`` when no checkpoint was ever scored) on the test split
-        once and write ``metrics.json``; a finished run's existing metrics.json is returned as is."""
+        """Evaluate ``best.pt`` (``last.pt`` when no checkpoint was ever scored: its averaged weights
+        when ``optim.ema_decay`` is on) on the test split once and write ``metrics.json``; a finished
+        run's existing metrics.json is returned as is."""
         import json
 
         from ..core.atomic import write_text
@@ -484,7 +485,11 @@ class Trainer:
 
         ck = load_checkpoint(self.out / name, "cpu", "training checkpoint")
         model = FacialAsset(self.cfg.model, self.data.neutral).to(self.dev)
-        model.load_state_dict(ck["model"])
+        state = ck["model"]
+        if name == "last.pt" and ck.get("ema") is not None:  # what validation evaluated: the average, live buffers
+            params = {k for k, _ in model.named_parameters()}
+            state = {k: ck["ema"]["module." + k] if k in params else v for k, v in state.items()}
+        model.load_state_dict(state)
         model.eval()
         if not self.data.test_idx:
             raise InputError(f"training set {self.ts.root}: no test segment to report")

@@ -20,7 +20,7 @@ from ..core.config import dump_toml, load_toml, to_dict
 from ..core.errors import ConfigError, InputError
 from ..core.frames import frame_dir
 from ..core.preview import colormap8, linear_to_srgb8, normals_to_rgb8, titled_grid, write_png
-from ..core.runfolder import RunFolder, config_matches, progress, sha256_file, will_replace
+from ..core.runfolder import RunFolder, config_mismatch, progress, sha256_file, will_replace
 from ..stage.cameras import read_calibration, write_calibration
 from ..stage.schedule import subframes as schedule_subframes
 from . import camera_model
@@ -433,8 +433,9 @@ def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None, 
     if _format_of(root) == FORMAT_1:
         raise ConfigError(f"{root}: a capture of format {FORMAT_1!r} (its truth layers inside the recorded files); "
                           "it is read and checked, not resumed: use a new --out")
-    if root.exists() and not config_matches(root, cfg_dict):
-        raise ConfigError(f"{root}: holds a capture with a different config.toml; use a new --out to render this one")
+    what = config_mismatch(root, cfg_dict) if root.exists() else ""
+    if what:
+        raise ConfigError(f"{root}: holds a capture with a different config ({what}); use a new --out to render this one")
     job = CaptureJob(cfg, performer_dir, root)
     frames = list(frames if frames is not None else range(cfg.frames))
     job.check_frames(frames)

@@ -17,7 +17,6 @@ Variants (``kind``):
 from __future__ import annotations
 
 import contextlib
-
 import glob
 import os
 import re

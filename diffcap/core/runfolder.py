@@ -316,18 +316,44 @@ class RunFolder:
 
 
 def config_matches(root: str | os.PathLike, config: Any) -> bool:
-    """True if ``root`` holds no ``config.toml`` yet, or one equal to ``config`` (dict or dataclass),
-    as :class:`RunFolder` compares them (:func:`stored_config`; a resumable job's check); also True
-    when the folder is to be replaced (``--force``). An unreadable ``config.toml`` does not match."""
-    return will_replace(root) or config_difference_of(root, config) == ""
+    """True where :func:`config_mismatch` finds nothing."""
+    return config_mismatch(root, config) == ""
+
+
+def config_mismatch(root: str | os.PathLike, config: Any) -> str:
+    """Why a resumable job may not write into ``root`` with ``config`` (dict or dataclass), as
+    :class:`RunFolder` compares them (:func:`stored_config`): ``""`` if ``root`` holds no
+    ``config.toml`` yet, one equal to ``config``, or is to be replaced (``--force``); else the
+    differing keys (``"frames: 12 -> 5"``) or what is wrong with the file (``"an unreadable
+    config.toml (...)"``, ``"no config.toml"``)."""
+    return "" if will_replace(root) else config_difference_of(root, config)
 
 
 def config_difference_of(root: str | os.PathLike, config: Any) -> str:
     """What differs between ``root``'s ``config.toml`` and ``config`` (:func:`config_difference`
     after :func:`stored_config`): ``""`` when they agree or the folder has none yet; a sentence when
     the file cannot be read or is missing beside a manifest."""
-    what = run_difference(root, config)
-    return what[len("another config ("):-1] if what.startswith("another config (") else what
+    return _config_problem(Path(root), config)[0]
+
+
+def _config_problem(root: Path, config: Any) -> tuple[str, str]:
+    """(the bare difference :func:`config_difference_of` gives, the clause :func:`run_difference`
+    gives): both ``""`` when ``root``'s ``config.toml`` agrees with ``config`` or there is none yet."""
+    import tomllib
+
+    p = root / "config.toml"
+    if not p.is_file():
+        return ("", "") if read_manifest(root) is None else ("no config.toml",) * 2
+    try:
+        old = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        return (f"an unreadable config.toml ({exc})",) * 2
+    new = toml_roundtrip(config)
+    old = stored_config(old, config)
+    if old == new:
+        return "", ""
+    what = config_difference(old, new)
+    return what, f"another config ({what})"
 
 
 _ANY_SEED = object()
@@ -342,21 +368,11 @@ def run_difference(root: str | os.PathLike, config: Any, seed: Any = _ANY_SEED,
     ``"other inputs (csv changed)"``, ``"an unreadable config.toml (...)"`` or ``"no config.toml"``
     (a manifest without one). The one
     same-run query of :class:`RunFolder` and of the steps that reuse a finished folder."""
-    import tomllib
-
     root = Path(root)
+    what = _config_problem(root, config)[1]
+    if what:
+        return what
     man = read_manifest(root)
-    p = root / "config.toml"
-    if not p.is_file():
-        return "" if man is None else "no config.toml"
-    try:
-        old = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        return f"an unreadable config.toml ({exc})"
-    new = toml_roundtrip(config)
-    old = stored_config(old, config)
-    if old != new:
-        return f"another config ({config_difference(old, new)})"
     if man is None:  # killed between config.toml and the manifest: nothing else recorded
         return ""
     if seed is not _ANY_SEED and man.get("seed") != seed:

@@ -26,7 +26,7 @@ from ..core import mitsuba_env
 from ..core.atomic import write_text
 from ..core.config import to_dict
 from ..core.errors import ConfigError, InputError
-from ..core.runfolder import RunFolder, config_matches, progress, run_difference
+from ..core.runfolder import RunFolder, config_mismatch, progress, run_difference
 from . import figures as fig
 from . import metrics as M
 from .protocol import ProtocolConfig
@@ -165,8 +165,9 @@ def run_protocol(cfg: ProtocolConfig, out: str | Path) -> dict:
     from .predict import Predictor
 
     out = Path(out)
-    if not config_matches(out, cfg):
-        raise ConfigError(f"{out} holds another protocol's run (config.toml differs); use a new --out")
+    what = config_mismatch(out, cfg)
+    if what:
+        raise ConfigError(f"{out} holds another protocol's run ({what}); use a new --out")
     t0 = time.perf_counter()
     rf = RunFolder(out, "evaluation", cfg, cfg.seed, resumable=True)
     mitsuba_env.init("rgb")

@@ -409,7 +409,7 @@ def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=
     ``ray_cpus`` CPUs per frame (:mod:`diffcap.core.raytasks`), writing the same files.
     """
     from ...core.config import to_dict
-    from ...core.runfolder import RunFolder, config_matches, progress
+    from ...core.runfolder import RunFolder, config_mismatch, progress
     from ..geometry.run import fitted_template
 
     cap = capture if isinstance(capture, CaptureFolder) else CaptureFolder(capture)
@@ -425,8 +425,9 @@ def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=
     if bad:
         raise InputError(f"{cap.root}: frame(s) {bad} not in the capture (has {cap.frames})")
     out = Path(out)
-    if out.exists() and not config_matches(out, cfg):
-        raise ConfigError(f"{out}: holds a recovery with a different config.toml; use a new --out for this one")
+    what = config_mismatch(out, cfg) if out.exists() else ""
+    if what:
+        raise ConfigError(f"{out}: holds a recovery with a different config ({what}); use a new --out for this one")
     if ray is not None:  # before anything is written
         from ...core.raytasks import connect
 
