@@ -168,7 +168,7 @@ def test_protocol_is_deterministic_for_a_seed(micro, tmp_path):
 
 def test_another_protocol_in_the_same_folder_is_refused(micro, capsys):
     out, _ = micro
-    assert main(["eval", "tiny", "--out", str(out), "--set", "seed=5"]) == 2
+    assert main(["eval", "tiny", "--out", str(out), *(a for s in [*MICRO, "seed=5"] for a in ("--set", s))]) == 2
     err = capsys.readouterr().err
     assert "holds another protocol's run (seed: 0 -> 5); use a new --out" in err, err
 
