@@ -492,3 +492,26 @@ def test_weight_averaging_changes_what_is_kept_not_the_training(toy_set, tmp_pat
     assert res["test"] != evaluate(t.model.eval(), t.data, t.dev, "test")
     with pytest.raises(ConfigError, match=r"optim.ema_decay must be in \[0, 1\), got 1.0"):
         _train(toy_set, tmp_path / "bad", extra=["optim.ema_decay=1.0"])
+
+
+def test_crop_dropout_changes_stage_3_only_and_resumes_bit_for_bit(toy_set, tmp_path):
+    """augment.crop_dropout: stages 1 and 2 make the same steps as without it, stage 3 (where E_e
+    encodes the jittered crops) differs; a resume inside stage 3 is bit for bit (the dropout masks
+    come from torch's RNG, which last.pt holds); evaluation never drops (two evaluations of one
+    checkpoint agree); a rate outside [0, 1) is refused."""
+    from diffcap.asset.report import evaluate
+    from diffcap.asset.train import Trainer, load_config
+
+    _train(toy_set, tmp_path / "plain")
+    _train(toy_set, tmp_path / "drop", extra=["augment.crop_dropout=0.5"])
+    _train(toy_set, tmp_path / "drop2", extra=["augment.crop_dropout=0.5"], stop_at=11)  # inside stage 3
+    _train(toy_set, tmp_path / "drop2", extra=["augment.crop_dropout=0.5"], resume=True)
+    plain, drop, drop2 = (_strip(_rows(tmp_path / k / "metrics.csv")) for k in ("plain", "drop", "drop2"))
+    s3 = [i for i, r in enumerate(plain) if r["stage"] == "3"]
+    assert s3 and len(plain) == len(drop) == 14 and drop == drop2
+    assert plain[:s3[0]] == drop[:s3[0]] and all(plain[i] != drop[i] for i in s3)
+    t = Trainer(load_config("tiny", MICRO + ["augment.crop_dropout=0.5"]), toy_set, tmp_path / "drop", resume=True)
+    a, b = (evaluate(t.model, t.data, t.dev, "val") for _ in range(2))
+    assert a == b
+    with pytest.raises(ConfigError, match=r"augment.crop_dropout must be in \[0, 1\), got 1.0"):
+        _train(toy_set, tmp_path / "bad", extra=["augment.crop_dropout=1.0"])

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+import torch.nn.functional as F
 
 from .nets import Decoder, Encoder, GaussianHead, NetConfig
 
@@ -44,9 +45,13 @@ class ExpressionVAE(nn.Module):
         self.in_mean.copy_(mean.reshape(self.in_mean.shape))
         self.in_scale.fill_(max(float(scale), 1e-6))
 
-    def encode(self, img: torch.Tensor) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
-        """(B, 3, S, S) -> {"exp": (mu, logvar), "view": (mu, logvar)}, each (B, D)."""
-        return self.head(self.enc((img - self.in_mean) / self.in_scale))
+    def encode(self, img: torch.Tensor, dropout: float = 0.0) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+        """(B, 3, S, S) -> {"exp": (mu, logvar), "view": (mu, logvar)}, each (B, D). ``dropout``:
+        rate of dropout on the encoder's features before the head (training only; 0 = none)."""
+        h = self.enc((img - self.in_mean) / self.in_scale)
+        if dropout > 0:
+            h = F.dropout(h, dropout, training=True)
+        return self.head(h)
 
     def decode(self, ze: torch.Tensor, zv: torch.Tensor, indicator: torch.Tensor | None = None) -> torch.Tensor:
         """(Z_e (B, De), Z_v (B, Dv), indicator (B,) or None = 0) -> image (B, 3, S, S)."""

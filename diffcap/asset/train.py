@@ -102,6 +102,13 @@ class AugmentConfig:
     """Stage 3 with ``schedule.stage3_expression``: largest random shift of the crops E_e maps, pixels."""
     crop_brightness: float = 0.1
     """Same: largest relative brightness change of those crops."""
+    crop_dropout: float = field(default=0.0, metadata={"absent": 0.0})
+    """Same: dropout rate on E_e's features (before its Gaussian head) when it encodes those crops,
+    as Laine et al.'s regressor has before its dense layer (0 = off; evaluation never drops)."""
+
+    def __post_init__(self):
+        if not (isinstance(self.crop_dropout, (int, float)) and 0.0 <= self.crop_dropout < 1.0):
+            raise ConfigError(f"augment.crop_dropout must be in [0, 1), got {self.crop_dropout!r}")
 
 
 @dataclass(frozen=True)
@@ -320,7 +327,7 @@ class Trainer:
             a = self.cfg.augment  # jittered over the global batch, then sliced
             crops = jitter_crops(d.images[t, v], a.crop_shift_px, a.crop_brightness, self.gen)
             t, v, crops = ddp.shard(self.ranks, t, v, crops)
-            ze = mdl.expr.encode(crops.to(self.dev))["exp"][0]
+            ze = mdl.expr.encode(crops.to(self.dev), dropout=a.crop_dropout)["exp"][0]
         else:
             t, v = ddp.shard(self.ranks, t, v)
             ze = self.tables["ze"][t, v]
