@@ -90,6 +90,22 @@ def test_expression_encoder_sees_the_standardised_crop():
         assert torch.allclose(m2.expr.encode(img)["exp"][0], m2.expr.head(m2.expr.enc(img))["exp"][0])
 
 
+def test_expression_encoder_dropout_only_where_asked_and_in_train_mode():
+    """encode(dropout=p): rate 0 is the plain encoding; p > 0 in train mode drops features (another
+    latent, a different one per draw); in eval mode nothing is dropped."""
+    torch.manual_seed(0)
+    cfg = load_config("tiny").model
+    m = FacialAsset(cfg).train()
+    img = torch.rand(2, 3, cfg.image_size, cfg.image_size)
+    with torch.no_grad():
+        plain = m.expr.encode(img)["exp"][0]
+        assert torch.equal(m.expr.encode(img, dropout=0.0)["exp"][0], plain)
+        a, b = (m.expr.encode(img, dropout=0.5)["exp"][0] for _ in range(2))
+        assert not torch.allclose(a, plain) and not torch.allclose(a, b)
+        m.eval()
+        assert torch.equal(m.expr.encode(img, dropout=0.5)["exp"][0], plain)
+
+
 def test_rotation_6d_is_orthonormal():
     R = rotation_from_6d(torch.randn(64, 6, dtype=torch.float64))
     eye = torch.eye(3, dtype=torch.float64).expand(64, 3, 3)

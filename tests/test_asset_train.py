@@ -497,7 +497,7 @@ def test_weight_averaging_changes_what_is_kept_not_the_training(toy_set, tmp_pat
 def test_crop_dropout_changes_stage_3_only_and_resumes_bit_for_bit(toy_set, tmp_path):
     """augment.crop_dropout: stages 1 and 2 make the same steps as without it, stage 3 (where E_e
     encodes the jittered crops) differs; a resume inside stage 3 is bit for bit (the dropout masks
-    come from torch's RNG, which last.pt holds); evaluation never drops (two evaluations of one
+    come from torch's RNG on the training device, which last.pt holds); evaluation never drops (two evaluations of one
     checkpoint agree); a rate outside [0, 1) is refused."""
     from diffcap.asset.report import evaluate
     from diffcap.asset.train import Trainer, load_config
@@ -515,3 +515,5 @@ def test_crop_dropout_changes_stage_3_only_and_resumes_bit_for_bit(toy_set, tmp_
     assert a == b
     with pytest.raises(ConfigError, match=r"augment.crop_dropout must be in \[0, 1\), got 1.0"):
         _train(toy_set, tmp_path / "bad", extra=["augment.crop_dropout=1.0"])
+    with pytest.raises(ConfigError, match=r"which schedule.stage3_expression = false never encodes"):
+        load_config("tiny", ["augment.crop_dropout=0.2", "schedule.stage3_expression=false"])

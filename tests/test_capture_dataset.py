@@ -235,7 +235,7 @@ def test_bad_input_is_one_line(performer_dir, tmp_path, full_capture, capsys):
     assert not (tmp_path / "o2" / "frames").exists()
     r = _main(capsys, "synth", "capture", "capture_tiny", "--performer", performer_dir, "--out", full_capture,
              "--frames", "0:2", "--set", "spp=3", "--set", "static=true")
-    assert r.returncode == 2 and "holds a capture with a different config (spp: " in r.stderr, r.stderr  # names the key
+    assert r.returncode == 2 and "holds a capture with another config (spp: " in r.stderr, r.stderr  # names the key
     r = _main(capsys, "synth", "capture", "capture_tiny", "--performer", performer_dir, "--out", tmp_path / "o3",
              "--set", "views.high_speed=['hs99']")
     assert r.returncode == 2 and "hs99" in r.stderr

@@ -170,7 +170,7 @@ def test_another_protocol_in_the_same_folder_is_refused(micro, capsys):
     out, _ = micro
     assert main(["eval", "tiny", "--out", str(out), *(a for s in [*MICRO, "seed=5"] for a in ("--set", s))]) == 2
     err = capsys.readouterr().err
-    assert "holds another protocol's run (seed: 0 -> 5); use a new --out" in err, err
+    assert "holds a protocol run with another config (seed: 0 -> 5); use a new --out" in err, err
 
 
 def test_a_finished_step_with_another_config_is_refused(micro, tmp_path, capsys):

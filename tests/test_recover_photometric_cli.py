@@ -140,4 +140,4 @@ def test_recover_resumes_and_refuses_another_config(capture_dir, tmp_path, capsy
     capsys.readouterr()
     assert main(args[:-1] + ["merge.size=32"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "different config (merge.size: 64 -> 32)" in err[0], err
+    assert len(err) == 1 and "holds a recovery with another config (merge.size: 64 -> 32); use a new --out" in err[0], err

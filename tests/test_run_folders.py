@@ -322,8 +322,11 @@ def test_run_difference_names_each_kind_of_difference(tmp_path):
     assert run_difference(r, {"frames": 3}, 0, sums()) == ""
     assert run_difference(r, {"frames": 2}, 0) == "another config (frames: 3 -> 2)"
     # the callers' queries: the bare keys, from the same comparison
-    assert config_difference_of(r, {"frames": 2}) == config_mismatch(r, {"frames": 2}) == "frames: 3 -> 2"
+    assert config_difference_of(r, {"frames": 2}) == "frames: 3 -> 2"
+    assert config_mismatch(r, {"frames": 2}) == "another config (frames: 3 -> 2)"
     assert config_difference_of(r, {"frames": 3}) == config_mismatch(r, {"frames": 3}) == ""
+    views = [f"hs{k:02d}" for k in range(30)]  # a long value is cut: the error stays one readable line
+    assert config_difference_of(r, {"frames": 3, "views": views}) == f"views: '(unset)' -> {repr(views)[:57]}..."
     assert run_difference(r, {"frames": 3}, 1) == "another seed (0 -> 1)"
     assert run_difference(r, {"frames": 3}) == ""  # no seed given: not checked
     src.write_text("b\n")
@@ -338,3 +341,7 @@ def test_run_difference_names_each_kind_of_difference(tmp_path):
     with pytest.raises(ConfigError, match=r"holds a performer run with no config.toml; use a new --out"):
         RunFolder(r, "synth.performer", {"frames": 3}, seed=0)
     assert run_difference(tmp_path / "new", {"frames": 3}) == ""
+    from diffcap.core.runfolder import prepare_out
+
+    prepare_out(r, "synth.performer", force=True)  # --force: the folder is to be replaced, nothing refuses
+    assert config_mismatch(r, {"frames": 2}) == ""

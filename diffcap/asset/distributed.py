@@ -145,9 +145,23 @@ def stage_step(model: torch.nn.Module, fn, r: Ranks, device: torch.device):
     return DDP(_Step(model, fn), device_ids=ids, find_unused_parameters=True)
 
 
-def rng_states(r: Ranks) -> list[torch.Tensor] | None:
-    """Every rank's torch RNG state (on rank 0; None elsewhere), for the checkpoint."""
-    state = torch.get_rng_state()
+def rng_state(device: torch.device) -> list:
+    """This process's torch RNG states: [CPU, the CUDA device's or None] (the VAE noise and the
+    crops' dropout masks are drawn on the training device)."""
+    return [torch.get_rng_state(), torch.cuda.get_rng_state(device) if device.type == "cuda" else None]
+
+
+def set_rng_state(state, device: torch.device) -> None:
+    """Restore :func:`rng_state` (a bare CPU state: a checkpoint written before the CUDA one was kept)."""
+    cpu, dev = (state, None) if isinstance(state, torch.Tensor) else state
+    torch.set_rng_state(cpu)
+    if dev is not None and device.type == "cuda":
+        torch.cuda.set_rng_state(dev, device)
+
+
+def rng_states(r: Ranks, device: torch.device) -> list | None:
+    """Every rank's :func:`rng_state` (on rank 0; None elsewhere), for the checkpoint."""
+    state = rng_state(device)
     if not r.active:
         return [state]
     got = [None] * r.world if r.is_main else None
@@ -155,10 +169,10 @@ def rng_states(r: Ranks) -> list[torch.Tensor] | None:
     return got
 
 
-def seed_rank(seed: int, r: Ranks, states: list[torch.Tensor] | None = None) -> None:
+def seed_rank(seed: int, r: Ranks, device: torch.device, states: list | None = None) -> None:
     """Give each rank its own noise stream: restore its saved state (resume) or seed it by rank.
     Rank 0 keeps the single-process stream."""
     if states is not None and len(states) == r.world:
-        torch.set_rng_state(states[r.rank])
+        set_rng_state(states[r.rank], device)
     elif r.rank > 0:
         torch.manual_seed(seed + 7919 * r.rank)

@@ -47,10 +47,10 @@ class ExpressionVAE(nn.Module):
 
     def encode(self, img: torch.Tensor, dropout: float = 0.0) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
         """(B, 3, S, S) -> {"exp": (mu, logvar), "view": (mu, logvar)}, each (B, D). ``dropout``:
-        rate of dropout on the encoder's features before the head (training only; 0 = none)."""
+        rate of dropout on the encoder's features before the head (in train mode only; 0 = none)."""
         h = self.enc((img - self.in_mean) / self.in_scale)
         if dropout > 0:
-            h = F.dropout(h, dropout, training=True)
+            h = F.dropout(h, dropout, training=self.training)
         return self.head(h)
 
     def decode(self, ze: torch.Tensor, zv: torch.Tensor, indicator: torch.Tensor | None = None) -> torch.Tensor:

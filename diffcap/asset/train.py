@@ -165,6 +165,11 @@ class TrainConfig:
     debug_nan_step: int = -1
     """Make the loss NaN at this step (tests the divergence guard; -1 = never)."""
 
+    def __post_init__(self):
+        if self.augment.crop_dropout > 0 and not self.schedule.stage3_expression:
+            raise ConfigError("augment.crop_dropout drops E_e's features on the stage-3 crops, which "
+                              "schedule.stage3_expression = false never encodes; set one of them")
+
 
 def load_config(preset: str, overrides: list[str] = ()) -> TrainConfig:
     """Preset name/path (+ ``key=value`` overrides) -> TrainConfig."""
@@ -276,7 +281,7 @@ class Trainer:
             self.model.load_state_dict(ck["model"])
             self.step, self.best, self.best_metrics = ck["step"], ck["best"], ck.get("best_metrics")
             self.gen.set_state(ck["gen"])
-            torch.set_rng_state(ck["rng"])
+            ddp.set_rng_state(ck["rng"], self.dev)
             self._opt_state = (ck["opt_stage"], ck["optimizer"])
         if cfg.optim.ema_decay > 0:
             from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
@@ -285,7 +290,7 @@ class Trainer:
             self.ema = AveragedModel(self.model, multi_avg_fn=get_ema_multi_avg_fn(cfg.optim.ema_decay))
             if ck and ck.get("ema") is not None:  # a checkpoint written without the average starts it here
                 self.ema.load_state_dict(ck["ema"])
-        ddp.seed_rank(cfg.seed, self.ranks, ck.get("rng_ranks") if ck else None)
+        ddp.seed_rank(cfg.seed, self.ranks, self.dev, ck.get("rng_ranks") if ck else None)
         self.render_loss = None
 
     # -- one step per stage --------------------------------------------------------------------
@@ -540,7 +545,7 @@ class Trainer:
         from ..core.atomic import atomic_path
 
         ck = {"model_args": model_args(self.cfg.model), "model": (self.model if weights is None else weights).state_dict(), "step": self.step,
-              "best": self.best, "best_metrics": self.best_metrics, "gen": self.gen.get_state(), "rng": torch.get_rng_state(),
+              "best": self.best, "best_metrics": self.best_metrics, "gen": self.gen.get_state(), "rng": ddp.rng_state(self.dev),
               "opt_stage": self.opt_stage, "optimizer": self.opt.state_dict() if self.opt else None,
               "norm": asdict(self.data.norm), "image_scale": self.data.image_scale, "views": self.data.views,
               "config": to_dict(self.cfg), "neutral_full": self.data.neutral_full.half(),
@@ -550,7 +555,7 @@ class Trainer:
         if self.ema is not None:
             ck["ema"] = self.ema.state_dict()
         if self.ranks.active:  # every rank's noise stream (collective: all ranks save in step)
-            ck["rng_ranks"] = ddp.rng_states(self.ranks)
+            ck["rng_ranks"] = ddp.rng_states(self.ranks, self.dev)
         p = self.out / name
         if not self.ranks.is_main:
             return p

@@ -435,7 +435,7 @@ def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None, 
                           "it is read and checked, not resumed: use a new --out")
     what = config_mismatch(root, cfg_dict) if root.exists() else ""
     if what:
-        raise ConfigError(f"{root}: holds a capture with a different config ({what}); use a new --out to render this one")
+        raise ConfigError(f"{root}: holds a capture with {what}; use a new --out to render this one")
     job = CaptureJob(cfg, performer_dir, root)
     frames = list(frames if frames is not None else range(cfg.frames))
     job.check_frames(frames)

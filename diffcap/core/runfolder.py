@@ -195,10 +195,16 @@ def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def _short(v: Any, n: int = 60) -> str:
+    """repr of a config value, cut to ``n`` characters (a one-line error stays one readable line)."""
+    r = repr(v)
+    return r if len(r) <= n else r[:n - 3] + "..."
+
+
 def config_difference(old: Mapping[str, Any], new: Mapping[str, Any], limit: int = 3) -> str:
     """``"frames: 12 -> 5, seed: 0 -> 1"``: the first ``limit`` differing keys of two config dicts."""
     a, b = _flat(old), _flat(new)
-    diff = [f"{k}: {a.get(k, '(unset)')!r} -> {b.get(k, '(unset)')!r}" for k in sorted(set(a) | set(b))
+    diff = [f"{k}: {_short(a.get(k, '(unset)'))} -> {_short(b.get(k, '(unset)'))}" for k in sorted(set(a) | set(b))
             if a.get(k) != b.get(k)]
     more = f" (+{len(diff) - limit} more)" if len(diff) > limit else ""
     return ", ".join(diff[:limit]) + more
@@ -324,9 +330,9 @@ def config_mismatch(root: str | os.PathLike, config: Any) -> str:
     """Why a resumable job may not write into ``root`` with ``config`` (dict or dataclass), as
     :class:`RunFolder` compares them (:func:`stored_config`): ``""`` if ``root`` holds no
     ``config.toml`` yet, one equal to ``config``, or is to be replaced (``--force``); else the
-    differing keys (``"frames: 12 -> 5"``) or what is wrong with the file (``"an unreadable
+    clause :func:`run_difference` gives (``"another config (frames: 12 -> 5)"``, ``"an unreadable
     config.toml (...)"``, ``"no config.toml"``)."""
-    return "" if will_replace(root) else config_difference_of(root, config)
+    return "" if will_replace(root) else _config_problem(Path(root), config)[1]
 
 
 def config_difference_of(root: str | os.PathLike, config: Any) -> str:

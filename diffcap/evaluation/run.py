@@ -167,7 +167,7 @@ def run_protocol(cfg: ProtocolConfig, out: str | Path) -> dict:
     out = Path(out)
     what = config_mismatch(out, cfg)
     if what:
-        raise ConfigError(f"{out} holds another protocol's run ({what}); use a new --out")
+        raise ConfigError(f"{out} holds a protocol run with {what}; use a new --out")
     t0 = time.perf_counter()
     rf = RunFolder(out, "evaluation", cfg, cfg.seed, resumable=True)
     mitsuba_env.init("rgb")

@@ -427,7 +427,7 @@ def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=
     out = Path(out)
     what = config_mismatch(out, cfg) if out.exists() else ""
     if what:
-        raise ConfigError(f"{out}: holds a recovery with a different config ({what}); use a new --out for this one")
+        raise ConfigError(f"{out}: holds a recovery with {what}; use a new --out for this one")
     if ray is not None:  # before anything is written
         from ...core.raytasks import connect
 
