@@ -490,6 +490,12 @@ def test_weight_averaging_changes_what_is_kept_not_the_training(toy_set, tmp_pat
     res = t.final_test()
     assert res["checkpoint"] == "last.pt" and res["test"] == evaluate(t._evaluated().eval(), t.data, t.dev, "test")
     assert res["test"] != evaluate(t.model.eval(), t.data, t.dev, "test")
+    from diffcap.asset.infer import load_checkpoint  # inference and the apps load the same weights
+
+    got = load_checkpoint(tmp_path / "ema" / "last.pt")[0].state_dict()
+    assert all(torch.equal(got[k], v) for k, v in t._evaluated().state_dict().items())
+    got = load_checkpoint(tmp_path / "ema2" / "best.pt")[0].state_dict()
+    assert all(torch.equal(got[k], v) for k, v in torch.load(tmp_path / "ema2" / "best.pt", weights_only=True)["model"].items())
     with pytest.raises(ConfigError, match=r"optim.ema_decay must be in \[0, 1\), got 1.0"):
         _train(toy_set, tmp_path / "bad", extra=["optim.ema_decay=1.0"])
 

@@ -20,12 +20,14 @@ from ..core.errors import InputError
 from ..core.runfolder import RunFolder, progress
 from ..core.structures import Mesh
 from .data import GeometryNorm
-from .model import build_model
+from .model import build_model, evaluated_state
 
 
 def load_checkpoint(path: str | Path, device: str = "cpu"):
     """-> (model in eval mode, checkpoint dict). Raises InputError on a missing, foreign or unsafe
-    file (loaded with ``weights_only=True``: no pickled code runs)."""
+    file (loaded with ``weights_only=True``: no pickled code runs). The weights are those
+    validation evaluated (:func:`~diffcap.asset.model.evaluated_state`: the average when the run
+    averaged its weights, ``last.pt`` included)."""
     from ..core.checkpoint import load_checkpoint as load_safe
 
     p = Path(path)
@@ -33,7 +35,7 @@ def load_checkpoint(path: str | Path, device: str = "cpu"):
     if not isinstance(ck, dict) or "model_args" not in ck:
         raise InputError(f"{p}: not a diffcap asset checkpoint (no model_args)")
     model = build_model(ck["model_args"])
-    model.load_state_dict(ck["model"])
+    model.load_state_dict(evaluated_state(ck, model))
     return model.eval().to(device), ck
 
 

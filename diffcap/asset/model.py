@@ -87,3 +87,13 @@ def build_model(args: dict, neutral: torch.Tensor | None = None) -> FacialAsset:
     from ..core.config import from_dict
 
     return FacialAsset(from_dict(ModelConfig, args, "model"), neutral)
+
+
+def evaluated_state(ck: dict, model: nn.Module) -> dict:
+    """The weights of a training checkpoint that validation evaluated: with weight averaging on
+    (an ``ema`` entry) the average's parameters with the live buffers, else ``ck["model"]``.
+    ``best.pt`` holds the average as its ``model`` already; ``last.pt`` holds both."""
+    if ck.get("ema") is None:
+        return ck["model"]
+    params = {k for k, _ in model.named_parameters()}
+    return {k: ck["ema"]["module." + k] if k in params else v for k, v in ck["model"].items()}

@@ -36,7 +36,7 @@ from . import distributed as ddp
 from . import losses as L
 from .data import AssetData, GeometryNorm
 from .geometry import augment, random_rigid
-from .model import FacialAsset, ModelConfig, model_args
+from .model import FacialAsset, ModelConfig, evaluated_state, model_args
 
 STAGES = ("1", "2", "3", "all")
 
@@ -497,11 +497,7 @@ class Trainer:
 
         ck = load_checkpoint(self.out / name, "cpu", "training checkpoint")
         model = FacialAsset(self.cfg.model, self.data.neutral).to(self.dev)
-        state = ck["model"]
-        if name == "last.pt" and ck.get("ema") is not None:  # what validation evaluated: the average, live buffers
-            params = {k for k, _ in model.named_parameters()}
-            state = {k: ck["ema"]["module." + k] if k in params else v for k, v in state.items()}
-        model.load_state_dict(state)
+        model.load_state_dict(evaluated_state(ck, model))
         model.eval()
         if not self.data.test_idx:
             raise InputError(f"training set {self.ts.root}: no test segment to report")
