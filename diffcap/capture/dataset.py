@@ -433,7 +433,7 @@ def capture(cfg: CaptureConfig, performer_dir, out, frames=None, *, extra=None, 
     if _format_of(root) == FORMAT_1:
         raise ConfigError(f"{root}: a capture of format {FORMAT_1!r} (its truth layers inside the recorded files); "
                           "it is read and checked, not resumed: use a new --out")
-    what = config_mismatch(root, cfg_dict) if root.exists() else ""
+    what = config_mismatch(root, cfg_dict)  # "" for a folder not made yet
     if what:
         raise ConfigError(f"{root}: holds a capture with {what}; use a new --out to render this one")
     job = CaptureJob(cfg, performer_dir, root)

@@ -425,7 +425,7 @@ def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=
     if bad:
         raise InputError(f"{cap.root}: frame(s) {bad} not in the capture (has {cap.frames})")
     out = Path(out)
-    what = config_mismatch(out, cfg) if out.exists() else ""
+    what = config_mismatch(out, cfg)  # "" for a folder not made yet
     if what:
         raise ConfigError(f"{out}: holds a recovery with {what}; use a new --out for this one")
     if ray is not None:  # before anything is written
