@@ -11,8 +11,9 @@ cost (both are measured, nothing is extrapolated). ``--profile`` reruns the two-
 cProfile and prints where its time goes.
 
 Making the input: any capture folder works (``diffcap synth capture``). The paper-size input is the
-three high-speed views at 4096 x 2304 (``views.high_speed_scale = 1``); docs/SCALE.md says which
-folders were measured and how they were rendered.
+three high-speed views at 4096 x 2304 (``views.high_speed_scale = 1``), too slow to render on a small
+CPU machine; ``benchmarks/upsample_capture.py`` resamples a smaller capture's recorded images to that
+size (a timing input). docs/SCALE.md says which folders were measured and how they were made.
 
 Run:  .venv/bin/python benchmarks/bench_recover_e2e.py CAPTURE [--preset photometric_paper]
       [--geometry truth|DIR] [--frames 2] [--profile] [--set KEY=VALUE ...]
