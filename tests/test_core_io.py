@@ -58,6 +58,35 @@ def test_exr_read_only_some_layers(tmp_path):
     assert exr.THREADS >= 1 and len(data) > 0
 
 
+def test_exr_rgb_layers_read_interleaved_as_channel_by_channel(tmp_path):
+    """read_layers fills RGB(A) layers interleaved (OpenEXR's grouped read) and everything else
+    channel by channel: both give what layer() stacks from read_exr, value for value and dtype."""
+    from diffcap.core import exr
+
+    rng = np.random.default_rng(4)
+    H, W = 6, 11
+    layers = {"rgb": rng.random((H, W, 3), dtype=np.float32), "rgba": rng.random((H, W, 4), dtype=np.float32),
+              "h": rng.random((H, W, 3), dtype=np.float32), "n": rng.standard_normal((H, W, 3)).astype(np.float32),
+              "depth": rng.random((H, W), dtype=np.float32), "": rng.random((H, W, 3), dtype=np.float32)}
+    p = write_exr(tmp_path / "m.exr", layers, half=["h"], components={"n": "XYZ"})
+    ch = read_exr(p)
+    asks = [["rgb"], ["rgb", "rgba", "h"], {"rgb": "RGB"}, {"rgba": "RGB"}, ["n"], ["rgb", "depth"]]
+    fast = [exr._read_interleaved(p, dict(a) if isinstance(a, dict) else dict.fromkeys(a), False) is not None for a in asks]
+    assert fast == [True, True, True, False, False, False]  # the grouped read where it applies, else none
+    for a in asks:
+        got = read_layers(p, a)
+        for n, c in (a.items() if isinstance(a, dict) else ((n, None) for n in a)):
+            want = layer(ch, n, c)
+            assert got[n].dtype == want.dtype == np.float32 and got[n].flags.c_contiguous
+            np.testing.assert_array_equal(got[n], want)
+    bad = layers["rgb"].copy()
+    bad[2, 3, 1] = np.inf
+    write_exr(tmp_path / "inf.exr", {"rgb": bad})
+    with pytest.raises(InputError, match="channel rgb.G holds 1 NaN/Inf"):
+        read_layers(tmp_path / "inf.exr", ["rgb"])
+    assert np.isinf(read_layers(tmp_path / "inf.exr", ["rgb"], allow_nonfinite=True)["rgb"][2, 3, 1])
+
+
 def test_exr_compressions_are_lossless(tmp_path):
     """Every offered compression reads back the same values; an unknown one is refused (and the
     photometric config refuses it up front)."""

@@ -195,10 +195,47 @@ def read_layers(path: str | os.PathLike, names: Mapping[str, str | None] | Itera
                 allow_nonfinite: bool = False, shape: tuple[int, int] | None = None) -> dict[str, np.ndarray]:
     """Read named layers from ``path`` as (H, W, C) arrays, checking presence and optional size."""
     names = dict(names) if isinstance(names, Mapping) else {n: None for n in names}
-    chans = read_exr(path, expect=list(names), allow_nonfinite=allow_nonfinite, only=list(names))
-    out = {n: layer(chans, n, comps, source=path) for n, comps in names.items()}
+    out = _read_interleaved(path, names, allow_nonfinite)
+    if out is None:
+        chans = read_exr(path, expect=list(names), allow_nonfinite=allow_nonfinite, only=list(names))
+        out = {n: layer(chans, n, comps, source=path) for n, comps in names.items()}
     if shape is not None:
         for n, a in out.items():
             if a.shape[:2] != tuple(shape):
                 raise InputError(f"{path}: layer {n} is {a.shape[1]}x{a.shape[0]}, expected {shape[1]}x{shape[0]}")
+    return out
+
+
+_RGBA = {3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}
+
+
+def _read_interleaved(path, names: Mapping[str, str | Iterable[str] | None], allow_nonfinite: bool):
+    """:func:`read_layers` of RGB(A) layers straight into (H, W, C) arrays: OpenEXR fills them
+    interleaved (``separate_channels=False`` groups ``L.R, L.G, L.B[, L.A]`` into ``L``), which saves
+    :func:`layer`'s stacking copy (a 4096x2304 ``rgb`` read: 0.053 s of CPU against 0.082 s,
+    docs/SCALE.md).
+    None, and nothing read, unless every name asks for such a layer (components RGB or unnamed,
+    not the bare ``R, G, B`` channels, which OpenEXR groups under ``RGB``); None too when the
+    file does not hold them so or cannot be read: :func:`read_exr` then reads it and says why."""
+    if not names or any(n in ("", "RGB", "RGBA") or (c is not None and tuple(c) != _RGBA[3])
+                        for n, c in names.items()):
+        return None
+    if not Path(path).is_file():
+        return None
+    try:
+        with OpenEXR.File(str(path), separate_channels=False, num_threads=THREADS) as f:
+            chans = {name: np.asarray(ch.pixels) for name, ch in f.channels().items()}
+    except Exception:
+        return None
+    out = {}
+    for n, c in names.items():
+        a = chans.get(n)
+        if a is None or a.ndim != 3 or a.shape[-1] not in _RGBA or (c is not None and a.shape[-1] != 3):
+            return None
+        if not allow_nonfinite and a.dtype.kind == "f" and not np.isfinite(a).all():
+            comps = _RGBA[a.shape[-1]]
+            i = next(i for i in sorted(range(len(comps)), key=comps.__getitem__) if not np.isfinite(a[..., i]).all())
+            bad = int((~np.isfinite(a[..., i])).sum())
+            raise InputError(f"{path}: channel {n}.{comps[i]} holds {bad} NaN/Inf value(s)")
+        out[n] = a if a.dtype == np.uint32 else a.astype(np.float32, copy=False)
     return out

@@ -22,10 +22,23 @@ from .views import tracking_slots
 METHODS = ("none", "dis", "deepflow", "tvl1")
 
 
+_MEAN = np.full((1, 3), 1.0 / 3.0, np.float32)
+
+
+def channel_mean(img: np.ndarray) -> np.ndarray:
+    """Linear RGB (H, W, 3) -> float32 (H, W), the mean of the three channels (one pass, OpenCV)."""
+    return cv2.transform(np.ascontiguousarray(img, np.float32), _MEAN)
+
+
 def to_gray8(img: np.ndarray, scale: float) -> np.ndarray:
     """Linear RGB (H, W, 3) -> uint8 grey with a sqrt tone curve (flow methods want 8-bit input)."""
-    g = np.asarray(img, np.float32).mean(-1) * np.float32(scale)
-    return np.clip(np.sqrt(np.clip(g, 0, 1)) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    g = channel_mean(img)
+    g *= np.float32(scale)
+    np.clip(g, 0, 1, out=g)
+    np.sqrt(g, out=g)
+    g *= np.float32(255.0)
+    g += np.float32(0.5)
+    return g.astype(np.uint8)  # in [0.5, 255.5]: truncation rounds to the nearest level
 
 
 def _engine(method: str):
@@ -83,18 +96,17 @@ def tracking_flows(images: np.ndarray, dome, method: str = "dis", ref_slot: int 
                    flow_scale: float = 1.0) -> dict[int, np.ndarray]:
     """Flow float32 (H, W, 2) from the reference slot to every tracking slot (pixel offsets x, y)."""
     ref = reference_slot(dome, ref_slot)
-    scale = 1.0 / max(float(np.percentile(images[ref].mean(-1), 99.5)), 1e-12)
+    scale = 1.0 / max(float(np.percentile(channel_mean(images[ref]), 99.5)), 1e-12)
     return flows_from_gray({s: to_gray8(images[s], scale) for s in tracking_slots(dome)}, method, ref, flow_scale)
 
 
-def slot_displacement(flows: dict[int, np.ndarray], dome, k: int) -> np.ndarray:
-    """Displacement float32 (H, W, 2) of slot k, linear in time between the tracking slots around it."""
+def _bracket(slots, dome, k: int) -> tuple[int, int, float]:
+    """(a, b, f): slot k's time is (1 - f) t_a + f t_b, a and b the tracking slots around k (the last
+    two past the last one, the first two before the first)."""
     from ...stage.schedule import subframes
 
-    if k in flows:
-        return flows[k]
     times = {s.index: s.time_offset for s in subframes(dome)}
-    tslots = sorted(flows)
+    tslots = sorted(slots)
     after = [t for t in tslots if t > k]
     before = [t for t in tslots if t < k]
     if before and after:
@@ -103,7 +115,14 @@ def slot_displacement(flows: dict[int, np.ndarray], dome, k: int) -> np.ndarray:
         a, b = before[-2], before[-1]
     else:
         a, b = after[0], after[1]
-    f = (times[k] - times[a]) / (times[b] - times[a])
+    return a, b, (times[k] - times[a]) / (times[b] - times[a])
+
+
+def slot_displacement(flows: dict[int, np.ndarray], dome, k: int) -> np.ndarray:
+    """Displacement float32 (H, W, 2) of slot k, linear in time between the tracking slots around it."""
+    if k in flows:
+        return flows[k]
+    a, b, f = _bracket(flows, dome, k)
     return ((1.0 - f) * flows[a] + f * flows[b]).astype(np.float32)
 
 
@@ -112,12 +131,42 @@ def subframe_flows(flows: dict[int, np.ndarray], dome) -> list[np.ndarray]:
     return [slot_displacement(flows, dome, k) for k in range(dome.subframes_per_frame)]
 
 
+def _grid(H: int, W: int) -> np.ndarray:
+    """Pixel positions float32 (H, W, 2): (x, y) of every pixel."""
+    gx, gy = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    return np.stack([gx, gy], -1)
+
+
 def warp(img: np.ndarray, disp: np.ndarray) -> np.ndarray:
     """Resample img (H, W, C) at x + disp(x) (bilinear, edge-replicated)."""
-    H, W = disp.shape[:2]
-    gx, gy = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
-    return cv2.remap(np.ascontiguousarray(img, np.float32), gx + disp[..., 0], gy + disp[..., 1],
-                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return resample(img, _grid(*disp.shape[:2]) + disp)
+
+
+def to_positions(flows: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+    """The tracking slots' displacements turned, in place, into the positions x + d(x) that
+    :func:`resample` reads (the same dict: no second copy of the fields)."""
+    grid = None
+    for d in flows.values():
+        if grid is None or grid.shape != d.shape:
+            grid = _grid(*d.shape[:2])
+        d += grid
+    return flows
+
+
+def slot_positions(positions: dict[int, np.ndarray], dome, k: int) -> np.ndarray:
+    """Positions float32 (H, W, 2) of slot k (:func:`to_positions` of the tracking slots), linear in
+    time between the tracking slots around it, as :func:`slot_displacement` interpolates the
+    displacements (the grid's part of the two terms adds back to the grid): one pass, no grid."""
+    if k in positions:
+        return positions[k]
+    a, b, f = _bracket(positions, dome, k)
+    return cv2.addWeighted(positions[a], 1.0 - f, positions[b], f, 0.0)
+
+
+def resample(img: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """img (H, W, C) read at ``positions`` float32 (H, W, 2) (bilinear, edge-replicated)."""
+    return cv2.remap(np.ascontiguousarray(img, np.float32), positions, None, cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
 
 
 def align_subframes(images: np.ndarray, dome, method: str = "dis", ref_slot: int | None = None,

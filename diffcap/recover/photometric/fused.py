@@ -564,6 +564,7 @@ def merge(views, mesh: Mesh, layout, ctx: Context, cfg, depth_views=None, progre
             _accumulate(dr, llvm, c, rec, cross, par, idx, wgt, P, acc)
         clock("recovery")
         del cross, par
+        dr.flush_malloc_cache()  # this view's stacks and temporaries back to the system before the next view loads
         if progress is not None:
             progress(M)
 

@@ -152,18 +152,18 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
     from .views import slots_of, tracking_slots
 
     dome, rc = capture.dome, cfg.recovery
-    disp = None
+    pos = None
     if cfg.flow.method != "none":
         if cfg.flow.method not in flw.METHODS:
             raise flw.ConfigError(f"flow.method: unknown method {cfg.flow.method!r} (one of {', '.join(flw.METHODS)})")
         ref = flw.reference_slot(dome)
         ref_img = capture.subframe(f, camera, ref, cfg.layer)
-        scale = 1.0 / max(float(np.percentile(ref_img.mean(-1), 99.5)), 1e-12)
+        scale = 1.0 / max(float(np.percentile(flw.channel_mean(ref_img), 99.5)), 1e-12)
         others = [k for k in tracking_slots(dome) if k != ref]
         gray = {ref: flw.to_gray8(ref_img, scale)}
         gray.update(zip(others, _prefetched(lambda k: flw.to_gray8(capture.subframe(f, camera, k, cfg.layer), scale),
                                             others)))
-        disp = flw.flows_from_gray(gray, cfg.flow.method, ref, cfg.flow.scale)
+        pos = flw.to_positions(flw.flows_from_gray(gray, cfg.flow.method, ref, cfg.flow.scale))
     plan = []  # (group index, pattern index, slot, number of slots averaged)
     for gi, g in enumerate((rc.cross_group, rc.parallel_group)):
         for i, p in enumerate(PATTERNS):
@@ -175,7 +175,7 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
     def read(item):
         k = item[2]
         img = capture.subframe(f, camera, k, cfg.layer)
-        return img if disp is None else flw.warp(img, flw.slot_displacement(disp, dome, k))
+        return img if pos is None else flw.resample(img, flw.slot_positions(pos, dome, k))
 
     out = [np.zeros((7, camera.height, camera.width, 3), np.float32) for _ in range(2)]
     for (gi, i, _, _), img in zip(plan, _prefetched(read, plan)):
@@ -284,17 +284,25 @@ def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: C
                     images[cam.name] = im
                 else:
                     on_image(cam.name, im)
+                del im
+                _flush_kernels(cfg.merge.backend)  # the image maps' temporaries, before the merge's own
             return cross, par
         return load
 
     views = [(cam, loader(cam)) for cam in capture.hs]
     dvs = [depth_view(cam, mesh, cfg.merge) for cam in capture.hs]
     maps = merge_uv(views, mesh, layout, ctx, cfg.merge, depth_views=dvs, progress=progress)
-    if use_fused(cfg.merge.backend):  # hand the kernels' freed temporaries (accumulator, texel tables) back
+    _flush_kernels(cfg.merge.backend)  # the accumulator and texel tables
+    return maps, images
+
+
+def _flush_kernels(backend: str) -> None:
+    """Hand the memory of the Dr.Jit arrays freed so far back to the system (Dr.Jit keeps freed
+    blocks for its own reuse; numpy's arrays never reuse them, so at 4K they add up)."""
+    if use_fused(backend):
         import drjit as dr
 
         dr.flush_malloc_cache()
-    return maps, images
 
 
 def surface_image(camera, mesh, backend: str = "auto", normals: bool = False):
