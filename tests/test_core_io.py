@@ -84,6 +84,11 @@ def test_exr_rgb_layers_read_interleaved_as_channel_by_channel(tmp_path):
     write_exr(tmp_path / "inf.exr", {"rgb": bad})
     with pytest.raises(InputError, match="channel rgb.G holds 1 NaN/Inf"):
         read_layers(tmp_path / "inf.exr", ["rgb"])
+    write_exr(tmp_path / "two.exr", {"z": bad, "a": bad, "rgb": layers["rgb"], "rgb.Z": bad[..., 1]})
+    with pytest.raises(InputError, match="channel a.G holds 1 NaN/Inf"):  # the first in channel order, as before
+        read_layers(tmp_path / "two.exr", ["z", "a"])
+    with pytest.raises(InputError, match=r"channel rgb.Z holds 1 NaN/Inf"):  # channels beside a layer's RGB
+        read_layers(tmp_path / "two.exr", ["rgb"])
     assert np.isinf(read_layers(tmp_path / "inf.exr", ["rgb"], allow_nonfinite=True)["rgb"][2, 3, 1])
 
 

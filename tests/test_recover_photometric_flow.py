@@ -23,6 +23,36 @@ def test_subframe_flow_interpolation():
         assert np.allclose(dk, k, atol=1e-5)
 
 
+def test_resampling_at_positions_is_the_warp_by_displacement():
+    """What recovery does (tracking flows turned into positions once, a slot's positions one
+    weighted sum, one remap) reads the same values as warping by the interpolated displacement:
+    exactly in the tracking slots, elsewhere within the rounding of float32 coordinates (a few
+    units in the last place of the largest coordinate, times the image's largest step between
+    neighbouring pixels, 1 for values in [0, 1])."""
+    from diffcap.stage import load_dome
+
+    dome = load_dome("fastage")
+    rng = np.random.default_rng(3)
+    H, W = 48, 1024
+    tr = {k: rng.standard_normal((H, W, 2)).astype(np.float32) * 3 for k in flow.tracking_slots(dome)}
+    img = rng.random((H, W, 3), dtype=np.float32)
+    pos = flow.to_positions({k: v.copy() for k, v in tr.items()})
+    tol = 4 * float(np.spacing(np.float32(W)))
+    for k in range(dome.subframes_per_frame):
+        old = flow.warp(img, flow.slot_displacement(tr, dome, k))
+        new = flow.resample(img, flow.slot_positions(pos, dome, k))
+        assert new.dtype == np.float32 and new.shape == img.shape
+        if k in tr:
+            np.testing.assert_array_equal(new, old)
+        else:
+            assert np.abs(new - old).max() <= tol, (k, np.abs(new - old).max(), tol)
+    g = flow.to_gray8(img, 1.3)  # the grey images: one OpenCV pass, the same levels but for rounding
+    ref = np.clip(np.sqrt(np.clip(img.mean(-1) * np.float32(1.3), 0, 1)) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    assert np.abs(g.astype(int) - ref).max() <= 1 and (g != ref).mean() < 1e-3
+    with pytest.raises(ValueError, match="expected an"):
+        flow.channel_mean(img[..., 0])
+
+
 def test_flow_alignment_reduces_error(mi_rgb):
     from diffcap.stage import load_dome
 

@@ -215,9 +215,10 @@ def _read_interleaved(path, names: Mapping[str, str | Iterable[str] | None], all
     :func:`layer`'s stacking copy (a 4096x2304 ``rgb`` read: 0.053 s of CPU against 0.082 s,
     docs/SCALE.md).
     None, and nothing read, unless every name asks for such a layer (components RGB or unnamed,
-    not the bare ``R, G, B`` channels, which OpenEXR groups under ``RGB``); None too when the
-    file does not hold them so or cannot be read: :func:`read_exr` then reads it and says why."""
-    if not names or any(n in ("", "RGB", "RGBA") or (c is not None and tuple(c) != _RGBA[3])
+    not the bare ``R, G, B`` channels, which OpenEXR groups under ``RGB``, nor a dotted name); None
+    too when the file does not hold them so (or holds other channels under the same layer) or
+    cannot be read: :func:`read_exr` then reads it and says why."""
+    if not names or any(n in ("", "RGB", "RGBA") or "." in n or (c is not None and tuple(c) != _RGBA[3])
                         for n, c in names.items()):
         return None
     if not Path(path).is_file():
@@ -227,15 +228,19 @@ def _read_interleaved(path, names: Mapping[str, str | Iterable[str] | None], all
             chans = {name: np.asarray(ch.pixels) for name, ch in f.channels().items()}
     except Exception:
         return None
-    out = {}
+    out, bad = {}, []
     for n, c in names.items():
         a = chans.get(n)
         if a is None or a.ndim != 3 or a.shape[-1] not in _RGBA or (c is not None and a.shape[-1] != 3):
             return None
+        if any(k.startswith(n + ".") for k in chans):  # other channels under the layer: read_exr checks them too
+            return None
         if not allow_nonfinite and a.dtype.kind == "f" and not np.isfinite(a).all():
-            comps = _RGBA[a.shape[-1]]
-            i = next(i for i in sorted(range(len(comps)), key=comps.__getitem__) if not np.isfinite(a[..., i]).all())
-            bad = int((~np.isfinite(a[..., i])).sum())
-            raise InputError(f"{path}: channel {n}.{comps[i]} holds {bad} NaN/Inf value(s)")
+            for i, comp in enumerate(_RGBA[a.shape[-1]]):
+                if not np.isfinite(a[..., i]).all():
+                    bad.append((f"{n}.{comp}", int((~np.isfinite(a[..., i])).sum())))
         out[n] = a if a.dtype == np.uint32 else a.astype(np.float32, copy=False)
+    if bad:  # the first in channel-name order, as read_exr reports it
+        name, count = min(bad)
+        raise InputError(f"{path}: channel {name} holds {count} NaN/Inf value(s)")
     return out

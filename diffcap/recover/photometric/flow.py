@@ -27,6 +27,8 @@ _MEAN = np.full((1, 3), 1.0 / 3.0, np.float32)
 
 def channel_mean(img: np.ndarray) -> np.ndarray:
     """Linear RGB (H, W, 3) -> float32 (H, W), the mean of the three channels (one pass, OpenCV)."""
+    if img.ndim != 3 or img.shape[-1] != 3:
+        raise ValueError(f"channel_mean: expected an (H, W, 3) image, got shape {img.shape}")
     return cv2.transform(np.ascontiguousarray(img, np.float32), _MEAN)
 
 

@@ -144,7 +144,7 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
     """(cross, parallel) (7, H, W, 3) of one camera, reading one subframe at a time.
 
     With flow alignment the tracking subframes are read first (kept as 8-bit grey for the flow),
-    then every pattern subframe is read, warped by its interpolated displacement and averaged
+    then every pattern subframe is read, resampled at its interpolated positions and averaged
     into its (pattern, group) slot: memory stays at the two stacks plus a few subframes (two are
     read ahead on threads; the sums run in a fixed order, so the result does not depend on timing).
     """

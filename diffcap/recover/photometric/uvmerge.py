@@ -198,7 +198,7 @@ def merge_uv(views, mesh: Mesh, layout: TexelLayout, ctx: Context, cfg: MergeCon
         else:
             for ab in bounds:
                 tile(ab)
-        del cross, par
+        del cross, par, tile  # tile's defaults hold the stacks too: let go before the next view loads
 
     # everything below on the recovered texels only (elsewhere every map is 0)
     keep = np.flatnonzero(A[:, 0] > 0)
