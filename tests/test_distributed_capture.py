@@ -15,7 +15,10 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed (pip install 'diffcap[ray]')")
 
-ENV = dict(os.environ, DIFFCAP_NO_PROGRESS="1")
+# RAY_AUTH_MODE=disabled: Ray 2.61's `ray start --head` aborts without an authentication token
+# ("Token authentication is enabled but no authentication token was found") on a machine that has
+# none; this module's head listens on 127.0.0.1 only, and its drivers get the same setting.
+ENV = dict(os.environ, DIFFCAP_NO_PROGRESS="1", RAY_AUTH_MODE="disabled")
 CAPTURE = ("capture_tiny", "--frames", "0:2", "--set", "static=true")  # 2 frames x 2 cameras = 4 tasks
 
 
