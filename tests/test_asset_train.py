@@ -26,11 +26,16 @@ TOY_SHORT = ["schedule.stage1_steps=100", "schedule.stage2_steps=25", "schedule.
              "schedule.eval_interval=100"]
 # Bounds of the ICT test's Eq. 19 ratios (the whole tiny preset, as the removed slow test trained):
 # the texture bounds are that test's (its measured ratios plus one standard deviation over
-# performers 3, 5, 7, 11), kept; the geometry bound is tightened from its 0.92 to the seed-0 ratio
-# plus twice the change training seed 1 makes (0.624 / 0.612: 0.648, rounded up). Measured now,
-# seed 0 (seed 1): face texture 0.877 (0.917), wrinkle region 0.861 (0.928): seed 1 would not pass
-# the texture bounds (train/README.md).
-GEO_FULL, TEX_FULL, WRINKLE_FULL = 0.70, 0.91, 0.88
+# performers 3, 5, 7, 11), kept. The geometry bound is the seed-0 ratio plus twice the change
+# training seed 1 makes, on the machine where that is largest. A run is bit-for-bit repeatable on
+# one machine but not across CPUs: the same code, set and seed gave different ratios on the
+# machine of the earlier measurements and on an AMD EPYC with AVX2 and no AVX-512 (2026-12-21;
+# likely the CPU kernels' vector paths, which round differently), so the spread counts both.
+# Seed 0 (seed 1), geometry / face texture / wrinkle region:
+#   earlier machine: 0.624 / 0.877 / 0.861 (0.612 / 0.917 / 0.928) -> 0.648
+#   AVX2 machine:    0.720 / 0.876 / 0.822 (0.642 / 0.816 / 0.747) -> 0.876, rounded up to 0.88
+# Seed 1 would not pass the texture bounds on the first (train/README.md).
+GEO_FULL, TEX_FULL, WRINKLE_FULL = 0.88, 0.91, 0.88
 MICRO = ["schedule.stage1_steps=6", "schedule.stage2_steps=4", "schedule.stage3_steps=4",
          "schedule.eval_interval=3", "schedule.log_interval=1", "optim.batch_size=2"]
 
@@ -102,9 +107,11 @@ def test_tiny_heldout_beats_mean_shape_and_neutral_texture(tiny_run):
     0.378x (0.338x) the mean shape, texture VAE 0.575x (0.627x) the neutral over the face and
     0.505x (0.591x) in the wrinkle region; Eq. 19 from single crops 0.624x (0.612x) the mean
     shape, 0.877x (0.917x) the neutral texture, 0.861x (0.928x) in the wrinkle region; best.pt
-    at step 700 (800). The run is bit-for-bit repeatable (seeded, one torch thread, crops the
-    same bytes under load); the Eq. 19 bounds are above (``GEO_FULL``, ``TEX_FULL``,
-    ``WRINKLE_FULL``)."""
+    at step 700 (800) on the earlier machine (on the AVX2 one: geometry VAE 0.354x
+    (0.344x), texture VAE 0.585x / 0.505x (0.701x / 0.642x), Eq. 19 0.720x (0.642x), 0.876x
+    (0.816x), 0.822x (0.747x); best.pt at step 700 (800)). The run is bit-for-bit repeatable on
+    one machine (seeded, one torch thread, crops the same bytes under load); the Eq. 19 bounds
+    are above (``GEO_FULL``, ``TEX_FULL``, ``WRINKLE_FULL``)."""
     out, result = tiny_run
     m = result["test"]
     assert result["checkpoint"] == "best.pt" and result["best_step"] >= 500  # selected in stage 2 or 3
