@@ -53,7 +53,9 @@ def toy_set(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def ict_set(tmp_path_factory):
+def ict_set(tmp_path_factory, ict_model):
+    """The ICT performer's training set (its tests' bounds are the ICT head's: without the model,
+    which the built-in head stands in for elsewhere, they skip)."""
     perf = tmp_path_factory.mktemp("ict_perf")
     out = tmp_path_factory.mktemp("ict_set")
     assert main(["synth", "performer", "performer_tiny", "--out", str(perf), "--frames", ":24", "--seed", "7"]) == 0
