@@ -36,14 +36,9 @@ def main(argv=None) -> int:
     ap.add_argument("--compression", default="none", help="EXR compression of the written images (capture_paper: none)")
     args = ap.parse_args(argv)
 
-    import cv2
-    import numpy as np
-    from tqdm import tqdm
-
-    from diffcap.capture.layout import RECORDED, CaptureFolder
+    from diffcap.capture.layout import CaptureFolder
     from diffcap.core import exr
-    from diffcap.core.atomic import write_text
-    from diffcap.stage.cameras import write_calibration
+    from diffcap.core.errors import ConfigError, InputError
 
     src, out = Path(args.src), Path(args.out)
     if out.exists():
@@ -52,8 +47,6 @@ def main(argv=None) -> int:
     if not (args.scale > 0) or args.compression not in exr.COMPRESSION:
         print(f"--scale must be > 0 and --compression one of {', '.join(exr.COMPRESSION)}", file=sys.stderr)
         return 2
-    from diffcap.core.errors import ConfigError, InputError
-
     try:
         cap = CaptureFolder(src)
         cap.require_hs()
@@ -65,22 +58,42 @@ def main(argv=None) -> int:
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
+    try:
+        _write(cap, src, tmp, hs, args)
+    except (ConfigError, InputError, OSError) as exc:  # nothing half-written is left
+        shutil.rmtree(tmp, ignore_errors=True)
+        print(f"upsample_capture: {exc}", file=sys.stderr)
+        return 2
+    tmp.rename(out)
+    print(f"wrote {out}: high-speed images at {hs[0].width}x{hs[0].height}")
+    return 0
+
+
+def _write(cap, src: Path, tmp: Path, hs, args) -> None:
+    """Everything ``OUT`` holds, into ``tmp``."""
+    import cv2
+    import numpy as np
+    from tqdm import tqdm
+
+    from diffcap.capture.layout import RECORDED
+    from diffcap.core import exr
+    from diffcap.core.atomic import write_text
+    from diffcap.stage.cameras import write_calibration
+
     write_calibration(hs, tmp / "calibration.yml")
-    for name in ("schedule.json", "dome.toml", "performer.json"):
-        shutil.copy2(src / name, tmp / name)
+    for name in ("schedule.json", "dome.toml", "performer.json"):  # performer.json: only for --geometry truth
+        if (src / name).is_file():
+            shutil.copy2(src / name, tmp / name)
     write_text(tmp / "manifest.json", json.dumps(
         {"format": "diffcap.capture/2", "frames": list(cap.frames),
          "note": f"timing input: {src} with its high-speed images resized x{args.scale:g} (benchmarks/upsample_capture.py)"},
         indent=1))
-    jobs = [(f, p) for f in cap.frames for cam in cap.hs for p in sorted((cap.frame_dir(f) / "hs" / cam.name).glob("*.exr"))]
-    for f, p in tqdm(jobs, desc="upsample", unit="image"):
-        scaled = next(c for c in hs if c.name == p.parent.name)
+    size = {c.name: (c.width, c.height) for c in hs}
+    images = [p for f in cap.frames for cam in cap.hs for p in sorted((cap.frame_dir(f) / "hs" / cam.name).glob("*.exr"))]
+    for p in tqdm(images, desc="upsample", unit="image"):
         img = exr.read_layers(p, [RECORDED])[RECORDED]
-        big = cv2.resize(np.ascontiguousarray(img, np.float32), (scaled.width, scaled.height), interpolation=cv2.INTER_LINEAR)
+        big = cv2.resize(np.ascontiguousarray(img, np.float32), size[p.parent.name], interpolation=cv2.INTER_LINEAR)
         exr.write_exr(tmp / p.relative_to(src), {RECORDED: big}, metadata=exr.read_metadata(p), compression=args.compression)
-    tmp.rename(out)
-    print(f"wrote {out}: {len(jobs)} images at {hs[0].width}x{hs[0].height}")
-    return 0
 
 
 if __name__ == "__main__":
