@@ -126,9 +126,18 @@ def test_cache_roundtrip_and_key(tmp_path, monkeypatch, ict_model):
     warm = fm.load_face_model(folder)                 # from the npz
     np.testing.assert_array_equal(cold.expression_basis, warm.expression_basis)
     np.testing.assert_array_equal(cold.uv, warm.uv)
-    st = os.stat(folder / "vertex_indices.json")
-    os.utime(folder / "vertex_indices.json", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
-    assert fm.model_key(folder) != k1
+    # the key is the files' bytes, not their times: a re-copied model (new mtimes) keeps it, and so
+    # can open the performer runs written with it; an edit that keeps the size does not
+    vi = folder / "vertex_indices.json"
+    st = os.stat(vi)
+    os.utime(vi, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert fm.model_key(folder) == k1
+    assert fm.model_key(folder, legacy=True) != fm.model_key(folder)
+    raw = bytearray(vi.read_bytes())
+    mid = len(raw) // 2
+    raw[mid] = ord("1") if raw[mid] != ord("1") else ord("2")  # past the first and last 64 KiB the old key read
+    vi.write_bytes(bytes(raw))
+    assert os.stat(vi).st_size == st.st_size and fm.model_key(folder) != k1
 
 
 def test_missing_and_malformed_model(tmp_path, ict_model):

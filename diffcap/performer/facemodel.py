@@ -376,10 +376,10 @@ def resolve_model_path(path: str | os.PathLike | None) -> str:
     return "builtin" if str(path) == "builtin" else str(Path(path).expanduser().resolve())
 
 
-def _ict_key(folder: Path) -> str:
+def _ict_key(folder: Path, legacy: bool = False) -> str:
     names, ids, extras = _ict_files(folder)
     stems = [f"{s}.obj" for s in ids + names + extras] + ["generic_neutral_mesh.obj", "vertex_indices.json"]
-    return input_key(folder, stems, f"diffcap-ict-v{LOADER_VERSION}")
+    return input_key(folder, stems, f"diffcap-ict-v{LOADER_VERSION}", legacy)
 
 
 def _ict_arrays(folder: Path, key: str) -> dict:
@@ -400,14 +400,16 @@ def _load_cached(path: str, key: str) -> FaceModel:
     return _from_arrays(_ict_arrays(Path(path), key), "ict", path)
 
 
-def model_key(path: str | os.PathLike | None = None) -> str:
-    """The cache key (input checksum) of the model at ``path`` (``"builtin"`` for the fallback)."""
+def model_key(path: str | os.PathLike | None = None, legacy: bool = False) -> str:
+    """The cache key (a checksum of the input files' bytes) of the model at ``path`` (``"builtin"``
+    for the fallback); ``legacy``: the key of runs written before keys left out file times
+    (:func:`diffcap.performer.modelcache.input_key`)."""
     p = resolve_model_path(path)
     if p == "builtin":
         return f"builtin-v{fallback.FALLBACK_VERSION}"
     if usermesh.is_mesh_file(p):
-        return usermesh.user_mesh_key(Path(p))
-    return _ict_key(Path(p))
+        return usermesh.user_mesh_key(Path(p), legacy)
+    return _ict_key(Path(p), legacy)
 
 
 def load_face_model(path: str | os.PathLike | None = None) -> FaceModel:

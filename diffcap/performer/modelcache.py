@@ -20,13 +20,36 @@ def cache_dir() -> Path:
     return Path(os.environ.get("DIFFCAP_CACHE") or Path.home() / ".cache" / "diffcap")
 
 
-def input_key(folder: Path, stems: list[str], tag: str) -> str:
-    """Cache key: ``tag`` (loader name + version) + per file (name, size, mtime_ns, SHA-256 of
-    its first and last 64 KiB); ``stems`` are file names relative to ``folder``."""
-    h = hashlib.sha256(tag.encode())
+_DIGESTS: dict[tuple, str] = {}
+"""per process: (path, size, mtime_ns) -> SHA-256 of the file's bytes (a file is hashed once while unchanged)"""
+
+
+def _digest(p: Path, st) -> str:
+    memo = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    if memo not in _DIGESTS:
+        h = hashlib.sha256()
+        with open(p, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+        _DIGESTS[memo] = h.hexdigest()
+    return _DIGESTS[memo]
+
+
+def input_key(folder: Path, stems: list[str], tag: str, legacy: bool = False) -> str:
+    """Cache key: ``tag`` (loader name + version) + per file its name, size and the SHA-256 of its
+    bytes (``stems``: file names relative to ``folder``). The files' times and places do not enter:
+    a model copied to another folder or machine has the same key.
+
+    ``legacy``: the key runs written before this rule carry, which also hashed each file's mtime
+    and only its first and last 64 KiB (a copy of the same files had another key); kept only so
+    that :class:`diffcap.performer.run.PerformerRun` still opens those runs where their files are."""
+    h = hashlib.sha256(tag.encode() if legacy else f"{tag}/content".encode())
     for stem in sorted(stems):
         p = Path(folder) / stem
         st = p.stat()
+        if not legacy:
+            h.update(f"{stem}:{st.st_size}:{_digest(p, st)}:".encode())
+            continue
         h.update(f"{stem}:{st.st_size}:{st.st_mtime_ns}:".encode())
         with open(p, "rb") as f:
             h.update(f.read(65536))

@@ -151,7 +151,7 @@ class PerformerRun:
     def model(self) -> FaceModel:
         """The face model (checked against the key stored at write time)."""
         key = model_key(self.model_path)
-        if key != self.info["model"]["key"]:
+        if key != self.info["model"]["key"] and model_key(self.model_path, legacy=True) != self.info["model"]["key"]:
             raise InputError(f"{self.root}: the face model at {self.model_path} changed since the run was written "
                              f"(key {key} != {self.info['model']['key']}); pass model_path= to override")
         return load_face_model(self.model_path)

@@ -331,11 +331,12 @@ def _head_files(path: Path) -> list[str]:
     return files
 
 
-def user_mesh_key(path: Path) -> str:
-    """Cache key of a head file and the files beside it that it uses."""
+def user_mesh_key(path: Path, legacy: bool = False) -> str:
+    """Cache key of a head file and the files beside it that it uses (``legacy``:
+    :func:`diffcap.performer.modelcache.input_key`)."""
     if not path.is_file():
         read_head(path)  # raises the one-line error
-    return input_key(path.parent, _head_files(path), f"diffcap-user-v{USER_VERSION}")
+    return input_key(path.parent, _head_files(path), f"diffcap-user-v{USER_VERSION}", legacy)
 
 
 def build_user_arrays(path: Path, key: str) -> dict:
