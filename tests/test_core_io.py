@@ -249,3 +249,30 @@ def test_recovered_maps_round_trip(tmp_path):
         mapfiles.read_maps(tmp_path, 3)
     with pytest.raises(ValueError, match="unknown layer"):
         mapfiles.write_maps(tmp_path, 2, {"albedo_typo": layers["albedo"]})
+
+
+def test_exr_data_window_reads_back_as_the_whole_image(tmp_path):
+    """Layers written as a window of a larger image (the EXR data window inside its display
+    window) read back at the display size, zero outside the window, by both read paths."""
+    import OpenEXR
+
+    rng = np.random.default_rng(3)
+    rgb = rng.random((5, 7, 3)).astype(np.float32)
+    m = rng.random((5, 7)).astype(np.float32)
+    p = write_exr(tmp_path / "w.exr", {"rgb": rgb, "mask": m}, origin=(4, 2), display_size=(16, 9))
+    with OpenEXR.File(str(p), header_only=True) as f:
+        lo, hi = f.header()["dataWindow"]
+        dlo, dhi = f.header()["displayWindow"]
+    assert (tuple(lo), tuple(hi), tuple(dlo), tuple(dhi)) == ((4, 2), (10, 6), (0, 0), (15, 8))
+    full = np.zeros((9, 16, 3), np.float32)
+    full[2:7, 4:11] = rgb
+    ch = read_exr(p)
+    np.testing.assert_array_equal(layer(ch, "rgb", "RGB"), full)
+    np.testing.assert_array_equal(ch["mask"][2:7, 4:11], m)
+    outside = np.ones((9, 16), bool)
+    outside[2:7, 4:11] = False
+    assert ch["mask"].shape == (9, 16) and not ch["mask"][outside].any()
+    np.testing.assert_array_equal(read_layers(p, ["rgb"])["rgb"], full)  # the interleaved path
+    with pytest.raises(ValueError, match="not inside"):
+        write_exr(tmp_path / "x.exr", {"rgb": rgb}, origin=(10, 2), display_size=(16, 9))
+    assert not (tmp_path / "x.exr").exists()

@@ -141,3 +141,51 @@ def test_recover_resumes_and_refuses_another_config(capture_dir, tmp_path, capsy
     assert main(args[:-1] + ["merge.size=32"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "holds a recovery with another config (merge.size: 64 -> 32); use a new --out" in err[0], err
+
+
+@pytest.fixture(scope="module")
+def wide_capture(capture_dir, mi_rgb):
+    """The chain's performer at twice the high-speed size (128 x 72): there the face window is smaller
+    than the image (at 64 x 36 the head and its ring fill the frame)."""
+    root = capture_dir.parent
+    assert main(["synth", "capture", "capture_tiny", "--performer", str(root / "perf"), "--out", str(root / "wide"),
+                 "--frames", "0:1", "--set", "static=true", "--set", "views.machine_vision=[]",
+                 "--set", "views.high_speed_scale=0.03125"]) == 0
+    return root / "wide"
+
+
+def test_face_window_gives_the_whole_image_values(wide_capture, tmp_path):
+    """Each camera cropped to its face window (the default) writes the whole-image run's image maps
+    bit for bit, in a file whose data window is that window; the UV maps agree up to the float32
+    rounding of the texels' pixel positions (the cropped camera's principal point is shifted)."""
+    import OpenEXR
+
+    from diffcap.capture.layout import CaptureFolder
+    from diffcap.capture.truth import TruthGeometry
+    from diffcap.recover.mapfiles import maps_path, view_path
+    from diffcap.recover.photometric.pipeline import face_window
+
+    cap = CaptureFolder(wide_capture)
+    wins = [face_window(c, TruthGeometry(wide_capture)(0)) for c in cap.hs]
+    assert all(w * h < c.width * c.height for (_, _, w, h), c in zip(wins, cap.hs)), wins  # it does crop
+    out = {}
+    for crop in ("true", "false"):
+        out[crop] = tmp_path / crop
+        assert main(["recover", "photometric", str(wide_capture), "--out", str(out[crop]), "--preset",
+                     "photometric_sphere", "--geometry", "truth", "--set", "layer='rgb'", "--set", "merge.size=64",
+                     "--set", "flow.method='dis'", "--set", f"crop={crop}"]) == 0
+    for c, (x0, y0, w, h) in zip(cap.hs, wins):
+        a, b = exr.read_exr(view_path(out["false"], 0, c.name)), exr.read_exr(view_path(out["true"], 0, c.name))
+        assert a.keys() == b.keys() and a["mask"].shape == (c.height, c.width)
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{c.name} {k}")
+        with OpenEXR.File(str(view_path(out["true"], 0, c.name)), header_only=True) as f:
+            lo, hi = f.header()["dataWindow"]
+        assert (tuple(lo), tuple(hi)) == ((x0, y0), (x0 + w - 1, y0 + h - 1))
+    A, B = exr.read_exr(maps_path(out["false"], 0)), exr.read_exr(maps_path(out["true"], 0))
+    valid = A["weight"] > 0
+    np.testing.assert_array_equal(valid, B["weight"] > 0)
+    np.testing.assert_array_equal(A["views"], B["views"])
+    for k in ("albedo.G", "specular", "normal.X", "normal_tangent.Z", "weight"):
+        d = np.abs(A[k] - B[k])[valid]  # measured: median 0, max 7e-6 (specular); a texel's shift of
+        assert np.median(d) == 0 and d.max() <= 1e-4, (k, float(d.max()))  # 1/32 px (remap's step) is far more

@@ -194,3 +194,20 @@ def test_reference_sheets_polarize_lat_horizontally_for_the_frontal_camera(dome)
         assert out["lon"][0] < -0.999 and out["lon"][1] > 0.999    # parallel: analyzer passes all
     finally:
         mitsuba_env.init("rgb")
+
+
+def test_a_cropped_camera_sees_the_same_rays_and_projections():
+    """Pixel (i, j) of a crop at (x0, y0) is pixel (i + y0, j + x0) of the whole image."""
+    from diffcap.stage.cameras import Camera, look_at_R
+
+    R = look_at_R(np.array([0.3, 0.1, 1.0]), np.zeros(3))
+    cam = Camera.pinhole(np.array([[900.0, 0, 255.5], [0, 900.0, 143.5], [0, 0, 1]]), R, -R @ np.array([0.3, 0.1, 1.0]),
+                         512, 288)
+    crop = cam.cropped(48, 32, 160, 96)
+    assert (crop.width, crop.height, crop.name) == (160, 96, cam.name)
+    np.testing.assert_allclose(crop.pixel_rays(), cam.pixel_rays()[32:128, 48:208], atol=1e-12)
+    X = np.random.default_rng(0).normal(0, 0.05, (20, 3))
+    np.testing.assert_allclose(crop.project(X), cam.project(X) - [48, 32], atol=1e-9)
+    for bad in ((-1, 0, 10, 10), (500, 0, 16, 10), (0, 0, 0, 10)):
+        with pytest.raises(ValueError, match="not inside"):
+            cam.cropped(*bad)

@@ -51,6 +51,8 @@ def write_exr(
     components: Mapping[str, str | Iterable[str]] | None = None,
     metadata: Mapping[str, object] | None = None,
     compression: str = "zip",
+    origin: tuple[int, int] = (0, 0),
+    display_size: tuple[int, int] | None = None,
 ) -> Path:
     """Write layers to one scanline EXR (ZIP compression unless ``compression`` names another of
     :data:`COMPRESSION`), atomically.
@@ -62,6 +64,10 @@ def write_exr(
         half: True to store every float layer as HALF, or the names of the layers to store so.
         components: per-layer component names, e.g. ``{"n": "XYZ"}``.
         metadata: JSON-serialisable values stored in the header attribute ``diffcap``.
+        origin, display_size: the layers are the pixels ``[y0:y0+H, x0:x0+W]`` (origin ``(x0, y0)``)
+            of an image of ``display_size`` (width, height), stored as the EXR's data window inside
+            its display window; :func:`read_exr` gives back the whole display window, zero outside
+            the data window. None: the layers are the whole image.
 
     Returns:
         The path written.
@@ -97,6 +103,12 @@ def write_exr(
     if compression not in COMPRESSION:
         raise ValueError(f"EXR compression must be one of {', '.join(COMPRESSION)}, got {compression!r}")
     header = {"compression": COMPRESSION[compression], "type": OpenEXR.scanlineimage}
+    if display_size is not None:
+        (x0, y0), (dw, dh), (h, w) = (int(v) for v in origin), (int(v) for v in display_size), shape
+        if x0 < 0 or y0 < 0 or x0 + w > dw or y0 + h > dh:
+            raise ValueError(f"data window {w}x{h} at ({x0}, {y0}) is not inside the {dw}x{dh} display window")
+        header["dataWindow"] = (np.array([x0, y0], np.int32), np.array([x0 + w - 1, y0 + h - 1], np.int32))
+        header["displayWindow"] = (np.array([0, 0], np.int32), np.array([dw - 1, dh - 1], np.int32))
     if metadata:
         header["diffcap"] = json.dumps(dict(metadata), sort_keys=True)
     with atomic_path(path) as tmp:
@@ -132,6 +144,7 @@ def read_exr(
     try:
         with OpenEXR.File(str(path), separate_channels=True, num_threads=THREADS) as f:
             chans = {name: np.asarray(ch.pixels) for name, ch in f.channels().items()}
+            windows = _windows(f.header())
     except Exception as exc:  # OpenEXR raises RuntimeError/OSError with long messages
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputError(f"{path}: corrupt or truncated EXR ({msg})") from None
@@ -152,7 +165,33 @@ def read_exr(
             if a.dtype.kind == "f" and not np.isfinite(a).all():
                 bad = int((~np.isfinite(a)).sum())
                 raise InputError(f"{path}: channel {name} holds {bad} NaN/Inf value(s)")
-    return chans
+    return _in_display_window(chans, windows)
+
+
+def _windows(header) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]]:
+    """(data window, display window) of a header, each (x0, y0, x1, y1) inclusive."""
+    def box(key):
+        lo, hi = header[key]
+        return int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
+
+    return box("dataWindow"), box("displayWindow")
+
+
+def _in_display_window(arrays: dict[str, np.ndarray], windows) -> dict[str, np.ndarray]:
+    """Arrays of a file's data window placed in its display window, zero outside (what a writer
+    leaves out of the data window, :func:`write_exr`'s ``origin`` and ``display_size``); the arrays
+    themselves when the two windows are the same."""
+    (dx0, dy0, dx1, dy1), (X0, Y0, X1, Y1) = windows
+    if (dx0, dy0, dx1, dy1) == (X0, Y0, X1, Y1):
+        return arrays
+    x0, y0, x1, y1 = max(dx0, X0), max(dy0, Y0), min(dx1, X1), min(dy1, Y1)
+    out = {}
+    for name, a in arrays.items():
+        full = np.zeros((Y1 - Y0 + 1, X1 - X0 + 1) + a.shape[2:], a.dtype)
+        if x0 <= x1 and y0 <= y1:
+            full[y0 - Y0:y1 - Y0 + 1, x0 - X0:x1 - X0 + 1] = a[y0 - dy0:y1 - dy0 + 1, x0 - dx0:x1 - dx0 + 1]
+        out[name] = full
+    return out
 
 
 def read_metadata(path: str | os.PathLike) -> dict:
@@ -226,6 +265,7 @@ def _read_interleaved(path, names: Mapping[str, str | Iterable[str] | None], all
     try:
         with OpenEXR.File(str(path), separate_channels=False, num_threads=THREADS) as f:
             chans = {name: np.asarray(ch.pixels) for name, ch in f.channels().items()}
+            windows = _windows(f.header())
     except Exception:
         return None
     out, bad = {}, []
@@ -243,4 +283,4 @@ def _read_interleaved(path, names: Mapping[str, str | Iterable[str] | None], all
     if bad:  # the first in channel-name order, as read_exr reports it
         name, count = min(bad)
         raise InputError(f"{path}: channel {name} holds {count} NaN/Inf value(s)")
-    return out
+    return _in_display_window(out, windows)

@@ -60,9 +60,9 @@ def map_frames(root: str | os.PathLike) -> list[int]:
     return list_frames(root, MAPS)
 
 
-def _write(path: Path, layers: dict, metadata: dict, compression: str = "zip") -> None:
+def _write(path: Path, layers: dict, metadata: dict, compression: str = "zip", **window) -> None:
     exr.write_exr(path, layers, components={k: c for k, c in COMPONENTS.items() if k in layers}, metadata=metadata,
-                  compression=compression)
+                  compression=compression, **window)
 
 
 def _read(path: Path, known, require) -> dict[str, np.ndarray]:
@@ -98,10 +98,13 @@ def read_maps(root: str | os.PathLike, f: int, require=("albedo", "specular", "n
 
 
 def write_view(root: str | os.PathLike, f: int, camera: str, layers: dict[str, np.ndarray],
-               compression: str = "zip") -> None:
+               compression: str = "zip", window: tuple[int, int, int, int] | None = None) -> None:
     """Write one camera's image-space estimates, ``frames/fNNNN/views/<camera>.exr`` (``compression`` as
-    :func:`write_maps`)."""
-    _write(view_path(root, f, camera), layers, {"frame": int(f), "camera": camera}, compression)
+    :func:`write_maps`). ``window``: the layers cover only pixels ``[y0:y0+h, x0:x0+w]`` of the
+    camera's ``W x H`` image, ``(x0, y0, W, H)``: stored as the file's data window, and
+    :func:`read_view` reads the whole image back (zero outside it, as outside the mask)."""
+    win = {} if window is None else {"origin": window[:2], "display_size": window[2:]}
+    _write(view_path(root, f, camera), layers, {"frame": int(f), "camera": camera}, compression, **win)
 
 
 def read_view(root: str | os.PathLike, f: int, camera: str) -> dict[str, np.ndarray]:

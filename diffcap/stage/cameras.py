@@ -114,6 +114,19 @@ class Camera:
         K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
         return replace(self, width=w, height=h, K=K)
 
+    def cropped(self, x0: int, y0: int, width: int, height: int) -> "Camera":
+        """The same camera seeing only the sub-image ``[y0:y0+height, x0:x0+width]`` of its pixels:
+        the principal point moves by (-x0, -y0), so pixel (i, j) of the crop is pixel
+        (i + y0, j + x0) of the whole image (same ray, same projection)."""
+        x0, y0, width, height = int(x0), int(y0), int(width), int(height)
+        if width < 1 or height < 1 or x0 < 0 or y0 < 0 or x0 + width > self.width or y0 + height > self.height:
+            raise ValueError(f"{self.name}: crop {width}x{height} at ({x0}, {y0}) is not inside its "
+                             f"{self.width}x{self.height} image")
+        K = self.K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        return replace(self, width=width, height=height, K=K)
+
     def mitsuba_to_world(self) -> np.ndarray:
         """float64 (4, 4) Mitsuba sensor ``to_world`` (Mitsuba camera-local x left, y up, z forward)."""
         M = np.eye(4)

@@ -67,6 +67,11 @@ class PhotometricConfig:
     """subframe alignment"""
     image_maps: bool = True
     """also write the per-camera image-space estimates (needed by ``diffcap validate``)"""
+    crop: bool = True
+    """each camera's stacks, image maps and merge cover only the frame mesh's bounding box in its image
+    (:func:`face_window`), not the whole sensor: the same values at a fraction of the memory and
+    time (docs/SCALE.md). The subframes are still read whole, and the flow runs on whole images.
+    False: whole images"""
     compression: str = "zip"
     """EXR compression of the written maps (``maps.exr``, ``views/<cam>.exr``), all lossless: 'zip'
     (smallest), 'rle' (far less CPU to write, larger files), 'none' (diffcap.core.exr.COMPRESSION)"""
@@ -140,8 +145,39 @@ def _prefetched(fn, items, depth: int = 2):
             yield pending.popleft().result()
 
 
-def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(cross, parallel) (7, H, W, 3) of one camera, reading one subframe at a time.
+WINDOW_ALIGN = 16
+"""pixel multiple of a :func:`face_window`'s corners (where the image size allows): the z-buffer and
+flow grids at 1/2 .. 1/16 of the camera size then fall on the same pixels as for the whole image"""
+
+
+def face_window(camera, mesh, zbuffer_scale: float = 1.0) -> tuple[int, int, int, int]:
+    """(x0, y0, w, h): the pixels of ``camera`` that recovery needs for ``mesh``, the bounding box of
+    its vertices in front of the camera (each triangle projects inside its vertices' box, so every
+    pixel :func:`surface_image` can hit and every texel the merge can sample is inside), widened by
+    a ring of at least two z-buffer pixels (at ``zbuffer_scale``) plus two pixels, so the silhouette
+    distances of the merge's z-buffer see the same background as in the whole image; corners on
+    multiples of :data:`WINDOW_ALIGN`, clipped to the image."""
+    from .uvmerge import project
+
+    W, H, A = camera.width, camera.height, WINDOW_ALIGN
+    xy, z = project(camera, mesh.positions)
+    xy = xy[z > 1e-3]
+    if len(xy) == 0:
+        return 0, 0, min(A, W), min(A, H)
+    pad = 2 + int(np.ceil(2.0 / max(float(zbuffer_scale), 1e-6)))
+    lo = np.floor(xy.min(0)) - pad
+    hi = np.ceil(xy.max(0)) + pad + 1
+    x0, y0 = (int(max(0, min(v // A * A, n - 1))) for v, n in zip(lo, (W, H)))
+    x1, y1 = (int(min(n, max(-(-v // A) * A, 1))) for v, n in zip(hi, (W, H)))
+    if x1 <= x0 or y1 <= y0:  # the mesh is outside the image: a token window, nothing in it
+        return 0, 0, min(A, W), min(A, H)
+    return x0, y0, x1 - x0, y1 - y0
+
+
+def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig,
+                  window: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(cross, parallel) (7, H, W, 3) of one camera, reading one subframe at a time (``window``
+    (x0, y0, w, h): only those pixels, (7, h, w, 3), the same values as that part of the whole stacks).
 
     With flow alignment the tracking subframes are read first (kept as 8-bit grey for the flow),
     then every pattern subframe is read, resampled at its interpolated positions and averaged
@@ -164,6 +200,10 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
         gray.update(zip(others, _prefetched(lambda k: flw.to_gray8(capture.subframe(f, camera, k, cfg.layer), scale),
                                             others)))
         pos = flw.to_positions(flw.flows_from_gray(gray, cfg.flow.method, ref, cfg.flow.scale))
+        del gray
+        if window is not None:  # the window's positions, still in whole-image pixels: resample reads the whole subframe
+            x0, y0, w, h = window
+            pos = {k: np.ascontiguousarray(p[y0:y0 + h, x0:x0 + w]) for k, p in pos.items()}
     plan = []  # (group index, pattern index, slot, number of slots averaged)
     for gi, g in enumerate((rc.cross_group, rc.parallel_group)):
         for i, p in enumerate(PATTERNS):
@@ -172,12 +212,14 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
                 raise InputError(f"{capture.root}: the schedule has no subframe with pattern {p!r} in group {g!r}")
             plan += [(gi, i, k, len(ks)) for k in ks]
 
+    x0, y0, w, h = window if window is not None else (0, 0, camera.width, camera.height)
+
     def read(item):
         k = item[2]
         img = capture.subframe(f, camera, k, cfg.layer)
-        return img if pos is None else flw.resample(img, flw.slot_positions(pos, dome, k))
+        return img[y0:y0 + h, x0:x0 + w] if pos is None else flw.resample(img, flw.slot_positions(pos, dome, k))
 
-    out = [np.zeros((7, camera.height, camera.width, 3), np.float32) for _ in range(2)]
+    out = [np.zeros((7, h, w, 3), np.float32) for _ in range(2)]
     for (gi, i, _, _), img in zip(plan, _prefetched(read, plan)):
         out[gi][i] += img
     for gi, i, n in sorted({(gi, i, n) for gi, i, _, n in plan}):
@@ -266,34 +308,56 @@ def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: C
                   progress=None, on_image=None) -> tuple[UVMaps, dict[str, dict[str, np.ndarray]]]:
     """Recover one frame: (merged UV maps, {camera: image-space maps} if ``cfg.image_maps``).
 
-    Views are streamed (:func:`stream_stacks`): one camera's subframes in memory at a time.
-    ``on_image(camera_name, maps)``: if given, receives each camera's image-space maps as soon as
-    they exist (e.g. to write them), and they are not kept (the returned dict is then empty).
+    Views are streamed (:func:`stream_stacks`): one camera's subframes in memory at a time. With
+    ``cfg.crop`` each camera works on its :func:`face_window` only (a cropped camera,
+    :meth:`diffcap.stage.cameras.Camera.cropped`).
+    ``on_image(camera_name, maps, window)``: if given, receives each camera's image-space maps as
+    soon as they exist (e.g. to write them; ``window`` (x0, y0, W, H): the maps are pixels
+    ``[y0:y0+h, x0:x0+w]`` of the camera's W x H image), and they are not kept (the returned dict is
+    then empty; otherwise it holds whole-image maps).
     """
     images = {}
     if layout is None:
         layout = texel_layout(mesh, cfg.merge.size, cfg.merge.parts)
 
-    def loader(cam):
+    def loader(cam, win):
+        view = cam.cropped(*win)
+
         def load():
-            cross, par = stream_stacks(capture, f, cam, cfg)
+            cross, par = stream_stacks(capture, f, cam, cfg, win)
             if cfg.image_maps:
-                pos, mask, nrm = surface_image(cam, mesh, cfg.merge.backend, normals=True)
-                im = recover_image(cam, cross, par, pos, mask, ctx, cfg.merge.backend, mesh, nrm)
+                pos, mask, nrm = surface_image(view, mesh, cfg.merge.backend, normals=True)
+                im = recover_image(view, cross, par, pos, mask, ctx, cfg.merge.backend, mesh, nrm)
+                del pos, mask, nrm
                 if on_image is None:
-                    images[cam.name] = im
+                    images[cam.name] = _whole_image(im, win, cam.width, cam.height)
                 else:
-                    on_image(cam.name, im)
+                    on_image(cam.name, im, (win[0], win[1], cam.width, cam.height))
                 del im
                 _flush_kernels(cfg.merge.backend)  # the image maps' temporaries, before the merge's own
             return cross, par
-        return load
+        return view, load
 
-    views = [(cam, loader(cam)) for cam in capture.hs]
-    dvs = [depth_view(cam, mesh, cfg.merge) for cam in capture.hs]
+    wins = [face_window(cam, mesh, cfg.merge.zbuffer_scale) if cfg.crop else (0, 0, cam.width, cam.height)
+            for cam in capture.hs]
+    views = [loader(cam, win) for cam, win in zip(capture.hs, wins)]
+    dvs = [depth_view(view, mesh, cfg.merge) for view, _ in views]
     maps = merge_uv(views, mesh, layout, ctx, cfg.merge, depth_views=dvs, progress=progress)
     _flush_kernels(cfg.merge.backend)  # the accumulator and texel tables
     return maps, images
+
+
+def _whole_image(maps: dict[str, np.ndarray], window, width: int, height: int) -> dict[str, np.ndarray]:
+    """Image maps of a window (x0, y0, w, h) placed in the camera's whole image, zero outside."""
+    x0, y0, w, h = window
+    if (w, h) == (width, height):
+        return maps
+    out = {}
+    for name, a in maps.items():
+        full = np.zeros((height, width) + a.shape[2:], a.dtype)
+        full[y0:y0 + h, x0:x0 + w] = a
+        out[name] = full
+    return out
 
 
 def _flush_kernels(backend: str) -> None:
@@ -372,7 +436,7 @@ def recover_and_write(cap: CaptureFolder, out: Path, f: int, cfg: PhotometricCon
     if layout is None:
         layout = texel_layout(mesh, cfg.merge.size, cfg.merge.parts)
     maps, _ = recover_frame(cap, f, cfg, ctx, mesh, layout=layout,
-                            on_image=lambda cam, im: mapfiles.write_view(out, f, cam, im, cfg.compression))
+                            on_image=lambda cam, im, win: mapfiles.write_view(out, f, cam, im, cfg.compression, win))
     write_frame(out, f, maps, {}, cfg.compression)
     return layout
 
