@@ -189,3 +189,40 @@ def test_face_window_gives_the_whole_image_values(wide_capture, tmp_path):
     for k in ("albedo.G", "specular", "normal.X", "normal_tangent.Z", "weight"):
         d = np.abs(A[k] - B[k])[valid]  # measured: median 0, max 7e-6 (specular); a texel's shift of
         assert np.median(d) == 0 and d.max() <= 1e-4, (k, float(d.max()))  # 1/32 px (remap's step) is far more
+
+
+def test_a_new_window_size_compiles_no_new_recovery_kernel(wide_capture, monkeypatch):
+    """Image sizes enter the Dr.Jit kernels as opaque inputs: a camera window of another size (each
+    camera's and frame's differs) reuses the compiled image-map and merge kernels (as literals they
+    recompiled each time: about 17 s of CPU a camera here, docs/SCALE.md). Dr.Jit's own
+    scatter-reduction kernels (under 200 operations, tens of ms) still specialise on their sizes."""
+    from diffcap.recover.photometric import fused
+
+    if not fused.available():
+        pytest.skip("Dr.Jit's LLVM backend is not available")
+    import drjit as dr
+
+    from diffcap.capture.layout import CaptureFolder
+    from diffcap.capture.truth import TruthGeometry
+    from diffcap.recover.cli import load_eval_preset
+    from diffcap.recover.photometric import pipeline as pl
+    from diffcap.recover.photometric.samples import Context
+
+    cap = CaptureFolder(wide_capture)
+    mesh = TruthGeometry(wide_capture)(0)
+    cfg, _ = load_eval_preset("photometric_paper", ["merge.size=64", "layer='rgb'", "flow.method='none'"])
+    ctx = Context.build(cap.dome, cfg.recovery)
+    window = pl.face_window
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        compiled = []
+        for k in (0, 8):  # the window, then one 8 px smaller on every side
+            monkeypatch.setattr(pl, "face_window", lambda c, m, s, k=k: (lambda w: (w[0] + k, w[1] + k, w[2] - 2 * k,
+                                                                                      w[3] - 2 * k))(window(c, m, s)))
+            dr.kernel_history()  # clears it
+            pl.recover_frame(cap, 0, cfg, ctx, mesh)
+            compiled.append([h["operation_count"] for h in dr.kernel_history()
+                             if h.get("type") == dr.KernelType.JIT and not h["cache_hit"]])
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert all(n < 200 for n in compiled[1]), compiled

@@ -120,8 +120,36 @@ def uses_cuda() -> bool:
 _CUDA_CHOICE: dict = {}
 
 
+ALIGN = 64
+"""byte boundary of every host array handed to the kernels"""
+
+
+def _host(a, dtype) -> np.ndarray:
+    """``a`` as a flat C-contiguous ``dtype`` array whose data start on an :data:`ALIGN`-byte
+    boundary (copied only where it is not one already). Dr.Jit's LLVM backend maps a host array
+    without copying it and compiles unaligned loads where it is not 32-byte aligned, and numpy's
+    allocations start on 16-byte boundaries: without this, the same kernel compiles again for each
+    pattern of input alignments (docs/SCALE.md)."""
+    a = np.ascontiguousarray(a, dtype=dtype).ravel()
+    if a.ctypes.data % ALIGN == 0:
+        return a
+    out = aligned_empty(a.shape, dtype)
+    out[...] = a
+    return out
+
+
+def aligned_empty(shape, dtype=np.float32) -> np.ndarray:
+    """An uninitialised C-contiguous array starting on an :data:`ALIGN`-byte boundary (e.g. pattern
+    stacks the kernels then read without a copy, :func:`_host`)."""
+    dtype = np.dtype(dtype)
+    n = int(np.prod(shape)) * dtype.itemsize
+    buf = np.empty(n + ALIGN, np.uint8)
+    off = -buf.ctypes.data % ALIGN
+    return buf[off:off + n].view(dtype).reshape(shape)
+
+
 def _f32(a) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.float32).ravel()
+    return _host(a, np.float32)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -172,17 +200,27 @@ class _Table:
         return out
 
 
-def _bilinear_taps(dr, llvm, x, y, w: int, h: int):
+def _bilinear_taps(dr, llvm, x, y, w, h):
     """(x0, x1, y0, y1, fx, fy): the 2 x 2 taps of bilinear filtering at pixel coordinates (x, y) of a
-    w x h grid (pixel centres at integers), indices clamped to the grid (replicated border)."""
+    w x h grid (pixel centres at integers), indices clamped to the grid (replicated border). ``w``,
+    ``h``: ints (a fixed grid), or :func:`_size` values (an image's size, opaque)."""
     x0f, y0f = dr.floor(x), dr.floor(y)
     xi, yi = llvm.Int32(x0f), llvm.Int32(y0f)
-    return (llvm.UInt32(dr.clip(xi, 0, w - 1)), llvm.UInt32(dr.clip(xi + 1, 0, w - 1)),
-            llvm.UInt32(dr.clip(yi, 0, h - 1)), llvm.UInt32(dr.clip(yi + 1, 0, h - 1)), x - x0f, y - y0f)
+    w1, h1 = (llvm.Int32(v) - 1 if not isinstance(v, int) else v - 1 for v in (w, h))
+    return (llvm.UInt32(dr.clip(xi, 0, w1)), llvm.UInt32(dr.clip(xi + 1, 0, w1)),
+            llvm.UInt32(dr.clip(yi, 0, h1)), llvm.UInt32(dr.clip(yi + 1, 0, h1)), x - x0f, y - y0f)
 
 
-def _sample_stack(dr, llvm, data, H: int, W: int, x, y):
-    """The 7 patterns (list of Array3f) of a (7, H, W, 3) stack, bilinear at pixel (x, y) inside the image."""
+def _size(dr, llvm, n: int):
+    """An image dimension as an opaque UInt32: kernels take it as an input, so one compiled kernel
+    serves every image size (a cropped camera's window differs per camera and frame; a literal
+    size would compile new kernels for each, docs/SCALE.md)."""
+    return dr.opaque(llvm.UInt32, int(n))
+
+
+def _sample_stack(dr, llvm, data, H, W, x, y):
+    """The 7 patterns (list of Array3f) of a (7, H, W, 3) stack, bilinear at pixel (x, y) inside the
+    image (``H``, ``W``: :func:`_size` values)."""
     xa, xb, ya, yb, fx, fy = _bilinear_taps(dr, llvm, x, y, W, H)
     out = []
     for k in range(7):
@@ -209,6 +247,8 @@ class _Camera:
         self.distorted = bool(np.any(cam.dist != 0))
         self.dist = [f(x) for x in cam.dist]
         self.width, self.height = int(cam.width), int(cam.height)
+        self.W, self.H = _size(dr, llvm, cam.width), _size(dr, llvm, cam.height)
+        self.xmax, self.ymax = f(cam.width - 1), f(cam.height - 1)
         self.polarized = cam.polarizer_deg is not None
         if self.polarized:
             up = -cam.R[1]  # world direction of image -y (up)
@@ -392,21 +432,22 @@ def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.
         out = {k: np.zeros((H, W, c) if c > 1 else (H, W), np.float32) for k, c in out_shapes.items()}
         out["mask"] = np.asarray(mask, np.float32)
         return out
-    idx = UInt32(flat.astype(np.uint32))
+    idx = UInt32(_host(flat, np.uint32))
     yy, xx = np.divmod(flat, W)
     c = _Camera(dr, llvm, camera)
     rec = _Recovery(dr, llvm, ctx)
     p = dr.gather(Array3f, Float(_f32(position)), idx)
     # the pixel centre's ray, as Camera.pixel_rays (pinhole), toward the camera: v = -R^T K^-1 (x, y, 1)
-    a = (Float(xx.astype(np.float32)) - c.cx) / c.fx
-    b = (Float(yy.astype(np.float32)) - c.cy) / c.fy
+    a = (Float(_f32(xx)) - c.cx) / c.fx
+    b = (Float(_f32(yy)) - c.cy) / c.fy
     R = c.R
     d = Array3f(R[0][0] * a + R[1][0] * b + R[2][0], R[0][1] * a + R[1][1] * b + R[2][1],
                 R[0][2] * a + R[1][2] * b + R[2][2])
     v = -_nz(dr, d)
-    cf, pf = Float(cross.ravel()), Float(parallel.ravel())
-    cr = [dr.gather(Array3f, cf, idx + k * H * W) for k in range(7)]
-    pa = [dr.gather(Array3f, pf, idx + k * H * W) for k in range(7)]
+    cf, pf = Float(_f32(cross)), Float(_f32(parallel))
+    HW = _size(dr, llvm, H * W)
+    cr = [dr.gather(Array3f, cf, idx + k * HW) for k in range(7)]
+    pa = [dr.gather(Array3f, pf, idx + k * HW) for k in range(7)]
     ana = c.analyzer(dr, llvm, v) if (rec.cfg.diffuse_fresnel and c.polarized) else None
     rho, rho_s, nd, ns, nref, conf, D0, S0 = rec.recover(dr, llvm, cr, pa, v, p, ana)
     vals = {"albedo": rho, "specular": rho_s, "normal": nref, "normal_specular": ns, "spec_conf": conf,
@@ -472,8 +513,8 @@ def _depth_and_triangle(xy, z, faces, h: int, w: int, triangles: bool):
     off = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(n) - n, n)
     px_np = x0[t_np] + off % bw[t_np]
     py_np = y0[t_np] + off // bw[t_np]
-    t, px, py = U32(t_np.astype(np.uint32)), U32(px_np.astype(np.uint32)), U32(py_np.astype(np.uint32))
-    corners = F64(np.ascontiguousarray(tri_xy.reshape(-1)))
+    t, px, py = U32(_host(t_np, np.uint32)), U32(_host(px_np, np.uint32)), U32(_host(py_np, np.uint32))
+    corners = F64(_host(tri_xy, np.float64))
     zc = llvm.Float(_f32(np.asarray(z, np.float32)[faces]))
     a = [dr.gather(F64, corners, t * 6 + j) for j in range(6)]
     v0x, v0y, v1x, v1y = a[2] - a[0], a[3] - a[1], a[4] - a[0], a[5] - a[1]
@@ -490,7 +531,7 @@ def _depth_and_triangle(xy, z, faces, h: int, w: int, triangles: bool):
     cs = dr.maximum(c0 + c1 + c2, 1e-12)
     zt = [llvm.Float64(dr.gather(llvm.Float, zc, t * 3 + j)) for j in range(3)]
     depth = llvm.Float((c0 * zt[0] + c1 * zt[1] + c2 * zt[2]) / cs)
-    pix = py * w + px
+    pix = py * _size(dr, llvm, w) + px
     if triangles:
         dr.eval(depth, inside)  # stored, so both passes compare the very same floats
     dr.scatter_reduce(dr.ReduceOp.Min, zbuf, depth, pix, inside)
@@ -531,10 +572,10 @@ def merge(views, mesh: Mesh, layout, ctx: Context, cfg, depth_views=None, progre
     # 1. the frame's surface at every covered texel
     pos = Float(_f32(mesh.positions))
     vn = Float(_f32(mesh.vertex_normals()))
-    faces = UInt32(np.ascontiguousarray(mesh.faces, np.uint32).ravel())
+    faces = UInt32(_host(mesh.faces, np.uint32))
     dpdu_f = Float(_f32(tan.face_dpdu(mesh.positions, mesh.faces, mesh.uv, mesh.face_uv)))
     lane = dr.arange(UInt32, M)
-    face = UInt32(np.ascontiguousarray(layout.face, np.uint32))
+    face = UInt32(_host(layout.face, np.uint32))
     bary = dr.gather(Array3f, Float(_f32(layout.bary)), lane)
     P, N = Array3f(0.0), Array3f(0.0)
     for k in range(3):
@@ -624,7 +665,7 @@ def _rows(llvm, flat: np.ndarray, n: int):
     """UInt32 (n,): the position of each of n pixels in the compacted list ``flat`` (``_NO_ROW`` if absent)."""
     rows = np.full(n, _NO_ROW, np.uint32)
     rows[flat] = np.arange(len(flat), dtype=np.uint32)
-    return llvm.UInt32(rows)
+    return llvm.UInt32(_host(rows, np.uint32))
 
 
 def _texel_rows(llvm, layout):
@@ -676,11 +717,12 @@ def _weights(dr, llvm, c: _Camera, dv, P, N, cfg):
     v = _nz(dr, c.center - P)
     cos = dr.dot(N, v)
     s = float(dv.scale)
-    xs = llvm.UInt32(dr.clip(llvm.Int32(dr.round((x + 0.5) * s - 0.5)), 0, w - 1))
-    ys = llvm.UInt32(dr.clip(llvm.Int32(dr.round((y + 0.5) * s - 0.5)), 0, h - 1))
-    inside = (x >= 0) & (x <= c.width - 1) & (y >= 0) & (y <= c.height - 1)
+    wo, ho = _size(dr, llvm, w), _size(dr, llvm, h)
+    xs = llvm.UInt32(dr.clip(llvm.Int32(dr.round((x + 0.5) * s - 0.5)), 0, llvm.Int32(wo) - 1))
+    ys = llvm.UInt32(dr.clip(llvm.Int32(dr.round((y + 0.5) * s - 0.5)), 0, llvm.Int32(ho) - 1))
+    inside = (x >= 0) & (x <= c.xmax) & (y >= 0) & (y <= c.ymax)
     tol = cfg.depth_tol_px * (z / (c.fx * s)) / dr.maximum(cos, 0.2)
-    pix = ys * w + xs
+    pix = ys * wo + xs
     zb = dr.gather(llvm.Float, zbuf, pix)
     vis = inside & (z > 0) & (z <= zb + tol) & (cos > cfg.min_cos)
     t = dr.clip(dr.gather(llvm.Float, edge, pix) * (1.0 / max(cfg.edge_px, 1e-6)), 0.0, 1.0)
@@ -693,13 +735,13 @@ def _weights(dr, llvm, c: _Camera, dv, P, N, cfg):
 
 def _accumulate(dr, llvm, c: _Camera, rec: _Recovery, cross, par, idx, wgt, P, acc):
     """Recover the visible texels ``idx`` from one view and add their weighted estimates to ``acc``."""
-    H, W = c.height, c.width
+    H, W = c.H, c.W
     p = dr.gather(llvm.Array3f, P, idx)
     w = dr.gather(llvm.Float, wgt, idx)
     x, y, _ = c.project(dr, llvm, p)
     v = _nz(dr, c.center - p)
-    cr = _sample_stack(dr, llvm, llvm.Float(cross.ravel()), H, W, x, y)
-    pa = _sample_stack(dr, llvm, llvm.Float(par.ravel()), H, W, x, y)
+    cr = _sample_stack(dr, llvm, llvm.Float(_f32(cross)), H, W, x, y)
+    pa = _sample_stack(dr, llvm, llvm.Float(_f32(par)), H, W, x, y)
     ana = c.analyzer(dr, llvm, v) if (rec.cfg.diffuse_fresnel and c.polarized) else None
     rho, rho_s, nd, ns, nref, conf, _, _ = rec.recover(dr, llvm, cr, pa, v, p, ana)
     wc = w * conf

@@ -219,7 +219,9 @@ def stream_stacks(capture: CaptureFolder, f: int, camera, cfg: PhotometricConfig
         img = capture.subframe(f, camera, k, cfg.layer)
         return img[y0:y0 + h, x0:x0 + w] if pos is None else flw.resample(img, flw.slot_positions(pos, dome, k))
 
-    out = [np.zeros((7, h, w, 3), np.float32) for _ in range(2)]
+    out = [fused.aligned_empty((7, h, w, 3)) for _ in range(2)]  # the kernels read them without a copy
+    for o in out:
+        o.fill(0.0)
     for (gi, i, _, _), img in zip(plan, _prefetched(read, plan)):
         out[gi][i] += img
     for gi, i, n in sorted({(gi, i, n) for gi, i, _, n in plan}):
