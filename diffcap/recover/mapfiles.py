@@ -19,7 +19,7 @@ views               Y         number of views that saw the texel
 ==================  ========  ==============================================================
 
 ``recover stabilize`` writes albedo, specular, normal_tangent and weight only. ``views/<camera>.exr``
-(H x W of the camera): albedo (RGB), specular, normal, normal_specular, normal_diffuse_r/g/b (XYZ,
+(H x W of the camera; the file may store only a window of it, read back whole, :func:`write_view`): albedo (RGB), specular, normal, normal_specular, normal_diffuse_r/g/b (XYZ,
 world), spec_conf, diffuse_full, specular_full (RGB), mask. ``maps.exr`` is a frame's last file:
 a frame is complete once it exists (resume).
 """

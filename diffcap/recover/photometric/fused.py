@@ -152,6 +152,14 @@ def _f32(a) -> np.ndarray:
     return _host(a, np.float32)
 
 
+def _stack(a) -> np.ndarray:
+    """A pattern stack for the kernels, flat, never copied when it is float32 and contiguous (at 4K
+    a camera's two stacks are 1.6 GB: a copy would add that to the peak). Stacks from
+    :func:`aligned_empty` (``recover photometric``'s) are aligned; others may compile a kernel
+    variant once (:func:`_host`)."""
+    return np.ascontiguousarray(a, dtype=np.float32).ravel()
+
+
 # ---------------------------------------------------------------------------------------------
 # small vector helpers on Dr.Jit Array3f
 
@@ -444,7 +452,7 @@ def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.
     d = Array3f(R[0][0] * a + R[1][0] * b + R[2][0], R[0][1] * a + R[1][1] * b + R[2][1],
                 R[0][2] * a + R[1][2] * b + R[2][2])
     v = -_nz(dr, d)
-    cf, pf = Float(_f32(cross)), Float(_f32(parallel))
+    cf, pf = Float(_stack(cross)), Float(_stack(parallel))
     HW = _size(dr, llvm, H * W)
     cr = [dr.gather(Array3f, cf, idx + k * HW) for k in range(7)]
     pa = [dr.gather(Array3f, pf, idx + k * HW) for k in range(7)]
@@ -740,8 +748,8 @@ def _accumulate(dr, llvm, c: _Camera, rec: _Recovery, cross, par, idx, wgt, P, a
     w = dr.gather(llvm.Float, wgt, idx)
     x, y, _ = c.project(dr, llvm, p)
     v = _nz(dr, c.center - p)
-    cr = _sample_stack(dr, llvm, llvm.Float(_f32(cross)), H, W, x, y)
-    pa = _sample_stack(dr, llvm, llvm.Float(_f32(par)), H, W, x, y)
+    cr = _sample_stack(dr, llvm, llvm.Float(_stack(cross)), H, W, x, y)
+    pa = _sample_stack(dr, llvm, llvm.Float(_stack(par)), H, W, x, y)
     ana = c.analyzer(dr, llvm, v) if (rec.cfg.diffuse_fresnel and c.polarized) else None
     rho, rho_s, nd, ns, nref, conf, _, _ = rec.recover(dr, llvm, cr, pa, v, p, ana)
     wc = w * conf
