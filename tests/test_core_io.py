@@ -276,3 +276,5 @@ def test_exr_data_window_reads_back_as_the_whole_image(tmp_path):
     with pytest.raises(ValueError, match="not inside"):
         write_exr(tmp_path / "x.exr", {"rgb": rgb}, origin=(10, 2), display_size=(16, 9))
     assert not (tmp_path / "x.exr").exists()
+    with pytest.raises(ValueError, match="needs the display_size"):
+        write_exr(tmp_path / "x.exr", {"rgb": rgb}, origin=(4, 2))

@@ -104,3 +104,28 @@ def test_bad_input(run_dir, tmp_path, capsys):
     p.write_bytes(p.read_bytes()[:200])
     with pytest.raises(InputError, match="maps.exr"):
         PerformerRun.open(copy).maps(1)
+
+
+def test_a_run_opens_its_model_by_key(run_dir, tmp_path):
+    """A run opens the model whose files hash to its key: the content key it is written with, or
+    the legacy key of runs written before (file times in it); any other key is refused in one line."""
+    import shutil
+
+    from diffcap.performer.facemodel import model_key
+
+    run = PerformerRun.open(run_dir)
+    path = run.model_path
+    if path == "builtin":
+        pytest.skip("needs the ICT model (the built-in head's key has no legacy form)")
+    assert run.info["model"]["key"] == model_key(path)
+    for key, ok in ((model_key(path, legacy=True), True), ("0" * 24, False)):
+        copy = tmp_path / key
+        shutil.copytree(run_dir, copy)
+        info = json.loads((copy / "performer.json").read_text())
+        info["model"]["key"] = key
+        (copy / "performer.json").write_text(json.dumps(info))
+        if ok:
+            assert PerformerRun.open(copy).model.n_vertices > 0
+        else:
+            with pytest.raises(InputError, match="changed since the run was written"):
+                PerformerRun.open(copy).model

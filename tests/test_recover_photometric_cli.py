@@ -154,10 +154,14 @@ def wide_capture(capture_dir, mi_rgb):
     return root / "wide"
 
 
-def test_face_window_gives_the_whole_image_values(wide_capture, tmp_path):
+@pytest.mark.parametrize("preset", ["photometric_sphere", "photometric_paper"])
+def test_face_window_gives_the_whole_image_values(wide_capture, tmp_path, preset):
     """Each camera cropped to its face window (the default) writes the whole-image run's image maps
-    bit for bit, in a file whose data window is that window; the UV maps agree up to the float32
-    rounding of the texels' pixel positions (the cropped camera's principal point is shifted)."""
+    bit for bit (this capture's principal points minus the window's corner are exact in float32),
+    in a file whose data window is that window; the UV maps agree up to the float32 rounding of the
+    texels' pixel positions (the cropped camera's principal point is shifted). photometric_sphere
+    runs the numpy recovery (the dome specular model, shadowing), photometric_paper the Dr.Jit
+    kernels where they run."""
     import OpenEXR
 
     from diffcap.capture.layout import CaptureFolder
@@ -172,7 +176,7 @@ def test_face_window_gives_the_whole_image_values(wide_capture, tmp_path):
     for crop in ("true", "false"):
         out[crop] = tmp_path / crop
         assert main(["recover", "photometric", str(wide_capture), "--out", str(out[crop]), "--preset",
-                     "photometric_sphere", "--geometry", "truth", "--set", "layer='rgb'", "--set", "merge.size=64",
+                     preset, "--geometry", "truth", "--set", "layer='rgb'", "--set", "merge.size=64",
                      "--set", "flow.method='dis'", "--set", f"crop={crop}"]) == 0
     for c, (x0, y0, w, h) in zip(cap.hs, wins):
         a, b = exr.read_exr(view_path(out["false"], 0, c.name)), exr.read_exr(view_path(out["true"], 0, c.name))
@@ -215,14 +219,36 @@ def test_a_new_window_size_compiles_no_new_recovery_kernel(wide_capture, monkeyp
     window = pl.face_window
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
-        compiled = []
+        compiled, launched = [], []
         for k in (0, 8):  # the window, then one 8 px smaller on every side
             monkeypatch.setattr(pl, "face_window", lambda c, m, s, k=k: (lambda w: (w[0] + k, w[1] + k, w[2] - 2 * k,
                                                                                       w[3] - 2 * k))(window(c, m, s)))
             dr.kernel_history()  # clears it
             pl.recover_frame(cap, 0, cfg, ctx, mesh)
-            compiled.append([h["operation_count"] for h in dr.kernel_history()
-                             if h.get("type") == dr.KernelType.JIT and not h["cache_hit"]])
+            hist = [h for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT]
+            launched.append(max((h["operation_count"] for h in hist), default=0))
+            compiled.append([h["operation_count"] for h in hist if not h["cache_hit"]])
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert min(launched) > 5000, launched  # the recovery kernels ran (and were recorded) both times
     assert all(n < 200 for n in compiled[1]), compiled
+
+
+def test_face_window_bounds():
+    """The window holds every vertex's pixel plus its ring, on multiples of 16, clipped to the image;
+    a mesh wholly outside the image gets the token window."""
+    from types import SimpleNamespace
+
+    from diffcap.recover.photometric.pipeline import face_window
+    from diffcap.stage.cameras import Camera
+
+    cam = Camera.pinhole(np.array([[100.0, 0, 63.5], [0, 100.0, 35.5], [0, 0, 1]]), np.eye(3), np.zeros(3), 128, 72)
+    pts = np.array([[-0.1, -0.05, 1.0], [0.05, 0.1, 1.0], [0.0, 0.0, -1.0]])  # the last is behind the camera
+    x0, y0, w, h = face_window(cam, SimpleNamespace(positions=pts), zbuffer_scale=0.5)
+    xy = cam.project(pts[:2])
+    ring = 2 + 4  # two pixels plus two z-buffer pixels at 1/2
+    assert x0 % 16 == 0 and y0 % 16 == 0 and (x0 + w == 128 or (x0 + w) % 16 == 0) and (y0 + h == 72 or (y0 + h) % 16 == 0)
+    assert x0 <= xy[:, 0].min() - ring and x0 + w - 1 >= xy[:, 0].max() + ring
+    assert (x0, x0 + w, y0, y0 + h) == (32, 80, 16, 64)  # pixels 53.5..68.5 x 30.5..45.5, ring 6
+    off = SimpleNamespace(positions=np.array([[5.0, 0.0, 1.0], [6.0, 0.1, 1.0]]))  # far to the right
+    assert face_window(cam, off) == (0, 0, 16, 16)

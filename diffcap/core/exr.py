@@ -103,6 +103,8 @@ def write_exr(
     if compression not in COMPRESSION:
         raise ValueError(f"EXR compression must be one of {', '.join(COMPRESSION)}, got {compression!r}")
     header = {"compression": COMPRESSION[compression], "type": OpenEXR.scanlineimage}
+    if display_size is None and tuple(origin) != (0, 0):
+        raise ValueError("write_exr: an origin needs the display_size it lies in")
     if display_size is not None:
         (x0, y0), (dw, dh), (h, w) = (int(v) for v in origin), (int(v) for v in display_size), shape
         if x0 < 0 or y0 < 0 or x0 + w > dw or y0 + h > dh:
@@ -133,6 +135,9 @@ def read_exr(
         allow_nonfinite: if False, NaN or Inf in any float channel returned raises InputError.
         only: channel or layer names (as in ``expect``) to return; the others are decoded (a
             scanline block holds every channel) but dropped unchecked. None: every channel.
+
+    Arrays are the file's display window (the image): pixels outside its data window (what the
+    writer stored) read as 0, and stored pixels outside the display window are left out.
 
     Raises:
         InputError: the file is missing, not an EXR, truncated, lacks a channel, or holds

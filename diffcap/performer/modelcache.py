@@ -21,11 +21,12 @@ def cache_dir() -> Path:
 
 
 _DIGESTS: dict[tuple, str] = {}
-"""per process: (path, size, mtime_ns) -> SHA-256 of the file's bytes (a file is hashed once while unchanged)"""
+"""per process: (path, inode, size, mtime_ns, ctime_ns) -> SHA-256 of the file's bytes (a file is hashed
+once while unchanged; a replaced or edited file changes its inode or ctime, which no copy tool sets)"""
 
 
 def _digest(p: Path, st) -> str:
-    memo = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    memo = (str(p.resolve()), st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
     if memo not in _DIGESTS:
         h = hashlib.sha256()
         with open(p, "rb") as f:

@@ -67,11 +67,11 @@ class PhotometricConfig:
     """subframe alignment"""
     image_maps: bool = True
     """also write the per-camera image-space estimates (needed by ``diffcap validate``)"""
-    crop: bool = True
+    crop: bool = field(default=True, metadata={"absent": False})  # before it existed: whole images
     """each camera's stacks, image maps and merge cover only the frame mesh's bounding box in its image
-    (:func:`face_window`), not the whole sensor: the same values at a fraction of the memory and
-    time (docs/SCALE.md). The subframes are still read whole, and the flow runs on whole images.
-    False: whole images"""
+    (:func:`face_window`), not the whole sensor: the same values (up to the float rounding of the
+    shifted principal point) at a fraction of the memory and time (docs/SCALE.md). The subframes are
+    still read whole, and the flow runs on whole images. False: whole images"""
     compression: str = "zip"
     """EXR compression of the written maps (``maps.exr``, ``views/<cam>.exr``), all lossless: 'zip'
     (smallest), 'rle' (far less CPU to write, larger files), 'none' (diffcap.core.exr.COMPRESSION)"""
@@ -146,8 +146,8 @@ def _prefetched(fn, items, depth: int = 2):
 
 
 WINDOW_ALIGN = 16
-"""pixel multiple of a :func:`face_window`'s corners (where the image size allows): the z-buffer and
-flow grids at 1/2 .. 1/16 of the camera size then fall on the same pixels as for the whole image"""
+"""pixel multiple of a :func:`face_window`'s corners (where the image size allows): the merge's
+z-buffer at 1/2 .. 1/16 of the camera size then falls on the same pixels as for the whole image"""
 
 
 def face_window(camera, mesh, zbuffer_scale: float = 1.0) -> tuple[int, int, int, int]:
@@ -156,7 +156,8 @@ def face_window(camera, mesh, zbuffer_scale: float = 1.0) -> tuple[int, int, int
     pixel :func:`surface_image` can hit and every texel the merge can sample is inside), widened by
     a ring of at least two z-buffer pixels (at ``zbuffer_scale``) plus two pixels, so the silhouette
     distances of the merge's z-buffer see the same background as in the whole image; corners on
-    multiples of :data:`WINDOW_ALIGN`, clipped to the image."""
+    multiples of :data:`WINDOW_ALIGN`, clipped to the image. A mesh wholly outside the image gets a
+    token window at the image's corner, with nothing in it."""
     from .uvmerge import project
 
     W, H, A = camera.width, camera.height, WINDOW_ALIGN
@@ -167,10 +168,10 @@ def face_window(camera, mesh, zbuffer_scale: float = 1.0) -> tuple[int, int, int
     pad = 2 + int(np.ceil(2.0 / max(float(zbuffer_scale), 1e-6)))
     lo = np.floor(xy.min(0)) - pad
     hi = np.ceil(xy.max(0)) + pad + 1
-    x0, y0 = (int(max(0, min(v // A * A, n - 1))) for v, n in zip(lo, (W, H)))
-    x1, y1 = (int(min(n, max(-(-v // A) * A, 1))) for v, n in zip(hi, (W, H)))
-    if x1 <= x0 or y1 <= y0:  # the mesh is outside the image: a token window, nothing in it
+    if hi[0] <= 0 or hi[1] <= 0 or lo[0] >= W or lo[1] >= H:  # wholly outside the image
         return 0, 0, min(A, W), min(A, H)
+    x0, y0 = (int(max(0, v // A * A)) for v in lo)
+    x1, y1 = (int(min(n, -(-v // A) * A)) for v, n in zip(hi, (W, H)))
     return x0, y0, x1 - x0, y1 - y0
 
 
