@@ -252,3 +252,22 @@ def test_face_window_bounds():
     assert (x0, x0 + w, y0, y0 + h) == (32, 80, 16, 64)  # pixels 53.5..68.5 x 30.5..45.5, ring 6
     off = SimpleNamespace(positions=np.array([[5.0, 0.0, 1.0], [6.0, 0.1, 1.0]]))  # far to the right
     assert face_window(cam, off) == (0, 0, 16, 16)
+
+
+def test_a_run_from_before_crop_resumes_as_whole_images(capture_dir, tmp_path, capsys):
+    """A config.toml written before ``crop`` existed means whole images: such a folder resumes with
+    ``--set crop=false`` and is refused, in one line, with the default."""
+    out = tmp_path / "rec"
+    args = ["recover", "photometric", str(capture_dir), "--out", str(out), "--preset", "photometric_sphere",
+            "--geometry", "truth", "--set", "layer='rgb'", "--set", "merge.size=64"]
+    assert main(args + ["--set", "crop=false"]) == 0
+    cfg = out / "config.toml"
+    cfg.write_text("".join(line for line in cfg.read_text().splitlines(True) if not line.startswith("crop ")))
+    maps = out / "frames" / "f0000" / "maps.exr"
+    stamp = maps.stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "crop" in err[0]
+    assert main(args + ["--set", "crop=false"]) == 0
+    assert maps.stat().st_mtime_ns == stamp  # resumed: the finished frame is kept

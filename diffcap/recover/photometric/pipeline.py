@@ -483,7 +483,6 @@ def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=
     ``ray``: None recovers here; ``"local"`` or a cluster address runs one Ray task of
     ``ray_cpus`` CPUs per frame (:mod:`diffcap.core.raytasks`), writing the same files.
     """
-    from ...core.config import to_dict
     from ...core.runfolder import RunFolder, config_mismatch, progress
     from ..geometry.run import fitted_template
 
@@ -513,7 +512,7 @@ def run_photometric(capture, out, cfg: PhotometricConfig, frames=None, geometry=
     extra = {"capture": str(cap.root.resolve()), "frames": frames, "preset": preset, "geometry": label}
     if callable(geometry):
         extra["GROUND_TRUTH_USED"] = label  # sorts first in manifest.json
-    run = RunFolder(out, "recover.photometric", to_dict(cfg), inputs={"calibration": cap.root / "calibration.yml"},
+    run = RunFolder(out, "recover.photometric", cfg, inputs={"calibration": cap.root / "calibration.yml"},
                     extra=extra, resumable=True)
     todo = [f for f in frames if not frame_done(out, f, cams, cfg.image_maps)]  # resume: finished frames stay
     with progress(total=len(todo), desc=f"recover {cap.root.name}" + (" (ray)" if ray else ""), unit="frame") as bar:
