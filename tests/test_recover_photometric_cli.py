@@ -169,8 +169,11 @@ def test_face_window_gives_the_whole_image_values(wide_capture, tmp_path, preset
     from diffcap.recover.mapfiles import maps_path, view_path
     from diffcap.recover.photometric.pipeline import face_window
 
+    from diffcap.recover.cli import load_eval_preset
+
     cap = CaptureFolder(wide_capture)
-    wins = [face_window(c, TruthGeometry(wide_capture)(0)) for c in cap.hs]
+    zscale = load_eval_preset(preset, [])[0].merge.zbuffer_scale  # the window's ring is in z-buffer pixels
+    wins = [face_window(c, TruthGeometry(wide_capture)(0), zscale) for c in cap.hs]
     assert all(w * h < c.width * c.height for (_, _, w, h), c in zip(wins, cap.hs)), wins  # it does crop
     out = {}
     for crop in ("true", "false"):
