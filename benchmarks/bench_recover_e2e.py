@@ -47,17 +47,20 @@ STAGES = {
 """profile rows printed by --profile: label -> function name (cumulative time; rows overlap)"""
 
 
-def run_child(cmd: list[str], env: dict) -> tuple[float, float, float, int]:
-    """(wall s, CPU s = user + system, peak RSS MB, exit status) of ``cmd`` run as a child process."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, ru = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t0
-    err = p.stderr.read().decode(errors="replace")
-    p.stderr.close()
-    p.returncode = os.waitstatus_to_exitcode(status)
-    if p.returncode != 0:
-        sys.stderr.write(err[-4000:])
+def run_child(cmd: list[str], env: dict, cwd: str) -> tuple[float, float, float, int]:
+    """(wall s, CPU s = user + system, peak RSS MB, exit status) of ``cmd`` run as a child process in
+    ``cwd``. The child runs ``python -m diffcap``, which imports the package of its working folder
+    first, so ``cwd`` must be the checkout being measured (PYTHONPATH alone does not select it). Its
+    stderr goes to a file, so a chatty child can never block on a full pipe."""
+    with tempfile.TemporaryFile() as err_file:
+        t0 = time.perf_counter()
+        p = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=err_file)
+        _, status, ru = os.wait4(p.pid, 0)
+        wall = time.perf_counter() - t0
+        p.returncode = os.waitstatus_to_exitcode(status)
+        if p.returncode != 0:
+            err_file.seek(0)
+            sys.stderr.write(err_file.read().decode(errors="replace")[-4000:])
     return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024.0, p.returncode
 
 
@@ -99,6 +102,11 @@ def main():
                     help="also run another checkout's diffcap (e.g. an older commit's worktree) on the same folder, "
                          "after this one, and print the ratios")
     args = ap.parse_args()
+    # the children run in the measured checkout's folder: every path they get is absolute
+    args.capture = os.path.abspath(args.capture)
+    args.keep = None if args.keep is None else os.path.abspath(args.keep)
+    if args.geometry != "truth":
+        args.geometry = os.path.abspath(args.geometry)
     if args.frames < 2:
         ap.error("--frames must be >= 2 (the per-frame cost is the difference of a 1-frame and an N-frame run)")
     from diffcap.capture.layout import CaptureFolder
@@ -125,7 +133,7 @@ def measure(args, repo: str) -> tuple[float, float, float]:
     with tempfile.TemporaryDirectory(prefix="bench_recover_e2e_", dir=args.keep) as tmp:
         res = {}
         for n in (1, args.frames):
-            wall, cpu, rss, rc = run_child(command(args.capture, os.path.join(tmp, f"out{n}"), args, n), env)
+            wall, cpu, rss, rc = run_child(command(args.capture, os.path.join(tmp, f"out{n}"), args, n), env, repo)
             if rc != 0:
                 sys.exit(f"recover photometric failed (exit {rc})")
             res[n] = (wall, cpu, rss)
@@ -139,7 +147,7 @@ def measure(args, repo: str) -> tuple[float, float, float]:
         print(f"whole first frame, process start included: wall {res[1][0]:.2f} s, CPU {res[1][1]:.2f} s")
         if args.profile:
             prof = os.path.join(tmp, "profile.out")
-            wall, _, _, rc = run_child(command(args.capture, os.path.join(tmp, "outp"), args, n, prof), env)
+            wall, _, _, rc = run_child(command(args.capture, os.path.join(tmp, "outp"), args, n, prof), env, repo)
             if rc != 0:
                 sys.exit(f"recover photometric (profiled) failed (exit {rc})")
             print(f"profiled {n}-frame run: wall {wall:.2f} s")

@@ -186,26 +186,29 @@ def _oct_coords(dr, n, grid: int):
 
 
 class _Table:
-    """A (G, G, C) float32 table for bilinear lookups with replicated borders (cv2 BORDER_REPLICATE)."""
+    """A (G, G, C) float32 table for bilinear lookups with replicated borders (cv2 BORDER_REPLICATE).
+
+    Each table cell's channels are stored padded to a power of two (3 -> 4, 7 -> 8, 16 stays), so
+    one lookup corner is one packet load of the whole cell (Dr.Jit's packet gather) instead of one
+    gather per channel: AVX2 gathers are slow on some CPUs, and the near-field iterations of the
+    diffuse normals make these lookups most of the merge kernel's work (docs/SCALE.md)."""
 
     def __init__(self, llvm, table: np.ndarray):
         self.G = int(table.shape[0])
         self.C = int(table.shape[2])
-        self.data = llvm.Float(_f32(table))
+        self.P = 1 << max(self.C - 1, 0).bit_length()
+        padded = np.zeros(table.shape[:2] + (self.P,), np.float32)
+        padded[..., :self.C] = table
+        self.data = llvm.Float(_f32(padded))
 
     def lookup(self, dr, llvm, n, channels=None):
-        """Bilinear values (list of Float, one per requested channel) at unit vectors n.
-
-        (Channels a caller never reads cost nothing: Dr.Jit drops unused variables from the kernel.)
-        """
-        G, C = self.G, self.C
+        """Bilinear values (list of Float, one per requested channel) at unit vectors n."""
+        G = self.G
         xa, xb, ya, yb, fx, fy = _bilinear_taps(dr, llvm, *_oct_coords(dr, n, G), G, G)
-        corners = [(ya * G + xa) * C, (ya * G + xb) * C, (yb * G + xa) * C, (yb * G + xb) * C]
-        out = []
-        for c in (range(C) if channels is None else channels):
-            q = [dr.gather(llvm.Float, self.data, i + c) for i in corners]
-            out.append(dr.lerp(dr.lerp(q[0], q[1], fx), dr.lerp(q[2], q[3], fx), fy))
-        return out
+        q = [dr.gather(llvm.ArrayXf, self.data, c, shape=(self.P, dr.width(c)))
+             for c in (ya * G + xa, ya * G + xb, yb * G + xa, yb * G + xb)]
+        return [dr.lerp(dr.lerp(q[0][c], q[1][c], fx), dr.lerp(q[2][c], q[3][c], fx), fy)
+                for c in (range(self.C) if channels is None else channels)]
 
 
 def _bilinear_taps(dr, llvm, x, y, w, h):
