@@ -327,17 +327,19 @@ def recover_frame(capture: CaptureFolder, f: int, cfg: PhotometricConfig, ctx: C
         view = cam.cropped(*win)
 
         def load():
+            if cfg.image_maps:  # before the stacks: its z-buffer's temporaries never coexist with them
+                pos, mask, nrm = surface_image(view, mesh, cfg.merge.backend, normals=True)
+                _flush_kernels(cfg.merge.backend)
             cross, par = stream_stacks(capture, f, cam, cfg, win)
             if cfg.image_maps:
-                pos, mask, nrm = surface_image(view, mesh, cfg.merge.backend, normals=True)
                 im = recover_image(view, cross, par, pos, mask, ctx, cfg.merge.backend, mesh, nrm)
                 del pos, mask, nrm
+                _flush_kernels(cfg.merge.backend)  # the image maps' temporaries, before the maps are written
                 if on_image is None:
                     images[cam.name] = _whole_image(im, win, cam.width, cam.height)
                 else:
                     on_image(cam.name, im, (win[0], win[1], cam.width, cam.height))
                 del im
-                _flush_kernels(cfg.merge.backend)  # the image maps' temporaries, before the merge's own
             return cross, par
         return view, load
 
