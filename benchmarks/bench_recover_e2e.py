@@ -23,6 +23,7 @@ ratio to the goal and the peak RSS.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import pstats
 import subprocess
@@ -96,8 +97,10 @@ def main():
     ap.add_argument("--first", type=int, default=0, help="first frame")
     ap.add_argument("--frames", type=int, default=2, help="frames of the longer run (>= 2)")
     ap.add_argument("--profile", action="store_true", help="also rerun the longer run under cProfile")
-    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="preset override, passed on")
-    ap.add_argument("--keep", default=None, help="write the outputs here instead of a temporary folder")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="preset override, passed on as given (the children run in the measured checkout: give paths absolute)")
+    ap.add_argument("--keep", default=None,
+                    help="write the outputs into a new folder under this one and keep them (default: a temporary folder)")
     ap.add_argument("--baseline", default=None, metavar="CHECKOUT",
                     help="also run another checkout's diffcap (e.g. an older commit's worktree) on the same folder, "
                          "after this one, and print the ratios")
@@ -105,6 +108,8 @@ def main():
     # the children run in the measured checkout's folder: every path they get is absolute
     args.capture = os.path.abspath(args.capture)
     args.keep = None if args.keep is None else os.path.abspath(args.keep)
+    if os.path.isfile(args.preset):  # a preset file, not a name under eval/
+        args.preset = os.path.abspath(args.preset)
     if args.geometry != "truth":
         args.geometry = os.path.abspath(args.geometry)
     if args.frames < 2:
@@ -130,7 +135,12 @@ def measure(args, repo: str) -> tuple[float, float, float]:
     """Run the 1-frame and N-frame commands with ``repo``'s diffcap: (per-frame wall s, CPU s, peak RSS MB)."""
     env = dict(os.environ, PYTHONPATH=repo + os.pathsep + os.environ.get("PYTHONPATH", ""))
     print(f"-- diffcap of {repo}")
-    with tempfile.TemporaryDirectory(prefix="bench_recover_e2e_", dir=args.keep) as tmp:
+    if args.keep:
+        os.makedirs(args.keep, exist_ok=True)
+    with (contextlib.nullcontext(tempfile.mkdtemp(prefix="bench_recover_e2e_", dir=args.keep)) if args.keep
+          else tempfile.TemporaryDirectory(prefix="bench_recover_e2e_")) as tmp:
+        if args.keep:
+            print(f"outputs kept in {tmp}")
         res = {}
         for n in (1, args.frames):
             wall, cpu, rss, rc = run_child(command(args.capture, os.path.join(tmp, f"out{n}"), args, n), env, repo)

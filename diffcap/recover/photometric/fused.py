@@ -342,7 +342,7 @@ class _Recovery:
         if p is not None and it > 0:
             mag = dr.norm(g_m)
             for _ in range(it):
-                t = self.response.lookup(dr, llvm, n)  # channels only the last step reads are not computed before
+                t = self.response.lookup(dr, llvm, n)  # whole cells are loaded; unused channels are never interpolated
                 Jp = llvm.Array3f(t[4] * p.x + t[5] * p.y + t[6] * p.z,
                                   t[7] * p.x + t[8] * p.y + t[9] * p.z,
                                   t[10] * p.x + t[11] * p.y + t[12] * p.z)
