@@ -201,3 +201,45 @@ def test_surface_image_matches_rasterizer(dome):
     assert ma.sum() > 1000
     np.testing.assert_allclose(pb[ma], pa[ma], atol=1e-6)
     assert not np.any(pb[~mb])
+
+
+@pytest.mark.parametrize("channels", [1, 3, 7, 16])
+def test_table_lookup_packets_give_the_per_channel_values(channels):
+    """A table lookup loads each bilinear corner's whole (padded) cell at once; its values are bit
+    for bit those of one gather per channel and corner, and match a float64 bilinear of the table
+    (replicated border) at the unit vectors' octahedral coordinates."""
+    if not fused.available():
+        pytest.skip("no Dr.Jit LLVM backend")
+    dr, llvm = fused._jit()
+    rng = np.random.default_rng(channels)
+    G = 16
+    table = rng.random((G, G, channels), dtype=np.float32)
+    n = rng.normal(size=(500, 3))
+    n[:7] = [[0, 0, 1], [0, 0, -1], [1, 0, 0], [0, -1, 0], [1, 1, 1], [-1, 1, -1], [1e-3, 0, -1]]  # centre, corners, edges
+    n = (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(np.float32)
+    N = llvm.Array3f(*[llvm.Float(n[:, i]) for i in range(3)])
+    tab = fused._Table(llvm, table)
+    got = np.stack([v.numpy() for v in tab.lookup(dr, llvm, N)], -1)
+
+    # one gather per channel and corner, from the unpadded table (the layout before packets)
+    flat = llvm.Float(table.ravel())
+    xa, xb, ya, yb, fx, fy = fused._bilinear_taps(dr, llvm, *fused._oct_coords(dr, N, G), G, G)
+    per = []
+    for c in range(channels):
+        q = [dr.gather(llvm.Float, flat, i * channels + c) for i in (ya * G + xa, ya * G + xb, yb * G + xa, yb * G + xb)]
+        per.append(dr.lerp(dr.lerp(q[0], q[1], fx), dr.lerp(q[2], q[3], fx), fy).numpy())
+    np.testing.assert_array_equal(got, np.stack(per, -1))
+
+    o = (nrm.oct_encode(n).astype(np.float64) * 0.5 + 0.5) * G - 0.5
+    x0, y0 = np.floor(o[:, 0]), np.floor(o[:, 1])
+    ax, ay = (o[:, 0] - x0)[:, None], (o[:, 1] - y0)[:, None]
+    cl = lambda v: np.clip(v, 0, G - 1).astype(int)  # noqa: E731
+    t = table.astype(np.float64)
+    ref = ((1 - ay) * ((1 - ax) * t[cl(y0), cl(x0)] + ax * t[cl(y0), cl(x0 + 1)])
+           + ay * ((1 - ax) * t[cl(y0 + 1), cl(x0)] + ax * t[cl(y0 + 1), cl(x0 + 1)]))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=2e-6)
+
+    sub = (0, channels - 1)
+    np.testing.assert_array_equal(np.stack([v.numpy() for v in tab.lookup(dr, llvm, N, channels=sub)], -1), got[:, sub])
+    one = tab.lookup(dr, llvm, llvm.Array3f(0.0, 0.0, 1.0))  # a single (literal) normal
+    np.testing.assert_allclose(np.array([v.numpy()[0] for v in one]), ref[0], rtol=0, atol=2e-6)
