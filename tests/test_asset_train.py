@@ -532,3 +532,31 @@ def test_crop_dropout_changes_stage_3_only_and_resumes_bit_for_bit(toy_set, tmp_
         _train(toy_set, tmp_path / "bad", extra=["augment.crop_dropout=1.0"])
     with pytest.raises(ConfigError, match=r"which schedule.stage3_expression = false never encodes"):
         load_config("tiny", ["augment.crop_dropout=0.2", "schedule.stage3_expression=false"])
+
+
+def test_e2e_batch_changes_stage_3_only_and_resumes_bit_for_bit(toy_set, tmp_path):
+    """optim.e2e_batch_size: stages 1 and 2 make the same steps as without it; stage 3 encodes that
+    many crops on the end-to-end path (the VAE terms keep batch_size), so its steps differ; a resume
+    inside stage 3 is bit for bit; equal to batch_size it is the plain run; smaller is refused."""
+    from diffcap.asset.train import Trainer, load_config
+
+    _train(toy_set, tmp_path / "plain")
+    _train(toy_set, tmp_path / "same", extra=["optim.e2e_batch_size=2"])
+    _train(toy_set, tmp_path / "big", extra=["optim.e2e_batch_size=6"])
+    _train(toy_set, tmp_path / "big2", extra=["optim.e2e_batch_size=6"], stop_at=11)  # inside stage 3
+    _train(toy_set, tmp_path / "big2", extra=["optim.e2e_batch_size=6"], resume=True)
+    plain, same, big, big2 = (_strip(_rows(tmp_path / k / "metrics.csv")) for k in ("plain", "same", "big", "big2"))
+    s3 = [i for i, r in enumerate(plain) if r["stage"] == "3"]
+    assert s3 and len(plain) == len(big) == 14 and plain == same and big == big2
+    assert plain[:s3[0]] == big[:s3[0]] and all(plain[i] != big[i] for i in s3)
+    seen = []
+    t = Trainer(load_config("tiny", MICRO + ["optim.e2e_batch_size=6"]), toy_set, tmp_path / "big", resume=True)
+    encode = t.model.expr.encode
+    t.model.expr.encode = lambda x, **kw: (seen.append(len(x)), encode(x, **kw))[1]
+    t._enter_stage(3)
+    seen.clear()
+    t._stage3(2)
+    assert seen == [2, 2, 2, 2, 2, 2, 6]  # the triplet and its cycle (batch_size each), then the crops
+    for bad in ("1", "-4"):
+        with pytest.raises(ConfigError, match=r"optim.e2e_batch_size must be 0 \(= batch_size\) or an integer >= batch_size \(2\)"):
+            load_config("tiny", MICRO + [f"optim.e2e_batch_size={bad}"])

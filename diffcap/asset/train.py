@@ -77,6 +77,11 @@ class OptimConfig:
     """Learning rate of stage 3."""
     grad_clip: float = 1.0
     """Global gradient-norm clip (0 = off)."""
+    e2e_batch_size: int = field(default=0, metadata={"absent": 0})
+    """Stage 3: crops per step on the end-to-end path (crop -> E_e -> M_e -> D_g, D_t, with the
+    mapping terms), the path that supervises geometry from images; 0 = ``batch_size``. Larger, the
+    frames beyond the batch's are drawn afresh; the VAE terms keep ``batch_size`` (train/README.md,
+    section "A larger end-to-end batch")."""
     ema_decay: float = field(default=0.0, metadata={"absent": 0.0})
     """Validation, ``best.pt`` and the test block use an exponential moving average of the weights
     with this decay per step (0 = off: the weights as trained). Training itself is unchanged:
@@ -86,6 +91,10 @@ class OptimConfig:
     def __post_init__(self):
         if not (isinstance(self.ema_decay, (int, float)) and 0.0 <= self.ema_decay < 1.0):
             raise ConfigError(f"optim.ema_decay must be in [0, 1), got {self.ema_decay!r}")
+        if not (isinstance(self.e2e_batch_size, int) and not isinstance(self.e2e_batch_size, bool)
+                and (self.e2e_batch_size == 0 or self.e2e_batch_size >= self.batch_size)):
+            raise ConfigError(f"optim.e2e_batch_size must be 0 (= batch_size) or an integer >= batch_size "
+                              f"({self.batch_size}), got {self.e2e_batch_size!r}")
 
 
 @dataclass(frozen=True)
@@ -326,6 +335,10 @@ class Trainer:
         terms = L.geometry_terms(mdl.geom, *self._geometry_batch(t, s))
         terms |= L.texture_terms(mdl.tex, d.textures[t].to(self.dev), sq=self.cfg.loss.tex_sq)
         v = torch.randint(len(d.views), (B,), generator=self.gen)
+        extra = self.cfg.optim.e2e_batch_size - B
+        if extra > 0:  # more crops on the end-to-end path than the VAE terms take
+            t = torch.cat([t, d.frames_batch(extra, self.gen)])
+            v = torch.cat([v, torch.randint(len(d.views), (extra,), generator=self.gen)])
         if self.cfg.schedule.stage3_expression:  # E_e learns from the end-to-end loss, stays a VAE
             I = [x.to(self.dev) for x in ddp.shard(self.ranks, *d.expression_triplet(B, self.gen))]
             terms |= L.expression_terms(mdl.expr, *I)
