@@ -232,8 +232,8 @@ def test_tiny_protocol_end_to_end(tmp_path):
     assert main(["eval", "tiny", "--out", str(tmp_path / "tiny")]) == 0
     res = json.loads((tmp_path / "tiny" / "results.json").read_text())
     _check_tables_and_figures(tmp_path / "tiny", res, RELIT)
-    assert res["performer"]["frames"] == 24 and len(res["split"]["test_frames"]) == 8
-    assert res["ablations"]["pose_augmentation"]["ours"]["frame_pairs"] == 6
+    assert res["performer"]["frames"] == 96 and len(res["split"]["test_frames"]) == 24  # 3 segments of 8
+    assert res["ablations"]["pose_augmentation"]["ours"]["frame_pairs"] == 21
     # the trained asset and the baselines beat the mean shape on the held-out segments
     t = res["table2"]
     assert t["ours"]["geo_rmse"] < t["mean_shape"]["geo_rmse"]
