@@ -5,6 +5,8 @@ import os
 
 import pytest
 
+import diffcap  # noqa: F401  caps torch's CPU kernels at AVX2 before a test runs one (diffcap/core/numerics.py)
+
 os.environ.setdefault("DIFFCAP_NO_PROGRESS", "1")
 # Small linear solves (template fits) run ~7x slower with multithreaded BLAS on a loaded 2-core box.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

@@ -34,6 +34,9 @@ TOY_SHORT = ["schedule.stage1_steps=100", "schedule.stage2_steps=25", "schedule.
 # Seed 0 (seed 1), geometry / face texture / wrinkle region:
 #   earlier machine: 0.624 / 0.877 / 0.861 (0.612 / 0.917 / 0.928) -> 0.648
 #   AVX2 machine:    0.720 / 0.876 / 0.822 (0.642 / 0.816 / 0.747) -> 0.876, rounded up to 0.88
+#   AVX-512 machine (Zen 5), torch's CPU kernels capped at AVX2 as `import diffcap` caps them
+#   (diffcap/core/numerics.py): 0.746 / 0.876 / 0.824 (seed 1 not measured); with its own
+#   AVX-512 kernels 0.845 / 0.914 / 0.876 (train/README.md, "One vector ISA on every x86 machine").
 # Seed 1 would not pass the texture bounds on the first (train/README.md).
 GEO_FULL, TEX_FULL, WRINKLE_FULL = 0.88, 0.91, 0.88
 MICRO = ["schedule.stage1_steps=6", "schedule.stage2_steps=4", "schedule.stage3_steps=4",

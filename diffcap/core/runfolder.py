@@ -33,6 +33,7 @@ from typing import Any, Iterable, Mapping
 
 from .atomic import write_text
 from .config import PROJECT_ROOT, dump_toml, fill_absent, toml_roundtrip
+from . import numerics
 from .errors import ConfigError, InputError
 
 # The kind of run folder each stage writes (the manifest's ``kind``); a stage not listed is its own kind.
@@ -294,6 +295,7 @@ class RunFolder:
             "versions": package_versions(),
             "python": platform.python_version(),
             "platform": platform.platform(),
+            "cpu_isa": numerics.describe(),
             "command": shlex.join(COMMAND if COMMAND is not None else sys.argv),
             "started": self.started,
             "inputs": self._input_sums(),
