@@ -17,7 +17,7 @@ prints the jitter numbers. One line per measurement.
         [--ict-frames 32 16] [--variants finetune_no_disc finetune_disc]
 
 ``--ict``: the same evaluation with ICT Face Model identities. The original performer, its
-training set and asset are ``eval/protocol_tiny``'s (``performer_tiny`` seed 7, 24 frames,
+training set and asset are those ``eval/protocol_tiny`` made before its 96-frame set (``performer_tiny`` seed 7, 24 frames,
 4-frame segments, spp 4; the ``tiny`` preset on the shortened schedule); the driver of seed s is
 the ICT performer of seed ``21 + s`` (its own identity, skin and script, 48 frames), filmed as
 above; the target is the original identity with the driver's weights (head frame). Scores:
@@ -90,7 +90,7 @@ def retarget_table(ck, data, out: Path, seed: int, args) -> dict[str, float]:
 
 
 # -- ICT identities (--ict) ---------------------------------------------------------------------
-ICT_PERFORMER = dict(preset="performer_tiny", seed=7, frames=24)  # protocol_tiny's performer
+ICT_PERFORMER = dict(preset="performer_tiny", seed=7, frames=24)  # protocol_tiny's performer as it was (24 frames)
 ICT_DRIVER_SEED = 21  # driver of seed s: performer seed 21 + s (its own identity and script)
 
 
@@ -109,7 +109,7 @@ def _ict_performer(root: Path, seed: int, frames: int):
 
 
 def _ict_setup(out: Path):
-    """protocol_tiny's ICT performer, training set and asset (ours, the shortened tiny schedule)."""
+    """protocol_tiny's earlier ICT performer (24 frames), training set and asset (ours, the shortened tiny schedule)."""
     from diffcap.asset.train import load_config, train
     from diffcap.dataset.from_truth import BuildConfig, build_from_truth
 
@@ -268,7 +268,7 @@ def main() -> None:
     ap.add_argument("--skip-retarget", action="store_true")
     ap.add_argument("--skip-jitter", action="store_true")
     ap.add_argument("--ict", action="store_true",
-                    help="the ICT evaluation: protocol_tiny's ICT performer, drivers = other ICT identities")
+                    help="the ICT evaluation: protocol_tiny's earlier 24-frame ICT performer, drivers = other ICT identities")
     ap.add_argument("--ict-frames", type=int, nargs=2, default=[32, 16], metavar=("FINETUNE", "EVAL"),
                     help="driver frames for fine-tuning and for the score (--ict)")
     ap.add_argument("--variants", nargs="*", default=["refine_only", "finetune_no_disc", "finetune_disc"],

@@ -17,4 +17,4 @@ __version__ = "0.1.0"
 
 from .core.numerics import pin_cpu_isa as _pin_cpu_isa
 
-_pin_cpu_isa()  # before any torch kernel is chosen: the same numbers on AVX2 and AVX-512 machines
+_pin_cpu_isa()  # before any torch kernel is chosen: the same kernel ISA on AVX2 and AVX-512 machines

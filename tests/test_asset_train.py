@@ -4,7 +4,7 @@ The baselines tests train on an ICT performer (``ict_set``: ``synth performer pe
 24 frames, seed 7, never used while tuning; the built-in head where the ICT files are absent)
 through ``dataset build``: held-out (test split, reported once from best.pt selected on val)
 geometry and textures beat the mean shape and the neutral textures; it trains the whole tiny
-preset, as ``eval/protocol_tiny.toml`` does (a shortened schedule left no margin between
+preset (``eval/protocol_tiny.toml`` adds a longer stage 3; a shortened schedule left no margin between
 training seeds, train/README.md). The mechanics tests
 (swapping Z_v changes the view and not the expression, resume is bit-for-bit, a mismatched
 architecture and a non-finite loss are refused, ``diffcap infer``) use a toy-performer set, whose

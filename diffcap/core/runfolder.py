@@ -1,7 +1,8 @@
 """Run folders: every stage writes ``config.toml`` (resolved) and ``manifest.json`` beside outputs.
 
 The manifest holds the folder's kind (:data:`KINDS`), package versions, seed, Mitsuba variant, git
-revision, the command that wrote it, the inputs' checksums and (on :meth:`RunFolder.finish`) the
+revision, the CPU vector ISA torch's kernels are capped at (``cpu_isa``, diffcap/core/numerics.py),
+the command that wrote it, the inputs' checksums and (on :meth:`RunFolder.finish`) the
 checksums of every output file.
 
 A folder holds one run. Writing into an existing folder (:func:`prepare_out`, :class:`RunFolder`):
