@@ -97,3 +97,5 @@ def test_the_global_batch_splits_into_contiguous_rank_slices():
     assert shard(Ranks(), x) is x  # one process: the batch itself
     with pytest.raises(ConfigError, match="optim.batch_size = 3 does not split over 2 processes"):
         local_batch(3, Ranks(0, 2))
+    with pytest.raises(ConfigError, match="optim.e2e_batch_size = 9 does not split over 2 processes"):
+        local_batch(9, Ranks(0, 2), "optim.e2e_batch_size")

@@ -65,10 +65,11 @@ def setup(device: torch.device) -> tuple[Ranks, torch.device]:
     return Ranks(rank, world, local), device
 
 
-def local_batch(batch: int, r: Ranks) -> slice:
-    """The slice of a global batch this rank computes (``batch`` must divide evenly)."""
+def local_batch(batch: int, r: Ranks, name: str = "optim.batch_size") -> slice:
+    """The slice of a global batch this rank computes (``batch``, the config field ``name``, must
+    divide evenly)."""
     if batch % r.world:
-        raise ConfigError(f"optim.batch_size = {batch} does not split over {r.world} processes; "
+        raise ConfigError(f"{name} = {batch} does not split over {r.world} processes; "
                           f"use a multiple of {r.world} (it is the global batch of a step)")
     n = batch // r.world
     return slice(r.rank * n, (r.rank + 1) * n)

@@ -235,9 +235,7 @@ class Trainer:
                                 ("cpu" if cfg.device == "auto" else cfg.device))
         self.ranks, self.dev = ddp.setup(self.dev)  # torchrun: rank 0 alone writes the run folder
         ddp.local_batch(cfg.optim.batch_size, self.ranks)  # a global batch that does not split: refused now
-        if cfg.optim.e2e_batch_size % self.ranks.world:  # and stage 3's end-to-end batch
-            raise ConfigError(f"optim.e2e_batch_size = {cfg.optim.e2e_batch_size} does not split over "
-                              f"{self.ranks.world} processes; use a multiple of {self.ranks.world}")
+        ddp.local_batch(cfg.optim.e2e_batch_size, self.ranks, "optim.e2e_batch_size")  # stage 3's, too
         self.ts = TrainingSet.open(data_dir)
         if cfg.loss.render > 0:  # refuse a set without its crops' lights before anything is written
             from ..core import mitsuba_env
