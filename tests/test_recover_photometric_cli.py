@@ -157,9 +157,10 @@ def wide_capture(capture_dir, mi_rgb):
 @pytest.mark.parametrize("preset", ["photometric_sphere", "photometric_paper"])
 def test_face_window_gives_the_whole_image_values(wide_capture, tmp_path, preset):
     """Each camera cropped to its face window (the default) writes the whole-image run's image maps
-    bit for bit (this capture's principal points minus the window's corner are exact in float32),
-    in a file whose data window is that window; the UV maps agree up to the float32 rounding of the
-    texels' pixel positions (the cropped camera's principal point is shifted). photometric_sphere
+    bit for bit, in a file whose data window is that window, and the whole-image run's UV maps bit
+    for bit: the texels' pixel positions are rounded in whole-image coordinates and then shifted by
+    the window's corner (``Camera.origin``, exact), so the bilinear samples, which take the position
+    at full float precision (OpenCV 5.1's remap, the Dr.Jit taps), are the same. photometric_sphere
     runs the numpy recovery (the dome specular model, shadowing), photometric_paper the Dr.Jit
     kernels where they run."""
     import OpenEXR
@@ -190,12 +191,9 @@ def test_face_window_gives_the_whole_image_values(wide_capture, tmp_path, preset
             lo, hi = f.header()["dataWindow"]
         assert (tuple(lo), tuple(hi)) == ((x0, y0), (x0 + w - 1, y0 + h - 1))
     A, B = exr.read_exr(maps_path(out["false"], 0)), exr.read_exr(maps_path(out["true"], 0))
-    valid = A["weight"] > 0
-    np.testing.assert_array_equal(valid, B["weight"] > 0)
-    np.testing.assert_array_equal(A["views"], B["views"])
-    for k in ("albedo.G", "specular", "normal.X", "normal_tangent.Z", "weight"):
-        d = np.abs(A[k] - B[k])[valid]  # measured: median 0, max 7e-6 (specular); a texel's shift of
-        assert np.median(d) == 0 and d.max() <= 1e-4, (k, float(d.max()))  # 1/32 px (remap's step) is far more
+    assert A.keys() == B.keys() and (A["weight"] > 0).any()
+    for k in A:  # crop positions rounded on their own grid: up to half the texels differed (specular 2e-5)
+        np.testing.assert_array_equal(A[k], B[k], err_msg=k)
 
 
 def test_a_new_window_size_compiles_no_new_recovery_kernel(wide_capture, monkeypatch):

@@ -34,6 +34,10 @@ class Camera:
         t: float64 (3,) world -> camera translation, metres.
         fps, bit_depth, exposure_s, full_well_e, read_noise_e: sensor timing and noise model.
         polarizer_deg: analyzer angle in the image plane (None: no polarizer).
+        origin: (x0, y0), the pixel of the whole sensor image that is pixel (0, 0) of this one
+            (:meth:`cropped`; K's principal point already includes the shift). Float32 projections
+            (:func:`diffcap.recover.photometric.texels.project`) round in whole-image coordinates and
+            then subtract it (exact), so a crop's pixel positions are the whole image's minus its corner.
     """
 
     name: str
@@ -50,6 +54,7 @@ class Camera:
     full_well_e: float
     read_noise_e: float
     polarizer_deg: float | None = None
+    origin: tuple[int, int] = (0, 0)
 
     @staticmethod
     def pinhole(K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int, height: int, name: str = "view") -> "Camera":
@@ -112,12 +117,13 @@ class Camera:
         K[1, 1] *= sy
         K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
         K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-        return replace(self, width=w, height=h, K=K)
+        # origin (0, 0): the scaled image is its own whole image (a crop's corner need not fall on the new grid)
+        return replace(self, width=w, height=h, K=K, origin=(0, 0))
 
     def cropped(self, x0: int, y0: int, width: int, height: int) -> "Camera":
         """The same camera seeing only the sub-image ``[y0:y0+height, x0:x0+width]`` of its pixels:
         the principal point moves by (-x0, -y0), so pixel (i, j) of the crop is pixel
-        (i + y0, j + x0) of the whole image (same ray, same projection)."""
+        (i + y0, j + x0) of the whole image (same ray, same projection); ``origin`` records the corner."""
         x0, y0, width, height = int(x0), int(y0), int(width), int(height)
         if width < 1 or height < 1 or x0 < 0 or y0 < 0 or x0 + width > self.width or y0 + height > self.height:
             raise ValueError(f"{self.name}: crop {width}x{height} at ({x0}, {y0}) is not inside its "
@@ -125,7 +131,7 @@ class Camera:
         K = self.K.copy()
         K[0, 2] -= x0
         K[1, 2] -= y0
-        return replace(self, width=width, height=height, K=K)
+        return replace(self, width=width, height=height, K=K, origin=(self.origin[0] + x0, self.origin[1] + y0))
 
     def mitsuba_to_world(self) -> np.ndarray:
         """float64 (4, 4) Mitsuba sensor ``to_world`` (Mitsuba camera-local x left, y up, z forward)."""

@@ -253,7 +253,11 @@ class _Camera:
         f = lambda v: dr.opaque(llvm.Float, float(v))  # noqa: E731
         self.R = [[f(cam.R[i, j]) for j in range(3)] for i in range(3)]
         self.t = [f(x) for x in cam.t]
-        self.fx, self.fy, self.cx, self.cy = f(cam.K[0, 0]), f(cam.K[1, 1]), f(cam.K[0, 2]), f(cam.K[1, 2])
+        # the whole image's principal point and the crop's corner (Camera.origin): positions are computed in
+        # whole-image pixels and then shifted (exact), as texels.project does
+        ox, oy = cam.origin
+        self.fx, self.fy, self.cx, self.cy = f(cam.K[0, 0]), f(cam.K[1, 1]), f(cam.K[0, 2] + ox), f(cam.K[1, 2] + oy)
+        self.ox, self.oy = f(ox), f(oy)
         self.center = llvm.Array3f(*[f(x) for x in cam.center])
         self.distorted = bool(np.any(cam.dist != 0))
         self.dist = [f(x) for x in cam.dist]
@@ -281,7 +285,7 @@ class _Camera:
             radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
             a, b = (a * radial + 2.0 * p1 * a * b + p2 * (r2 + 2.0 * a * a),
                     b * radial + p1 * (r2 + 2.0 * b * b) + 2.0 * p2 * a * b)
-        return self.fx * a + self.cx, self.fy * b + self.cy, Z
+        return (self.fx * a + self.cx) - self.ox, (self.fy * b + self.cy) - self.oy, Z
 
     def analyzer(self, dr, llvm, v):
         """World analyzer axes for view directions v (:func:`diffcap.recover.photometric.samples.analyzer_axes`)."""
@@ -448,9 +452,10 @@ def recover_image(camera, cross: np.ndarray, parallel: np.ndarray, position: np.
     c = _Camera(dr, llvm, camera)
     rec = _Recovery(dr, llvm, ctx)
     p = dr.gather(Array3f, Float(_f32(position)), idx)
-    # the pixel centre's ray, as Camera.pixel_rays (pinhole), toward the camera: v = -R^T K^-1 (x, y, 1)
-    a = (Float(_f32(xx)) - c.cx) / c.fx
-    b = (Float(_f32(yy)) - c.cy) / c.fy
+    # the pixel centre's ray, as Camera.pixel_rays (pinhole), toward the camera: v = -R^T K^-1 (x, y, 1),
+    # in whole-image pixels (c.cx, c.cy are the whole image's principal point)
+    a = (Float(_f32(xx + camera.origin[0])) - c.cx) / c.fx
+    b = (Float(_f32(yy + camera.origin[1])) - c.cy) / c.fy
     R = c.R
     d = Array3f(R[0][0] * a + R[1][0] * b + R[2][0], R[0][1] * a + R[1][1] * b + R[2][1],
                 R[0][2] * a + R[1][2] * b + R[2][2])

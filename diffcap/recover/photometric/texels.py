@@ -4,7 +4,7 @@ Dr.Jit one (:mod:`.fused`), so that neither imports the other.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -126,16 +126,25 @@ def _check_backend(backend: str) -> None:
 
 
 def project(camera, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World points (M, 3) -> (pixel xy float32 (M, 2), camera z float32 (M,))."""
+    """World points (M, 3) -> (pixel xy float32 (M, 2), camera z float32 (M,)).
+
+    The pixel positions are rounded to float32 in whole-image coordinates and then shifted by the
+    camera's ``origin`` (a crop's corner, :meth:`diffcap.stage.cameras.Camera.cropped`), which is
+    exact for every point right of and below the corner: a crop's positions are the whole image's
+    minus its corner bit for bit, so its bilinear samples (which take the fractional position at
+    full float precision) are the whole image's too.
+    """
     Xc = X.astype(np.float32) @ camera.R.T.astype(np.float32) + camera.t.astype(np.float32)
     z = Xc[:, 2]
+    o = np.asarray(camera.origin, np.float64)
+    K = camera.K.copy()
+    K[:2, 2] += o  # the whole image's principal point (the crop subtracted these integers)
     if np.any(camera.dist != 0):
-        xy = camera.project(X).astype(np.float32)
+        xy = replace(camera, K=K, origin=(0, 0)).project(X)
     else:
-        K = camera.K
         zs = np.where(np.abs(z) < 1e-9, 1e-9, z)
-        xy = np.stack([K[0, 0] * Xc[:, 0] / zs + K[0, 2], K[1, 1] * Xc[:, 1] / zs + K[1, 2]], -1).astype(np.float32)
-    return xy, z
+        xy = np.stack([K[0, 0] * Xc[:, 0] / zs + K[0, 2], K[1, 1] * Xc[:, 1] / zs + K[1, 2]], -1)
+    return xy.astype(np.float32) - o.astype(np.float32), z
 
 
 def depth_view(camera, mesh: Mesh, cfg: MergeConfig, parts=None, zbuffer=None) -> DepthView:
