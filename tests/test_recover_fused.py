@@ -1,7 +1,8 @@
 """The compiled Dr.Jit UV merge (diffcap.recover.photometric.fused) against the numpy reference path.
 
-Both paths implement the same math; the fused one uses exact bilinear weights where cv2.remap
-quantizes them to 1/32 pixel, so the maps agree to a few hundredths of a degree, not bitwise.
+Both paths implement the same math; the fused one uses exact bilinear weights where OpenCV 4's
+cv2.remap quantizes them to 1/32 pixel (OpenCV 5.1's does not), and they differ in float summation
+order and z-buffer rounding, so the maps agree to a few hundredths of a degree, not bitwise.
 """
 from __future__ import annotations
 

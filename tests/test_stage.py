@@ -1,6 +1,8 @@
 """The FaStage dome as data: units, polarizers, cameras, projection, schedule, timing."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -211,3 +213,27 @@ def test_a_cropped_camera_sees_the_same_rays_and_projections():
     for bad in ((-1, 0, 10, 10), (500, 0, 16, 10), (0, 0, 0, 10)):
         with pytest.raises(ValueError, match="not inside"):
             cam.cropped(*bad)
+
+
+@pytest.mark.parametrize("dist", [0.0, 0.05])
+def test_a_crops_float32_positions_are_the_whole_images_minus_its_corner(dist):
+    """The merge's float32 projection (texels.project) of a crop, of a crop of a crop, is the whole
+    image's minus the corner bit for bit, with a principal point float32 cannot hold and with
+    distortion (the cv2 path); scaled() starts a new whole image (origin (0, 0))."""
+    from diffcap.recover.photometric.texels import project
+    from diffcap.stage.cameras import Camera, look_at_R
+
+    R = look_at_R(np.array([0.3, 0.1, 1.0]), np.zeros(3))
+    cam = Camera.pinhole(np.array([[900.1, 0, 255.3], [0, 899.7, 143.7], [0, 0, 1]]), R, -R @ np.array([0.3, 0.1, 1.0]),
+                         512, 288)
+    cam = replace(cam, dist=np.array([dist, 0.0, 0.0, 0.0, 0.0]))
+    X = np.random.default_rng(1).normal(0, 0.05, (500, 3))
+    xy, z = project(cam, X)
+    crop = cam.cropped(48, 32, 300, 200).cropped(16, 8, 200, 100)
+    assert crop.origin == (64, 40)
+    xy_c, z_c = project(crop, X)
+    ok = (xy >= [64, 40]).all(1)  # at and right of / below the corner: exact
+    assert ok.sum() > 400
+    np.testing.assert_array_equal(xy_c[ok], xy[ok] - np.float32([64, 40]))
+    np.testing.assert_array_equal(z_c, z)
+    assert crop.scaled(0.5).origin == (0, 0) and cam.origin == (0, 0)

@@ -35,9 +35,12 @@ class Camera:
         fps, bit_depth, exposure_s, full_well_e, read_noise_e: sensor timing and noise model.
         polarizer_deg: analyzer angle in the image plane (None: no polarizer).
         origin: (x0, y0), the pixel of the whole sensor image that is pixel (0, 0) of this one
-            (:meth:`cropped`; K's principal point already includes the shift). Float32 projections
+            (:meth:`cropped`; K's principal point already includes the shift; (0, 0) after
+            :meth:`scaled`, whose image is its own whole image). Float32 projections
             (:func:`diffcap.recover.photometric.texels.project`) round in whole-image coordinates and
-            then subtract it (exact), so a crop's pixel positions are the whole image's minus its corner.
+            then subtract it, which is exact at and right of / below the corner, so there a crop's
+            pixel positions are the whole image's minus its corner. (Rebuilding the whole image's
+            principal point as K's plus the corner is exact while the corner is at most twice it.)
     """
 
     name: str

@@ -22,7 +22,8 @@ in registers, so the time is the gathers and the arithmetic, on all CPU threads.
 (``backend = "numpy"``) stays as the reference; ``tests/test_recover_fused.py`` compares the two.
 
 Differences from the numpy path (all below the recovery's own error): bilinear weights are exact
-(cv2.remap quantizes them to 1/32 pixel), and z-buffer pixels are picked with ``dr.round``.
+(OpenCV 4's cv2.remap quantizes them to 1/32 pixel; OpenCV 5.1's interpolates at the full float
+position), and z-buffer pixels are picked with ``dr.round``.
 The pattern images are read in place (numpy -> Dr.Jit is zero-copy for contiguous float32).
 """
 from __future__ import annotations
@@ -254,7 +255,7 @@ class _Camera:
         self.R = [[f(cam.R[i, j]) for j in range(3)] for i in range(3)]
         self.t = [f(x) for x in cam.t]
         # the whole image's principal point and the crop's corner (Camera.origin): positions are computed in
-        # whole-image pixels and then shifted (exact), as texels.project does
+        # whole-image pixels and then shifted (exact at and right of / below the corner), as texels.project does
         ox, oy = cam.origin
         self.fx, self.fy, self.cx, self.cy = f(cam.K[0, 0]), f(cam.K[1, 1]), f(cam.K[0, 2] + ox), f(cam.K[1, 2] + oy)
         self.ox, self.oy = f(ox), f(oy)

@@ -70,7 +70,8 @@ class PhotometricConfig:
     crop: bool = field(default=True, metadata={"absent": False})  # before it existed: whole images
     """each camera's stacks, image maps and merge cover only the frame mesh's bounding box in its image
     (:func:`face_window`), not the whole sensor: the same values (pixel positions are rounded in
-    whole-image pixels, ``Camera.origin``) at a fraction of the memory and time (docs/SCALE.md).
+    whole-image pixels, ``Camera.origin``; bit for bit where the window's corners fall on the merge's
+    z-buffer grid, :data:`WINDOW_ALIGN`) at a fraction of the memory and time (docs/SCALE.md).
     The subframes are still read whole, and the flow runs on whole images. False: whole images"""
     compression: str = "zip"
     """EXR compression of the written maps (``maps.exr``, ``views/<cam>.exr``), all lossless: 'zip'
