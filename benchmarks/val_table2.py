@@ -21,16 +21,12 @@ from diffcap.asset.data import AssetData, GeometryNorm
 from diffcap.asset.infer import load_checkpoint
 from diffcap.core import mitsuba_env
 from diffcap.dataset.layout import TrainingSet
-from diffcap.evaluation import metrics as M
 from diffcap.evaluation.predict import Predictor
+from diffcap.evaluation.run import frame_rmse
 
 
 def _val_rmse(pred: Predictor, data: AssetData, method: str) -> float:
-    rows = []
-    for k in data.val_idx:
-        G, Mk = data.geometry[k].permute(1, 2, 0).numpy(), data.geometry_mask[k, 0].numpy()
-        rows.append(np.mean([M.geometry_rmse(pred.predict(method, k, v).geometry, G, Mk) for v in range(len(data.views))]))
-    return float(np.mean(rows))
+    return float(np.mean(frame_rmse(pred, data, method, data.val_idx)))
 
 
 def main() -> None:

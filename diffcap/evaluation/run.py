@@ -212,16 +212,20 @@ def run_protocol(cfg: ProtocolConfig, out: str | Path) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
+def frame_rmse(pred, data, method: str, frames) -> list[float]:
+    """Table 2's per-frame geometry RMSE of ``method`` from single crops: for each frame index, the
+    mean over the input views of the masked RMSE (normalised units)."""
+    rows = []
+    for k in frames:
+        G, Mk = data.geometry[k].permute(1, 2, 0).numpy(), data.geometry_mask[k, 0].numpy()
+        rows.append(_mean([M.geometry_rmse(pred.predict(method, k, v).geometry, G, Mk) for v in range(len(data.views))]))
+    return rows
+
+
 def _table2(pred, data, methods, figs: Path):
     """Geometry RMSE per method (mean over test frames and input views) and per frame."""
     scale = data.norm.scale
-    per_frame = {}
-    for m in [m for m in GEOMETRY_METHODS if m in methods]:
-        rows = []
-        for k in data.test_idx:
-            G, Mk = data.geometry[k].permute(1, 2, 0).numpy(), data.geometry_mask[k, 0].numpy()
-            rows.append(_mean([M.geometry_rmse(pred.predict(m, k, v).geometry, G, Mk) for v in range(len(data.views))]))
-        per_frame[m] = rows
+    per_frame = {m: frame_rmse(pred, data, m, data.test_idx) for m in GEOMETRY_METHODS if m in methods}
     table = {m: {"geo_rmse": _mean(r), "geo_rmse_mm": _mean(r) * scale * 1000.0, "paper": PAPER_TABLE2.get(m)}
              for m, r in per_frame.items()}
     fids = [data.frame_ids[k] for k in data.test_idx]

@@ -39,8 +39,7 @@ class Camera:
             :meth:`scaled`, whose image is its own whole image). Float32 projections
             (:func:`diffcap.recover.photometric.texels.project`) round in whole-image coordinates and
             then subtract it, which is exact at and right of / below the corner, so there a crop's
-            pixel positions are the whole image's minus its corner. (Rebuilding the whole image's
-            principal point as K's plus the corner is exact while the corner is at most twice it.)
+            pixel positions are the whole image's minus its corner (:meth:`whole_principal_point`).
     """
 
     name: str
@@ -122,6 +121,11 @@ class Camera:
         K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
         # origin (0, 0): the scaled image is its own whole image (a crop's corner need not fall on the new grid)
         return replace(self, width=w, height=h, K=K, origin=(0, 0))
+
+    def whole_principal_point(self) -> tuple[float, float]:
+        """(cx, cy) of the whole sensor image this camera is a crop of: K's principal point plus
+        ``origin`` (exact while the corner is at most twice the principal point)."""
+        return float(self.K[0, 2] + self.origin[0]), float(self.K[1, 2] + self.origin[1])
 
     def cropped(self, x0: int, y0: int, width: int, height: int) -> "Camera":
         """The same camera seeing only the sub-image ``[y0:y0+height, x0:x0+width]`` of its pixels:

@@ -256,9 +256,9 @@ class _Camera:
         self.t = [f(x) for x in cam.t]
         # the whole image's principal point and the crop's corner (Camera.origin): positions are computed in
         # whole-image pixels and then shifted (exact at and right of / below the corner), as texels.project does
-        ox, oy = cam.origin
-        self.fx, self.fy, self.cx, self.cy = f(cam.K[0, 0]), f(cam.K[1, 1]), f(cam.K[0, 2] + ox), f(cam.K[1, 2] + oy)
-        self.ox, self.oy = f(ox), f(oy)
+        cx, cy = cam.whole_principal_point()
+        self.fx, self.fy, self.cx, self.cy = f(cam.K[0, 0]), f(cam.K[1, 1]), f(cx), f(cy)
+        self.ox, self.oy = f(cam.origin[0]), f(cam.origin[1])
         self.center = llvm.Array3f(*[f(x) for x in cam.center])
         self.distorted = bool(np.any(cam.dist != 0))
         self.dist = [f(x) for x in cam.dist]

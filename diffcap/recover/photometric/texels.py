@@ -138,7 +138,7 @@ def project(camera, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     z = Xc[:, 2]
     o = np.asarray(camera.origin, np.float64)
     K = camera.K.copy()
-    K[:2, 2] += o  # the whole image's principal point (the crop subtracted these integers)
+    K[:2, 2] = camera.whole_principal_point()
     if np.any(camera.dist != 0):
         xy = replace(camera, K=K, origin=(0, 0)).project(X)
     else:
