@@ -8,7 +8,11 @@ Prints the validation geometry RMSE, as a ratio to the mean training shape's, of
   (what Eq. 19 decodes with);
 - Eq. 19: crop -> E_e -> M_e -> D_g (the trained mapping), mean over the input views;
 - ridge regressions from the same expression latents Z_e to Z_g, fit on the training frames (every
-  view), at several strengths, with their training-frame ratio beside.
+  view), at several strengths, with their training-frame ratio beside;
+- the validation maps projected on the leading principal components of the training maps (the
+  floor of a linear model of the training frames, as Laine et al.'s output layer is);
+- Eq. 19 and the mean shape with their mean residual over the validation frames removed (the share
+  of the error that is one offset common to the held-out segments).
 A large gap between the last two and the VAE says the expression latent, not the geometry decoder,
 is what fails to carry to held-out segments. The test frames are not read.
 """
@@ -30,6 +34,7 @@ def main() -> None:
     ap.add_argument("checkpoint")
     ap.add_argument("set")
     ap.add_argument("--lambdas", type=float, nargs="+", default=[1e-2, 1e-1, 1.0, 10.0, 100.0])
+    ap.add_argument("--components", type=int, nargs="+", default=[4, 8, 16, 24])
     a = ap.parse_args()
     torch.set_num_threads(1)
     model, ck = load_checkpoint(a.checkpoint)
@@ -64,6 +69,19 @@ def main() -> None:
             rv = np.mean([ratio(pred(va, v), va, "val") for v in range(V)])
             rt = np.mean([ratio(pred(tr, v), tr, "train") for v in range(V)])
             print(f"ridge Z_e -> Z_g, lambda {lam:g}: val {rv:.3f} (training frames {rt:.3f})")
+        T = ((G[tr] - mean) * M[tr]).flatten(1).double()
+        Vh = torch.linalg.svd(T, full_matrices=False)[2]
+        Q = ((G[va] - mean) * M[va]).flatten(1).double()
+        for k in a.components:
+            B = Vh[:min(k, len(Vh))]
+            P = mean + (Q @ B.T @ B).float().view_as(G[va])
+            print(f"training maps' {len(B)} leading principal components, val maps projected: {_rmse(P, G[va], M[va]) / ms['val']:.3f}")
+        pred = torch.stack([model.geom.decode(model.map(ze[va, v])[0]) for v in range(V)])  # (V, N, 3, G, G)
+        for name, P in (("Eq. 19", pred), ("mean shape", mean.expand_as(G[va])[None])):
+            off = ((P - G[va]) * M[va]).sum((0, 1)) / (M[va].sum(0) * len(P)).clamp_min(1)  # per texel, over frames
+            print(f"{name} less its mean validation residual: "
+                  f"{np.mean([_rmse(p - off, G[va], M[va]) for p in P]) / ms['val']:.3f} "
+                  f"(with it {np.mean([_rmse(p, G[va], M[va]) for p in P]) / ms['val']:.3f})")
 
 
 if __name__ == "__main__":
