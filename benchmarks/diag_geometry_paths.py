@@ -5,16 +5,19 @@ not a speed benchmark; train/README.md, section "Geometry from images at `defaul
 
 Prints the validation geometry RMSE, as a ratio to the mean training shape's, of:
 - the geometry VAE decoding its own latent, with its own pose latent and with the canonical pose
-  (what Eq. 19 decodes with);
+  (what Eq. 19 decodes with), and the latter on the training frames;
 - Eq. 19: crop -> E_e -> M_e -> D_g (the trained mapping), mean over the input views;
 - ridge regressions from the same expression latents Z_e to Z_g, fit on the training frames (every
   view), at several strengths, with their training-frame ratio beside;
-- the validation maps projected on the leading principal components of the training maps (the
-  floor of a linear model of the training frames, as Laine et al.'s output layer is);
-- Eq. 19 and the mean shape with their mean residual over the validation frames removed (the share
-  of the error that is one offset common to the held-out segments).
-A large gap between the last two and the VAE says the expression latent, not the geometry decoder,
-is what fails to carry to held-out segments. The test frames are not read.
+- the validation maps projected on the leading principal components of the training maps (their
+  best coefficients, fitted to the validation maps themselves: the floor of any output inside that
+  span, as Laine et al.'s output layer is);
+- Eq. 19 and the mean shape less their mean residual per texel over the validation frames (fitted
+  on those frames, so it also takes up a little of the per-frame error); with the ratio before
+  removal, sqrt(before² - after²) is the size of the offset the frames share.
+A large gap between Eq. 19 (or the ridge maps) and the VAE says the expression latent, not the
+geometry decoder, is what fails to carry to held-out segments. The test frames are not read.
+Ratios pool the RMSE over the frames; the Eq. 19 and ridge rows average it over the input views.
 """
 from __future__ import annotations
 
@@ -57,7 +60,7 @@ def main() -> None:
 
         print(f"mean shape, val RMSE (normalised): {ms['val']:.5f}")
         print(f"geometry VAE, own pose: {_rmse(model.geom.decode(zg[va], eg['pose'][0][va]), G[va], M[va]) / ms['val']:.3f}")
-        print(f"geometry VAE, canonical pose: {ratio(zg[va], va, 'val'):.3f}")
+        print(f"geometry VAE, canonical pose: {ratio(zg[va], va, 'val'):.3f} (training frames {ratio(zg[tr], tr, 'train'):.3f})")
         print(f"Eq. 19 (trained mapping): {np.mean([ratio(model.map(ze[va, v])[0], va, 'val') for v in range(V)]):.3f}")
         X = ze[tr].flatten(0, 1).double()
         Y = zg[tr].repeat_interleave(V, 0).double()
