@@ -61,16 +61,17 @@ def main() -> None:
         print(f"mean shape, val RMSE (normalised): {ms['val']:.5f}")
         print(f"geometry VAE, own pose: {_rmse(model.geom.decode(zg[va], eg['pose'][0][va]), G[va], M[va]) / ms['val']:.3f}")
         print(f"geometry VAE, canonical pose: {ratio(zg[va], va, 'val'):.3f} (training frames {ratio(zg[tr], tr, 'train'):.3f})")
-        print(f"Eq. 19 (trained mapping): {np.mean([ratio(model.map(ze[va, v])[0], va, 'val') for v in range(V)]):.3f}")
+        eq19 = torch.stack([model.geom.decode(model.map(ze[va, v])[0]) for v in range(V)])  # (V, N, 3, G, G)
+        print(f"Eq. 19 (trained mapping): {np.mean([_rmse(p, G[va], M[va]) for p in eq19]) / ms['val']:.3f}")
         X = ze[tr].flatten(0, 1).double()
         Y = zg[tr].repeat_interleave(V, 0).double()
         mx, sx, my = X.mean(0), X.std(0).clamp_min(1e-6), Y.mean(0)
         Xs = (X - mx) / sx
         for lam in a.lambdas:
             W = torch.linalg.solve(Xs.T @ Xs + lam * torch.eye(Xs.shape[1], dtype=Xs.dtype), Xs.T @ (Y - my))
-            pred = lambda idx, v: (((ze[idx, v].double() - mx) / sx) @ W + my).float()  # noqa: E731
-            rv = np.mean([ratio(pred(va, v), va, "val") for v in range(V)])
-            rt = np.mean([ratio(pred(tr, v), tr, "train") for v in range(V)])
+            ridge = lambda idx, v: (((ze[idx, v].double() - mx) / sx) @ W + my).float()  # noqa: E731
+            rv = np.mean([ratio(ridge(va, v), va, "val") for v in range(V)])
+            rt = np.mean([ratio(ridge(tr, v), tr, "train") for v in range(V)])
             print(f"ridge Z_e -> Z_g, lambda {lam:g}: val {rv:.3f} (training frames {rt:.3f})")
         T = ((G[tr] - mean) * M[tr]).flatten(1).double()
         Vh = torch.linalg.svd(T, full_matrices=False)[2]
@@ -79,8 +80,7 @@ def main() -> None:
             B = Vh[:min(k, len(Vh))]
             P = mean + (Q @ B.T @ B).float().view_as(G[va])
             print(f"training maps' {len(B)} leading principal components, val maps projected: {_rmse(P, G[va], M[va]) / ms['val']:.3f}")
-        pred = torch.stack([model.geom.decode(model.map(ze[va, v])[0]) for v in range(V)])  # (V, N, 3, G, G)
-        for name, P in (("Eq. 19", pred), ("mean shape", mean.expand_as(G[va])[None])):
+        for name, P in (("Eq. 19", eq19), ("mean shape", mean.expand_as(G[va])[None])):
             off = ((P - G[va]) * M[va]).sum((0, 1)) / (M[va].sum(0) * len(P)).clamp_min(1)  # per texel, over frames
             print(f"{name} less its mean validation residual: "
                   f"{np.mean([_rmse(p - off, G[va], M[va]) for p in P]) / ms['val']:.3f} "
